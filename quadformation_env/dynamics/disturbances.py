@@ -1,0 +1,138 @@
+"""Bounded external disturbances: a force in world axes and a torque in body axes per vehicle.
+
+A disturbance is any object with ``__call__(t) -> (..., N, 6)`` that maps times ``t`` of
+shape ``(B, T)`` (seconds, each swarm's own clock plus its phase offset) to
+``[force_W (3, N), torque_B (3, N m)]`` per vehicle, shape ``(B, T, N, 6)``. The env
+evaluates it at the RK4 stage times of one control step and hands the table to the
+compiled integrator, so a disturbance can be any vectorised numpy function of time.
+
+:class:`SinusoidalDisturbance` (a bias plus a sum of sinusoids) covers the paper's wind;
+:class:`FunctionDisturbance` wraps a user function; :data:`NO_DISTURBANCE` is zero.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = [
+    "Disturbance",
+    "SinusoidalDisturbance",
+    "FunctionDisturbance",
+    "ZeroDisturbance",
+    "NO_DISTURBANCE",
+    "paper_wind",
+]
+
+
+class Disturbance:
+    """Base class: ``__call__(t (B, T), n) -> (B, T, n, 6)`` and a finite ``bound``."""
+
+    def __call__(self, t: np.ndarray, n: int) -> np.ndarray:  # pragma: no cover - interface
+        raise NotImplementedError
+
+    def bound(self) -> np.ndarray:
+        """Upper bound on ``|component|`` over all time, shape ``(6,)`` (Assumption of boundedness)."""
+        raise NotImplementedError
+
+
+@dataclass(frozen=True)
+class ZeroDisturbance(Disturbance):
+    """No disturbance."""
+
+    def __call__(self, t: np.ndarray, n: int) -> np.ndarray:
+        t = np.asarray(t, dtype=np.float64)
+        return np.zeros(t.shape + (n, 6))
+
+    def bound(self) -> np.ndarray:
+        return np.zeros(6)
+
+
+NO_DISTURBANCE = ZeroDisturbance()
+
+
+@dataclass(frozen=True)
+class SinusoidalDisturbance(Disturbance):
+    """``d_k(t) = bias_k + sum_m amp_{m,k} cos(freq_m t) + amp_sin_{m,k} sin(freq_m t)``.
+
+    The same for every vehicle; components ``k`` are ``(Fx, Fy, Fz)`` in N (world axes) and
+    ``(tx, ty, tz)`` in N m (body axes).
+
+    Attributes:
+        bias: ``(6,)`` constant part.
+        freqs: ``(M,)`` angular frequencies in rad/s.
+        cos_amp: ``(M, 6)`` cosine amplitudes.
+        sin_amp: ``(M, 6)`` sine amplitudes.
+    """
+
+    bias: tuple[float, ...] = (0.0,) * 6
+    freqs: tuple[float, ...] = ()
+    cos_amp: tuple[tuple[float, ...], ...] = ()
+    sin_amp: tuple[tuple[float, ...], ...] = ()
+
+    def __post_init__(self) -> None:
+        m = len(self.freqs)
+        if len(self.bias) != 6:
+            raise ValueError("SinusoidalDisturbance.bias needs 6 components (force xyz, torque xyz)")
+        for name in ("cos_amp", "sin_amp"):
+            arr = np.asarray(getattr(self, name), dtype=np.float64).reshape(-1, 6) if m else np.zeros((0, 6))
+            if arr.shape != (m, 6):
+                raise ValueError(f"SinusoidalDisturbance.{name} must have shape ({m}, 6), got {arr.shape}")
+
+    def __call__(self, t: np.ndarray, n: int) -> np.ndarray:
+        t = np.asarray(t, dtype=np.float64)
+        out = np.broadcast_to(np.asarray(self.bias, dtype=np.float64), t.shape + (6,)).copy()
+        if self.freqs:
+            wt = t[..., None] * np.asarray(self.freqs)  # (..., M)
+            out += np.cos(wt) @ np.asarray(self.cos_amp, dtype=np.float64)
+            out += np.sin(wt) @ np.asarray(self.sin_amp, dtype=np.float64)
+        return np.broadcast_to(out[..., None, :], t.shape + (n, 6)).copy()
+
+    def bound(self) -> np.ndarray:
+        b = np.abs(np.asarray(self.bias, dtype=np.float64))
+        if self.freqs:
+            b = b + np.abs(np.asarray(self.cos_amp)).sum(0) + np.abs(np.asarray(self.sin_amp)).sum(0)
+        return b
+
+
+def paper_wind() -> SinusoidalDisturbance:
+    """The paper's Section 6 disturbance (``controller.md`` §2).
+
+    ``Delta_x = [1 + 0.5 cos 2t, 1 + 0.5 cos 2t, 0.5 cos 2t]`` N (world axes),
+    ``Delta_Omega = [0.5 + 0.5 sin 2t, 1.5 + 0.2 sin 2t, 0.1 sin 2t]`` N m (body axes).
+    """
+    return SinusoidalDisturbance(
+        bias=(1.0, 1.0, 0.0, 0.5, 1.5, 0.0),
+        freqs=(2.0,),
+        cos_amp=((0.5, 0.5, 0.5, 0.0, 0.0, 0.0),),
+        sin_amp=((0.0, 0.0, 0.0, 0.5, 0.2, 0.1),),
+    )
+
+
+@dataclass(frozen=True)
+class FunctionDisturbance(Disturbance):
+    """A user function of time: the general per-vehicle form.
+
+    Attributes:
+        fn: ``fn(t) -> array`` with ``t`` of shape ``(B, T)`` returning ``(B, T, N, 6)`` (or
+            anything that broadcasts to it, e.g. ``(B, T, 1, 6)``). It must be vectorised,
+            deterministic and bounded.
+        max_abs: The bound ``(6,)`` the user vouches for; checked on every evaluation.
+    """
+
+    fn: Callable[[np.ndarray], np.ndarray]
+    max_abs: tuple[float, ...] = (np.inf,) * 6
+
+    def __call__(self, t: np.ndarray, n: int) -> np.ndarray:
+        t = np.asarray(t, dtype=np.float64)
+        out = np.broadcast_to(np.asarray(self.fn(t), dtype=np.float64), t.shape + (n, 6)).copy()
+        if not np.all(np.isfinite(out)):
+            raise ValueError("FunctionDisturbance.fn returned a non-finite value")
+        if np.any(np.abs(out) > np.asarray(self.max_abs) * (1 + 1e-12)):
+            raise ValueError("FunctionDisturbance.fn exceeded its declared bound max_abs")
+        return out
+
+    def bound(self) -> np.ndarray:
+        return np.asarray(self.max_abs, dtype=np.float64)

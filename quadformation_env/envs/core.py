@@ -1,0 +1,423 @@
+"""``FormationSim``: the one batched core behind every env view. No Gymnasium import.
+
+Arrays are ``(B swarms, N vehicles, ...)`` throughout. The ParallelEnv is the ``B = 1`` view
+of this class and the VectorEnv the ``B``-swarm view; neither copies its logic.
+
+One agent step (``step``) is ``M = agent_dt / control_dt`` control samples, each of
+``control_dt / sim_dt`` fused RK4 physics steps (:func:`dynamics.integrate`) with the wrench
+held. In ``wrench`` mode ``M = 1`` by default: the agent's action is the wrench. In
+``residual`` mode the core hosts the expert (:mod:`quadformation_env.control`) and runs it
+at every control sample on the same observations an agent would see; the applied wrench is
+``clip(a_expert + residual_scale * a, -1, 1)`` in action units, with the residual ``a`` held
+over the agent step.
+
+Action map (per agent, ``a`` in ``[-1, 1]^4``, finite values outside are clipped)::
+
+    f = (a_0 + 1) / 2 * f_max          (N, collective thrust along +b3)
+    tau_k = a_k * tau_max_k            (N m, body axes), k = 1, 2, 3
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .. import obs_layout as ol
+from ..dynamics import STATE_SIZE, integrate, rotation_to_quaternion, stack_vehicles
+from ..dynamics.rigid_body import STATUS_DIVERGED, STATUS_NONFINITE
+from ..scenarios import CONSTRAINT_NAMES, Scenario
+from .sensors import observe
+
+ACTION_MODES = ("wrench", "residual")
+TERMINATION_REASONS = ("", "collision", "connectivity", "funnel", "overturn", "non_finite", "diverged")
+"""Values of ``infos[agent]["termination_reason"]``; ``""`` while the episode runs or on truncation."""
+
+DEFAULT_RESIDUAL_AGENT_DT = 0.02
+"""Default agent step in residual modes: 50 Hz, the expert runs at its own 500 Hz inside."""
+DEFAULT_RESIDUAL_SCALE = 0.05
+
+
+@dataclass
+class StepResult:
+    """What one batched step returns. All arrays have leading ``(B,)`` or ``(B, N)``."""
+
+    obs: np.ndarray
+    reward: np.ndarray
+    terminated: np.ndarray
+    truncated: np.ndarray
+    info: dict[str, np.ndarray]
+
+
+def wrench_to_action(wrench: np.ndarray, f_max: np.ndarray, tau_max: np.ndarray) -> np.ndarray:
+    """Inverse of the action map: physical ``(..., 4)`` wrench -> action units ``(..., 4)``."""
+    a = np.empty_like(wrench)
+    a[..., 0] = 2.0 * wrench[..., 0] / f_max - 1.0
+    a[..., 1:] = wrench[..., 1:] / tau_max
+    return a
+
+
+def action_to_wrench(action: np.ndarray, f_max: np.ndarray, tau_max: np.ndarray) -> np.ndarray:
+    """The action map: ``(..., 4)`` action units in ``[-1, 1]`` -> physical wrench."""
+    w = np.empty(action.shape, dtype=np.float64)
+    w[..., 0] = 0.5 * (action[..., 0] + 1.0) * f_max
+    w[..., 1:] = action[..., 1:] * tau_max
+    return w
+
+
+class FormationSim:
+    """The batched formation-flight simulator.
+
+    Args:
+        scenario: The task (see :mod:`quadformation_env.scenarios`).
+        num_swarms: ``B``.
+        action_mode: ``"wrench"`` or ``"residual"``.
+        agent_dt: Agent step in s; a whole multiple of ``scenario.control_dt``. Default:
+            ``control_dt`` in ``wrench`` mode, :data:`DEFAULT_RESIDUAL_AGENT_DT` in residual mode.
+        max_steps: Agent steps before truncation; default ``round(duration / agent_dt)``.
+        residual_scale: Residual gain in action units (residual modes only).
+        expert_gains: :class:`quadformation_env.control.ExpertGains` for the hosted expert.
+    """
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        num_swarms: int = 1,
+        *,
+        action_mode: str = "wrench",
+        agent_dt: float | None = None,
+        max_steps: int | None = None,
+        residual_scale: float = DEFAULT_RESIDUAL_SCALE,
+        expert_gains=None,
+    ) -> None:
+        if not isinstance(scenario, Scenario):
+            raise TypeError(f"scenario must be a Scenario, got {type(scenario).__name__}")
+        if action_mode not in ACTION_MODES:
+            raise ValueError(f"action_mode must be one of {ACTION_MODES}, got {action_mode!r}")
+        if not (isinstance(num_swarms, (int, np.integer)) and num_swarms >= 1):
+            raise ValueError(f"num_swarms must be a positive integer, got {num_swarms!r}")
+        self.scenario = scenario
+        self.num_swarms = b = int(num_swarms)
+        self.n = n = scenario.n
+        self.action_mode = action_mode
+        cdt = scenario.control_dt
+        if agent_dt is None:
+            agent_dt = cdt if action_mode == "wrench" else max(cdt, DEFAULT_RESIDUAL_AGENT_DT)
+        ratio = agent_dt / cdt
+        if not (agent_dt > 0 and abs(ratio - round(ratio)) <= 1e-9 * ratio and round(ratio) >= 1):
+            raise ValueError(
+                f"agent_dt = {agent_dt} s must be a positive whole multiple of the scenario's control_dt = {cdt} s"
+            )
+        self.samples_per_step = round(ratio)
+        self.agent_dt = self.samples_per_step * cdt
+        if max_steps is None:
+            max_steps = max(1, round(scenario.duration / self.agent_dt))
+        if not (isinstance(max_steps, (int, np.integer)) and max_steps >= 1):
+            raise ValueError(f"max_steps must be a positive integer, got {max_steps!r}")
+        self.max_steps = int(max_steps)
+        if not (np.isfinite(residual_scale) and residual_scale >= 0):
+            raise ValueError(f"residual_scale must be a non-negative number, got {residual_scale!r}")
+        self.residual_scale = float(residual_scale)
+
+        # Vehicle parameters, (B, N, ...): the plant's. The hosted expert gets the nominal ones.
+        veh = stack_vehicles(scenario.vehicles)
+        self.params = {k: np.ascontiguousarray(np.broadcast_to(v, (b,) + v.shape)) for k, v in veh.items()}
+        # Formation graph and neighbour slots.
+        g = scenario.graph
+        self.edges = g.edge_array.astype(np.int64)
+        self.edge_d = g.distance_array.astype(np.float64)
+        self.max_degree = k = g.max_degree
+        self.slot_nbr = -np.ones((n, k), dtype=np.int64)
+        self.slot_d = np.zeros((n, k))
+        self.slot_edge = -np.ones((n, k), dtype=np.int64)
+        edge_index = {tuple(e): idx for idx, e in enumerate(g.edges)}
+        for i, nbrs in enumerate(g.neighbours):
+            for s, j in enumerate(nbrs):
+                e = edge_index[(min(i, j), max(i, j))]
+                self.slot_nbr[i, s], self.slot_d[i, s], self.slot_edge[i, s] = j, self.edge_d[e], e
+        # Incidence (N, E) for per-agent reduction of edge signals.
+        self.incidence = np.zeros((n, len(self.edges)), dtype=bool)
+        self.incidence[self.edges[:, 0], np.arange(len(self.edges))] = True
+        self.incidence[self.edges[:, 1], np.arange(len(self.edges))] = True
+        self.degree = self.incidence.sum(1)
+
+        self.funnel = scenario.funnel.as_array()
+        c = scenario.constraints
+        self.limits = np.array([c.max_speed, c.max_rate])
+        self.cos_tilt_limit = math.cos(math.radians(c.tilt_limit_deg))
+        self.terminate_on = tuple(c.terminate_on)
+        sn = scenario.sensor_noise
+        self.noise = np.array([sn.pos, sn.vel, sn.att, sn.rate, sn.target], dtype=np.float64)
+
+        self.obs_dim = ol.obs_dim(k, with_expert=action_mode != "wrench")
+        self.state_dim = 18 * n + 6 + 1
+
+        # Batch state.
+        self.x = np.zeros((b, n, STATE_SIZE))
+        self.t = np.zeros(b)
+        self.steps = np.zeros(b, dtype=np.int64)
+        self.phase = np.zeros(b)
+        self.keys = np.zeros(b, dtype=np.uint64)
+        self.counters = np.zeros(b, dtype=np.uint64)
+        self.obs = np.zeros((b, n, self.obs_dim), dtype=np.float32)
+        self.done = np.zeros(b, dtype=bool)
+        # Scratch for the integrator's constraint outputs.
+        ne = len(self.edges)
+        self._min_pair = np.zeros((b, n))
+        self._max_edge = np.zeros((b, ne))
+        self._funnel_m = np.zeros((b, ne))
+        self._min_b3z = np.zeros((b, n))
+        self._status = np.zeros(b, dtype=np.int64)
+        self._tstage = np.arange(2 * scenario.substeps + 1) * (0.5 * scenario.sim_dt)
+
+        self.expert = None
+        if action_mode != "wrench":
+            from ..control.hosted import HostedExpert
+
+            self.expert = HostedExpert(self, expert_gains)
+
+    # ------------------------------------------------------------------ reset
+    def reset(self, rngs: list[np.random.Generator], mask: np.ndarray | None = None) -> np.ndarray:
+        """Reset the swarms in ``mask`` (all if None) drawing from their own generators.
+
+        Args:
+            rngs: One generator per swarm (``len == B``); only those of reset swarms are used.
+            mask: ``(B,)`` bool.
+
+        Returns:
+            The observation buffer ``(B, N, D)`` float32 (rows not reset are unchanged).
+        """
+        b = self.num_swarms
+        mask = np.ones(b, dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
+        ini = self.scenario.initial
+        r_nom = ini.nominal_rotations()
+        idx = np.flatnonzero(mask)
+        for bi in idx:  # only at reset: per-swarm generators keep rows independent of B
+            rng = rngs[bi]
+            pos = np.asarray(ini.positions, dtype=np.float64).copy()
+            if ini.position_jitter > 0:
+                pos += rng.uniform(-ini.position_jitter, ini.position_jitter, size=pos.shape)
+            rot = r_nom
+            if ini.random_tilt_deg is not None:
+                rot = _random_upright(rng, self.n, math.radians(ini.random_tilt_deg))
+            self.x[bi] = 0.0
+            self.x[bi, :, 0:3] = pos
+            self.x[bi, :, 6:10] = rotation_to_quaternion(rot)
+            self.phase[bi] = rng.uniform(0.0, self.scenario.disturbance_phase_range) if (
+                self.scenario.disturbance_phase_range > 0
+            ) else 0.0
+            self.keys[bi] = np.uint64(rng.integers(0, 2**63 - 1, dtype=np.int64))
+        self.t[mask] = 0.0
+        self.steps[mask] = 0
+        self.counters[mask] = 0
+        self.done[mask] = False
+        self._observe(mask)
+        if self.expert is not None:
+            self.expert.reset(mask)
+            self.expert.command(self.obs)
+        return self.obs
+
+    # ------------------------------------------------------------------ step
+    def check_actions(self, actions: np.ndarray) -> np.ndarray:
+        """Validate ``(B, N, 4)`` actions; return them as float64, clipped to ``[-1, 1]``.
+
+        Raises:
+            ValueError: wrong shape, a dtype that cannot be cast to float, NaN or inf; the
+                message names the swarm and agent.
+        """
+        try:
+            a = np.asarray(actions, dtype=np.float64)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"actions cannot be cast to float: {exc}") from None
+        want = (self.num_swarms, self.n, 4)
+        if a.shape != want:
+            raise ValueError(f"actions must have shape {want}, got {a.shape}")
+        bad = ~np.isfinite(a).all(-1)
+        if bad.any():
+            bi, i = np.argwhere(bad)[0]
+            raise ValueError(f"action of agent quad_{i} (swarm {bi}) is not finite: {a[bi, i].tolist()}")
+        return np.clip(a, -1.0, 1.0)
+
+    def step(self, actions: np.ndarray) -> StepResult:
+        """Advance every swarm by one agent step.
+
+        Swarms already done are stepped too (their results are meaningless until reset);
+        the views reset them. ``actions`` is validated first; nothing changes if it fails.
+        """
+        a = self.check_actions(actions)
+        p = self.params
+        m_samples = self.samples_per_step
+        agg = None
+        for _ in range(m_samples):
+            if self.expert is None:
+                applied = a
+            else:
+                applied = np.clip(self.expert.last_action + self.residual_scale * a, -1.0, 1.0)
+            wrench = action_to_wrench(applied, p["f_max"], p["tau_max"])
+            if self.expert is not None:
+                self.expert.applied = wrench
+            self._integrate(wrench)
+            agg = self._aggregate(agg)
+            self.t += self.scenario.control_dt
+            self._observe(None)
+            if self.expert is not None:
+                self.expert.command(self.obs)
+        self.steps += 1
+        return self._finish(a, agg)
+
+    def _integrate(self, wrench: np.ndarray) -> None:
+        sc = self.scenario
+        times = (self.t + self.phase)[:, None] + self._tstage[None, :]
+        dist = np.ascontiguousarray(sc.disturbance(times, self.n))
+        p = self.params
+        integrate(
+            self.x,
+            np.ascontiguousarray(wrench),
+            p["mass"],
+            p["inertia"],
+            p["inertia_inv"],
+            dist,
+            self.t,
+            sc.sim_dt,
+            sc.substeps,
+            self.edges,
+            self.edge_d,
+            self.funnel,
+            self.limits,
+            self._min_pair,
+            self._max_edge,
+            self._funnel_m,
+            self._min_b3z,
+            self._status,
+        )
+
+    def _aggregate(self, agg: dict | None) -> dict:
+        cur = {
+            "min_pair": self._min_pair.copy(),
+            "max_edge": self._max_edge.copy(),
+            "funnel": self._funnel_m.copy(),
+            "min_b3z": self._min_b3z.copy(),
+            "status": self._status.copy(),
+        }
+        if agg is None:
+            return cur
+        agg["min_pair"] = np.minimum(agg["min_pair"], cur["min_pair"])
+        agg["max_edge"] = np.maximum(agg["max_edge"], cur["max_edge"])
+        agg["funnel"] = np.minimum(agg["funnel"], cur["funnel"])
+        agg["min_b3z"] = np.minimum(agg["min_b3z"], cur["min_b3z"])
+        agg["status"] = np.maximum(agg["status"], cur["status"])
+        return agg
+
+    def _observe(self, mask: np.ndarray | None) -> None:
+        tp = self.scenario.target.position(self.t)
+        if mask is None:
+            observe(self.x, tp, self.t, self.keys, self.counters, self.noise, self.slot_nbr, self.slot_d,
+                    self.scenario.leader, self.funnel, self.obs)
+            return
+        idx = np.flatnonzero(mask)
+        obs, counters = self.obs[idx], self.counters[idx]
+        observe(np.ascontiguousarray(self.x[idx]), np.ascontiguousarray(tp[idx]), self.t[idx], self.keys[idx],
+                counters, self.noise, self.slot_nbr, self.slot_d, self.scenario.leader, self.funnel, obs)
+        self.obs[idx] = obs
+        self.counters[idx] = counters
+
+    def _finish(self, a: np.ndarray, agg: dict) -> StepResult:
+        c = self.scenario.constraints
+        status = agg["status"]
+        # Per-agent constraint signals from the per-vehicle / per-edge extremes over the step.
+        inc = self.incidence  # (N, E)
+        max_edge_agent = np.where(inc[None], agg["max_edge"][:, None, :], -np.inf).max(-1)  # (B, N)
+        funnel_agent = np.where(inc[None], agg["funnel"][:, None, :], np.inf).min(-1)
+        margins = {
+            "collision": agg["min_pair"] - c.collision_distance,
+            "connectivity": c.sensing_range - max_edge_agent,
+            "funnel": funnel_agent,
+            "overturn": agg["min_b3z"] - self.cos_tilt_limit,
+        }
+        costs = {k: np.where(status[:, None] == 0, (margins[k] < 0) if k != "overturn" else (margins[k] <= 0), False)
+                 for k in CONSTRAINT_NAMES}
+        cost_total = sum(v.astype(np.float64) for v in costs.values())
+
+        # Rewards from the true state after the step.
+        pos = self.x[..., 0:3]
+        e_len = np.linalg.norm(pos[:, self.edges[:, 0]] - pos[:, self.edges[:, 1]], axis=-1)  # (B, E)
+        err = np.abs(e_len - self.edge_d)
+        form = (err[:, None, :] * inc[None]).sum(-1) / np.maximum(self.degree, 1)
+        tp = self.scenario.target.position(self.t)
+        icpt = np.linalg.norm(pos[:, self.scenario.leader] - tp, axis=-1)  # (B,)
+        w = self.scenario.reward
+        r_form = -w.formation * form
+        r_tgt = -w.target * np.broadcast_to(icpt[:, None], form.shape)
+        r_ctrl = -w.control * (a * a).sum(-1)
+        r_cost = -w.cost * cost_total
+        reward = r_form + r_tgt + r_ctrl + r_cost + w.alive
+
+        # Termination (swarm level): numerical failure, then the configured constraints.
+        reason = np.full(self.num_swarms, "", dtype=object)
+        for name in reversed(self.terminate_on):
+            hit = costs[name].any(-1)
+            reason[hit] = name
+        reason[status == STATUS_DIVERGED] = "diverged"
+        reason[status == STATUS_NONFINITE] = "non_finite"
+        terminated = reason != ""
+        truncated = (self.steps >= self.max_steps) & ~terminated
+        self.done = terminated | truncated
+        if not np.all(np.isfinite(self.obs)):  # pragma: no cover - guarded by the integrator
+            raise FloatingPointError("non-finite observation escaped the integrator's guard")
+
+        info = {
+            "cost": cost_total,
+            **{f"cost_{k}": v.astype(np.float64) for k, v in costs.items()},
+            **{f"margin_{k}": np.nan_to_num(v, nan=0.0, posinf=1e9, neginf=-1e9) for k, v in margins.items()},
+            "reward_formation": r_form,
+            "reward_target": r_tgt,
+            "reward_control": r_ctrl,
+            "reward_cost": r_cost,
+            "formation_error": form,
+            "interception_error": icpt,
+            "termination_reason": reason,
+            "time": self.t.copy(),
+        }
+        if self.expert is not None:
+            info["expert_flags"] = self.expert.flags.copy()
+        return StepResult(self.obs, reward, terminated, truncated, info)
+
+    # ------------------------------------------------------------------ state
+    def state(self) -> np.ndarray:
+        """Global state ``(B, 18 N + 7)``, float64.
+
+        Vehicle-major, 18 numbers per vehicle in agent order: position (3, m, W), velocity
+        (3, m/s, W), rotation matrix body-to-world (9, row-major), body rates (3, rad/s, B);
+        then the target's position (3) and velocity (3); then the time t (s).
+        """
+        from ..dynamics import quaternion_to_rotation
+
+        b, n = self.num_swarms, self.n
+        out = np.empty((b, self.state_dim))
+        veh = np.concatenate(
+            [self.x[..., 0:6], quaternion_to_rotation(self.x[..., 6:10]).reshape(b, n, 9), self.x[..., 10:13]], -1
+        )
+        out[:, : 18 * n] = veh.reshape(b, 18 * n)
+        out[:, 18 * n : 18 * n + 3] = self.scenario.target.position(self.t)
+        out[:, 18 * n + 3 : 18 * n + 6] = self.scenario.target.velocity(self.t)
+        out[:, -1] = self.t
+        return out
+
+    def replace_scenario(self, **changes) -> Scenario:
+        """A copy of the scenario with fields replaced (helper for views)."""
+        return dataclasses.replace(self.scenario, **changes)
+
+
+def _random_upright(rng: np.random.Generator, n: int, max_tilt: float) -> np.ndarray:
+    """``n`` random attitudes: tilt uniform in ``[0, max_tilt]``, uniform direction and yaw."""
+    from ..dynamics import euler_zyx_to_rotation, so3_exp
+
+    tilt = rng.uniform(0.0, max_tilt, n)
+    az = rng.uniform(-np.pi, np.pi, n)
+    yaw = rng.uniform(-np.pi, np.pi, n)
+    axis = np.stack([-np.sin(az), np.cos(az), np.zeros(n)], -1)
+    r_tilt = so3_exp(axis * tilt[:, None])
+    r_yaw = euler_zyx_to_rotation(np.stack([np.zeros(n), np.zeros(n), yaw], -1))
+    return r_tilt @ r_yaw

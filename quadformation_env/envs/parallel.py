@@ -1,0 +1,211 @@
+"""PettingZoo views of the core: the ``ParallelEnv`` (one swarm) and the AEC env.
+
+Agents are ``quad_0 ... quad_{N-1}``; the leader is ``quad_{scenario.leader}`` (``quad_2``
+in ``"paper"``), also flagged in every observation (``obs_layout.LEADER``).
+
+Observation (per agent, ``Box(-inf, inf, (D,), float32)``): the layout of
+:mod:`quadformation_env.obs_layout`. Action (per agent): ``Box(-1, 1, (4,), float32)``,
+mapped by :mod:`quadformation_env.envs.core` to thrust and body torques (``wrench``) or used
+as a residual on the hosted expert (``residual``). Finite values outside ``[-1, 1]`` are
+clipped; NaN, inf, a wrong shape or a dtype that cannot be cast raise ``ValueError`` naming
+the agent, and leave the env unchanged.
+
+Reward, costs and termination: see :class:`quadformation_env.scenarios.RewardWeights`,
+``Constraints`` and the README. The whole swarm terminates together: a constraint in
+``constraints.terminate_on`` or a numerical failure ends the episode for every agent with
+``infos[agent]["termination_reason"]`` set; reaching ``max_steps`` truncates.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from gymnasium import spaces
+from gymnasium.utils import seeding
+from pettingzoo import ParallelEnv
+from pettingzoo.utils.conversions import parallel_to_aec
+
+from ..scenarios import make_scenario
+from .core import FormationSim
+
+SWARM_INFO_KEYS = ("interception_error", "termination_reason", "time")
+"""Info entries that are per swarm (the same in every agent's dict)."""
+
+
+def agent_infos(info: dict[str, np.ndarray], row: int, agents: list[str]) -> dict[str, dict]:
+    """Per-agent info dicts for swarm ``row`` from the core's batched info arrays."""
+    out = {}
+    for i, name in enumerate(agents):
+        d = {}
+        for key, val in info.items():
+            v = val[row] if key in SWARM_INFO_KEYS else val[row, i]
+            d[key] = v.item() if isinstance(v, np.generic) else v
+        out[name] = d
+    return out
+
+
+class FormationParallelEnv(ParallelEnv):
+    """Quadrotor swarm formation flight, PettingZoo Parallel API (one swarm, ``B = 1``).
+
+    Args:
+        scenario: Registered name (``"paper"``, ``"tetrahedron"``, ...) or a ``Scenario``.
+        action_mode: ``"wrench"`` (default) or ``"residual"``.
+        agent_dt: Agent step, s (default: the scenario's ``control_dt`` = 2 ms in wrench mode,
+            20 ms in residual mode).
+        max_steps: Agent steps before truncation (default ``duration / agent_dt``).
+        residual_scale: Residual gain in action units (residual mode).
+        expert_gains: Gains of the hosted expert (residual mode).
+        render_mode: ``None``, ``"rgb_array"`` or ``"human"``.
+        **scenario_overrides: Any :class:`~quadformation_env.scenarios.Scenario` field, e.g.
+            ``sensor_noise=None``, ``duration=20.0``. Unknown names raise ``TypeError``.
+    """
+
+    metadata = {
+        "name": "quadformation_v0",
+        "render_modes": ["human", "rgb_array"],
+        "render_fps": 25,
+        "is_parallelizable": True,
+    }
+
+    def __init__(
+        self,
+        scenario="paper",
+        *,
+        action_mode: str = "wrench",
+        agent_dt: float | None = None,
+        max_steps: int | None = None,
+        residual_scale: float | None = None,
+        expert_gains=None,
+        render_mode: str | None = None,
+        **scenario_overrides,
+    ) -> None:
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
+        sc = make_scenario(scenario, **scenario_overrides)
+        kwargs = {} if residual_scale is None else {"residual_scale": residual_scale}
+        self.core = FormationSim(
+            sc, 1, action_mode=action_mode, agent_dt=agent_dt, max_steps=max_steps, expert_gains=expert_gains, **kwargs
+        )
+        self.scenario = sc
+        self.render_mode = render_mode
+        self.possible_agents = [f"quad_{i}" for i in range(sc.n)]
+        self.agents: list[str] = []
+        self.leader = self.possible_agents[sc.leader]
+        self._obs_space = spaces.Box(-np.inf, np.inf, (self.core.obs_dim,), np.float32)
+        self._act_space = spaces.Box(-1.0, 1.0, (4,), np.float32)
+        self.state_space = spaces.Box(-np.inf, np.inf, (self.core.state_dim,), np.float64)
+        self.np_random, self.np_random_seed = seeding.np_random(None)
+        self._renderer = None
+        self._closed = False
+
+    # PettingZoo wants the same space object on every call: all agents share these two.
+    def observation_space(self, agent: str) -> spaces.Box:
+        self._check_agent_name(agent)
+        return self._obs_space
+
+    def action_space(self, agent: str) -> spaces.Box:
+        self._check_agent_name(agent)
+        return self._act_space
+
+    def _check_agent_name(self, agent: str) -> None:
+        if agent not in self.possible_agents:
+            raise ValueError(f"unknown agent {agent!r}; agents are {self.possible_agents}")
+
+    @property
+    def agent_dt(self) -> float:
+        """Agent step in s."""
+        return self.core.agent_dt
+
+    @property
+    def action_mode(self) -> str:
+        return self.core.action_mode
+
+    def reset(self, seed: int | None = None, options: dict | None = None):
+        """Start an episode. ``seed`` reseeds ``np_random``; ``options`` is unused."""
+        if seed is not None:
+            self.np_random, self.np_random_seed = seeding.np_random(seed)
+        self._closed = False
+        obs = self.core.reset([self.np_random])
+        self.agents = list(self.possible_agents)
+        if self._renderer is not None:
+            self._renderer.reset()
+        infos = {a: {} for a in self.agents}
+        observations = {a: obs[0, i].copy() for i, a in enumerate(self.agents)}
+        if self.render_mode == "human":
+            self.render()
+        return observations, infos
+
+    def stack_actions(self, actions: dict) -> np.ndarray:
+        """Validate a dict of per-agent actions and stack it to ``(1, N, 4)`` float64.
+
+        Raises:
+            ValueError: Missing or unknown agent, wrong shape, uncastable dtype, NaN or inf
+                (the message names the agent).
+        """
+        if not isinstance(actions, dict):
+            raise ValueError(f"actions must be a dict agent -> action, got {type(actions).__name__}")
+        missing = [a for a in self.agents if a not in actions]
+        unknown = [a for a in actions if a not in self.agents]
+        if missing or unknown:
+            raise ValueError(f"actions must have one entry per live agent: missing {missing}, unknown {unknown}")
+        out = np.empty((1, len(self.agents), 4))
+        for i, name in enumerate(self.agents):
+            try:
+                a = np.asarray(actions[name], dtype=np.float64)
+            except (TypeError, ValueError):
+                raise ValueError(f"action of agent {name} cannot be cast to float: {actions[name]!r}") from None
+            if a.shape != (4,):
+                raise ValueError(f"action of agent {name} must have shape (4,), got {a.shape}")
+            if not np.all(np.isfinite(a)):
+                raise ValueError(f"action of agent {name} is not finite: {a.tolist()}")
+            out[0, i] = a
+        return out
+
+    def step(self, actions: dict):
+        if not self.agents:
+            raise RuntimeError("step() called on a finished episode; call reset() first")
+        res = self.core.step(self.stack_actions(actions))
+        term, trunc = bool(res.terminated[0]), bool(res.truncated[0])
+        agents = self.agents
+        observations = {a: res.obs[0, i].copy() for i, a in enumerate(agents)}
+        rewards = {a: float(res.reward[0, i]) for i, a in enumerate(agents)}
+        terminations = {a: term for a in agents}
+        truncations = {a: trunc for a in agents}
+        infos = agent_infos(res.info, 0, agents)
+        if term or trunc:
+            self.agents = []
+        if self._renderer is not None:
+            self._renderer.record(self.core)
+        if self.render_mode == "human":
+            self.render()
+        return observations, rewards, terminations, truncations, infos
+
+    def state(self) -> np.ndarray:
+        """Global state (``FormationSim.state`` layout), float64 ``(18 N + 7,)``."""
+        return self.core.state()[0]
+
+    def render(self):
+        if self.render_mode is None:
+            return None
+        if self._renderer is None:
+            from .render import SwarmRenderer
+
+            self._renderer = SwarmRenderer(self.scenario, human=self.render_mode == "human")
+            self._renderer.record(self.core)
+        return self._renderer.draw(self.core)
+
+    def close(self) -> None:
+        """Release the renderer. Idempotent; ``reset()`` afterwards starts afresh."""
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+        self._closed = True
+
+
+def parallel_env(scenario="paper", **kwargs) -> FormationParallelEnv:
+    """The PettingZoo ``ParallelEnv`` (see :class:`FormationParallelEnv` for the arguments)."""
+    return FormationParallelEnv(scenario, **kwargs)
+
+
+def env(scenario="paper", **kwargs):
+    """The PettingZoo AEC env, converted from the ParallelEnv by PettingZoo's ``parallel_to_aec``."""
+    return parallel_to_aec(FormationParallelEnv(scenario, **kwargs))

@@ -1,0 +1,121 @@
+"""Gymnasium ``VectorEnv`` over ``B`` swarms of the batched core.
+
+One sub-env is one swarm: single observation ``Box(-inf, inf, (N, D), float32)`` (agent
+rows in the ``obs_layout`` layout), single action ``Box(-1, 1, (N, 4), float32)``. The
+reward of a swarm is the mean of its agents' rewards; the per-agent rewards are in
+``infos["agent_reward"]`` ``(B, N)``. ``infos`` is a dict of arrays with leading ``B``
+(per-agent entries ``(B, N)``, as the ParallelEnv's ``infos[agent]`` keys).
+
+Autoreset is Gymnasium's ``NEXT_STEP`` mode: a swarm that terminated or truncated at step
+``t`` is reset by the call at ``t + 1``, which ignores its action and returns its first
+observation with reward 0 and both flags False.
+
+Seeding: ``reset(seed=s)`` seeds swarm ``b`` with ``s + b`` (or with ``seed[b]`` for a list),
+so row ``b`` reproduces ``parallel_env().reset(seed=s + b)`` bitwise.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from gymnasium import spaces
+from gymnasium.utils import seeding
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
+
+from ..scenarios import make_scenario
+from .core import FormationSim
+
+
+class FormationVectorEnv(VectorEnv):
+    """``B`` independent swarms stepped together (see the module docstring).
+
+    Args:
+        num_envs: Number of swarms ``B``.
+        scenario, action_mode, agent_dt, max_steps, residual_scale, expert_gains,
+        **scenario_overrides: As for :func:`quadformation_env.parallel_env`.
+    """
+
+    metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": []}
+
+    def __init__(
+        self,
+        num_envs: int = 1,
+        scenario="paper",
+        *,
+        action_mode: str = "wrench",
+        agent_dt: float | None = None,
+        max_steps: int | None = None,
+        residual_scale: float | None = None,
+        expert_gains=None,
+        **scenario_overrides,
+    ) -> None:
+        sc = make_scenario(scenario, **scenario_overrides)
+        kwargs = {} if residual_scale is None else {"residual_scale": residual_scale}
+        self.core = FormationSim(
+            sc, num_envs, action_mode=action_mode, agent_dt=agent_dt, max_steps=max_steps,
+            expert_gains=expert_gains, **kwargs,
+        )
+        self.scenario = sc
+        self.num_envs = self.core.num_swarms
+        n = sc.n
+        self.single_observation_space = spaces.Box(-np.inf, np.inf, (n, self.core.obs_dim), np.float32)
+        self.single_action_space = spaces.Box(-1.0, 1.0, (n, 4), np.float32)
+        self.observation_space = batch_space(self.single_observation_space, self.num_envs)
+        self.action_space = batch_space(self.single_action_space, self.num_envs)
+        self.render_mode = None
+        self._rngs = [seeding.np_random(None)[0] for _ in range(self.num_envs)]
+        self._needs_reset = np.zeros(self.num_envs, dtype=bool)
+
+    @property
+    def agent_dt(self) -> float:
+        return self.core.agent_dt
+
+    def reset(self, *, seed: int | list[int] | None = None, options: dict | None = None):
+        """Reset every swarm (or those in ``options["reset_mask"]``)."""
+        if seed is not None:
+            seeds = [seed + b for b in range(self.num_envs)] if isinstance(seed, (int, np.integer)) else list(seed)
+            if len(seeds) != self.num_envs:
+                raise ValueError(f"need {self.num_envs} seeds, got {len(seeds)}")
+            for b, s in enumerate(seeds):
+                if s is not None:
+                    self._rngs[b] = seeding.np_random(int(s))[0]
+        mask = None if not options or "reset_mask" not in options else np.asarray(options["reset_mask"], dtype=bool)
+        obs = self.core.reset(self._rngs, mask)
+        self._needs_reset[:] = False if mask is None else self._needs_reset & ~mask
+        return obs.copy(), {}
+
+    def step(self, actions):
+        resetting = self._needs_reset.copy()
+        a = np.asarray(actions)
+        if resetting.any():
+            a = np.array(a, dtype=np.float64, copy=True)
+            a[resetting] = 0.0  # ignored: these swarms are reset below
+        res = self.core.step(a)
+        reward = res.reward.mean(-1)
+        terminated, truncated = res.terminated.copy(), res.truncated.copy()
+        info = dict(res.info)
+        info["agent_reward"] = res.reward
+        if resetting.any():
+            self.core.reset(self._rngs, resetting)
+            reward[resetting] = 0.0
+            terminated[resetting] = False
+            truncated[resetting] = False
+            for key, val in info.items():
+                if val.dtype == object:
+                    val[resetting] = ""
+                else:
+                    val[resetting] = 0
+        self._needs_reset = terminated | truncated
+        return res.obs.copy(), reward, terminated, truncated, info
+
+    def state(self) -> np.ndarray:
+        """Global states ``(B, 18 N + 7)`` (``FormationSim.state`` layout)."""
+        return self.core.state()
+
+    def close_extras(self, **kwargs) -> None:
+        """Nothing to release."""
+
+
+def vector_env(num_envs: int = 1, scenario="paper", **kwargs) -> FormationVectorEnv:
+    """The Gymnasium ``VectorEnv`` over ``num_envs`` swarms (see :class:`FormationVectorEnv`)."""
+    return FormationVectorEnv(num_envs, scenario, **kwargs)

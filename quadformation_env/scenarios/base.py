@@ -1,0 +1,296 @@
+"""Scenario configuration: frozen dataclasses, validated on construction.
+
+A :class:`Scenario` fixes everything about a task: vehicles, formation graph, leader,
+initial-state distribution, target, disturbance, sensor noise, funnel, constraints, reward
+weights, time steps and episode length. Derive variants with :func:`dataclasses.replace`
+or by keyword through :func:`quadformation_env.scenarios.make_scenario`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..dynamics.disturbances import NO_DISTURBANCE, Disturbance
+from ..dynamics.rotations import euler_zyx_to_rotation
+from ..dynamics.vehicle import PAPER_VEHICLE, VehicleParams
+from ..formation.graph import FormationGraph
+from .targets import Target
+
+CONSTRAINT_NAMES = ("collision", "connectivity", "funnel", "overturn")
+"""Names of the constraint signals; ``infos[agent]["cost_<name>"]`` for each."""
+
+
+@dataclass(frozen=True)
+class Funnel:
+    """Prescribed-performance funnel on ``l_ij = |p_i - p_j|^2 - d_ij^2`` (``controller.md`` §4).
+
+    ``L(t) = -[(L0 - L_inf) e^{-a t} + L_inf]`` and ``U(t) = (U0 - U_inf) e^{-a t} + U_inf``,
+    in m^2. Requires ``0 < L_inf <= L0 < min d_ij^2`` and ``0 < U_inf <= U0``.
+    """
+
+    L0: float = 0.91
+    L_inf: float = 0.2
+    U0: float = 399.0
+    U_inf: float = 0.2
+    a: float = 0.1
+
+    def __post_init__(self) -> None:
+        if not (0 < self.L_inf <= self.L0):
+            raise ValueError(f"Funnel needs 0 < L_inf <= L0, got L_inf={self.L_inf}, L0={self.L0}")
+        if not (0 < self.U_inf <= self.U0):
+            raise ValueError(f"Funnel needs 0 < U_inf <= U0, got U_inf={self.U_inf}, U0={self.U0}")
+        if not self.a >= 0:
+            raise ValueError(f"Funnel.a must be >= 0, got {self.a}")
+
+    def as_array(self) -> np.ndarray:
+        """``(L0, L_inf, U0, U_inf, a)`` as float64 for the kernels."""
+        return np.array([self.L0, self.L_inf, self.U0, self.U_inf, self.a], dtype=np.float64)
+
+    def bounds(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(L(t), U(t))`` in m^2, same shape as ``t``."""
+        e = np.exp(-self.a * np.asarray(t, dtype=np.float64))
+        return -((self.L0 - self.L_inf) * e + self.L_inf), (self.U0 - self.U_inf) * e + self.U_inf
+
+    def scaled(self, factor: float) -> Funnel:
+        """The funnel for distances scaled by ``factor`` (bounds on ``l`` scale by ``factor^2``)."""
+        f2 = factor * factor
+        return Funnel(self.L0 * f2, self.L_inf * f2, self.U0 * f2, self.U_inf * f2, self.a)
+
+
+@dataclass(frozen=True)
+class SensorNoise:
+    """Gaussian measurement noise on what agents observe, never on the true state (``controller.md`` §8).
+
+    Drawn once per control sample. Each vehicle's position gets ``N(0, pos^2 / 2)`` per
+    component, so relative positions carry ``pos`` per component and agree between agents;
+    each agent's target measurement gets its own ``N(0, target^2)``; the attitude is
+    ``R_meas = R Exp(att n)``, ``n ~ N(0, I3)`` (body side); velocity and body rates are
+    additive.
+
+    Attributes:
+        pos: Relative-position std per component, m. vel: Velocity std, m/s.
+        att: Attitude std, rad. rate: Body-rate std, rad/s. target: Target-measurement std, m.
+    """
+
+    pos: float = 0.01
+    vel: float = 0.01
+    att: float = 0.002
+    rate: float = 0.005
+    target: float = 0.01
+
+    def __post_init__(self) -> None:
+        for name in ("pos", "vel", "att", "rate", "target"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v >= 0):
+                raise ValueError(f"SensorNoise.{name} must be a non-negative std, got {v!r}")
+
+    @classmethod
+    def off(cls) -> SensorNoise:
+        """No noise at all."""
+        return cls(0.0, 0.0, 0.0, 0.0, 0.0)
+
+    @property
+    def is_off(self) -> bool:
+        return self.pos == self.vel == self.att == self.rate == self.target == 0.0
+
+
+@dataclass(frozen=True)
+class InitialState:
+    """Initial-state distribution of the swarm.
+
+    The nominal state is ``positions`` (``(N, 3)``, m, world) at rest, attitudes from ZYX
+    ``euler`` angles (``(N, 3)``, rad; any range) with the tilt clipped to ``max_tilt_deg``
+    keeping the tilt direction and yaw (``controller.md`` §8: the paper's vehicle 2 starts
+    overturned and is clipped to 80 degrees). Randomisation at each reset, drawn from the env's
+    generator: a uniform position offset in ``[-position_jitter, position_jitter]^3`` per
+    vehicle, and, when ``random_tilt_deg`` is set, a fresh attitude with tilt uniform in
+    ``[0, random_tilt_deg]``, uniform tilt direction and uniform yaw (replacing ``euler``).
+    """
+
+    positions: tuple[tuple[float, float, float], ...]
+    euler: tuple[tuple[float, float, float], ...] | None = None
+    max_tilt_deg: float = 80.0
+    position_jitter: float = 0.0
+    random_tilt_deg: float | None = None
+
+    def __post_init__(self) -> None:
+        p = np.asarray(self.positions, dtype=np.float64)
+        if p.ndim != 2 or p.shape[1] != 3 or not np.all(np.isfinite(p)):
+            raise ValueError(f"InitialState.positions must be finite (N, 3), got shape {p.shape}")
+        if self.euler is not None and np.asarray(self.euler).shape != p.shape:
+            raise ValueError("InitialState.euler must have the same (N, 3) shape as positions")
+        if not 0 < self.max_tilt_deg < 90:
+            raise ValueError(f"InitialState.max_tilt_deg must lie in (0, 90), got {self.max_tilt_deg}")
+        if self.position_jitter < 0:
+            raise ValueError("InitialState.position_jitter must be >= 0")
+        if self.random_tilt_deg is not None and not 0 <= self.random_tilt_deg < 90:
+            raise ValueError("InitialState.random_tilt_deg must lie in [0, 90)")
+
+    @property
+    def n(self) -> int:
+        return len(self.positions)
+
+    def nominal_rotations(self) -> np.ndarray:
+        """``(N, 3, 3)`` initial attitudes after the tilt clip."""
+        if self.euler is None:
+            return np.broadcast_to(np.eye(3), (self.n, 3, 3)).copy()
+        return clip_tilt(np.asarray(self.euler, dtype=np.float64), math.radians(self.max_tilt_deg))
+
+
+def clip_tilt(euler: np.ndarray, max_tilt: float) -> np.ndarray:
+    """Rotations from ZYX ``euler`` ``(N, 3)`` with the tilt clipped to ``max_tilt`` rad.
+
+    Keeps yaw ``psi`` and the horizontal direction of the thrust axis, following
+    ``controller.md`` §6: ``w = Rz(psi)^T b3``, ``phi = -asin(w_y)``, ``theta = atan2(w_x, w_z)``.
+    An overturned vehicle (``b3_z <= 0``) is brought back to ``max_tilt`` the same way.
+    """
+    r = euler_zyx_to_rotation(euler)
+    out = r.copy()
+    for k in range(len(r)):
+        psi = euler[k, 2]
+        b3 = r[k][:, 2]
+        c, s = math.cos(psi), math.sin(psi)
+        w = np.array([c * b3[0] + s * b3[1], -s * b3[0] + c * b3[1], b3[2]])
+        tilt = math.acos(max(-1.0, min(1.0, w[2])))
+        if tilt <= max_tilt:
+            continue
+        h = math.hypot(w[0], w[1])
+        direction = w[:2] / h if h > 1e-12 else np.array([1.0, 0.0])
+        w = np.array([*(math.sin(max_tilt) * direction), math.cos(max_tilt)])
+        phi = -math.asin(w[1])
+        theta = math.atan2(w[0], w[2])
+        out[k] = euler_zyx_to_rotation(np.array([phi, theta, psi]))
+    return out
+
+
+@dataclass(frozen=True)
+class Constraints:
+    """Thresholds of the constraint signals checked on the true state every physics step.
+
+    Attributes:
+        collision_distance: ``d_c``, m: any pair closer is a collision (all pairs).
+        sensing_range: ``R_c``, m: an edge longer is a connectivity loss.
+        tilt_limit_deg: Overturn when the tilt exceeds this (or ``b3_z <= 0``).
+        terminate_on: Which of ``CONSTRAINT_NAMES`` end the episode (a termination, never a
+            truncation). Numerical failure always terminates.
+        max_speed: Divergence guard on ``|v|``, m/s. max_rate: on ``|Omega|``, rad/s.
+    """
+
+    collision_distance: float = 0.3
+    sensing_range: float = 20.0
+    tilt_limit_deg: float = 85.0
+    terminate_on: tuple[str, ...] = ("collision", "overturn")
+    max_speed: float = 1.0e3
+    max_rate: float = 1.0e3
+
+    def __post_init__(self) -> None:
+        if not 0 < self.collision_distance < self.sensing_range:
+            raise ValueError("Constraints need 0 < collision_distance < sensing_range")
+        if not 0 < self.tilt_limit_deg <= 90:
+            raise ValueError("Constraints.tilt_limit_deg must lie in (0, 90]")
+        unknown = set(self.terminate_on) - set(CONSTRAINT_NAMES)
+        if unknown:
+            raise ValueError(f"Constraints.terminate_on has unknown names {sorted(unknown)}; use {CONSTRAINT_NAMES}")
+        if not (self.max_speed > 0 and self.max_rate > 0):
+            raise ValueError("Constraints.max_speed and max_rate must be positive")
+
+
+@dataclass(frozen=True)
+class RewardWeights:
+    """Weights of the per-agent reward (all terms are reported in ``infos``).
+
+    ``r_i = -(formation * mean_{j in N_i} |e_ij| + target * |p_leader - p_T|
+    + control * |a_i|^2 + cost * cost_i) + alive``, with ``e_ij = |p_i - p_j| - d_ij`` (m), the
+    target term shared by the team, ``a_i`` the agent's normalised action and ``cost_i`` the
+    agent's total constraint cost of the step.
+    """
+
+    formation: float = 1.0
+    target: float = 0.2
+    control: float = 0.01
+    cost: float = 10.0
+    alive: float = 0.0
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """One task: everything the simulator needs, validated on construction.
+
+    Attributes:
+        name: Registry name.
+        vehicles: One :class:`VehicleParams` per vehicle (heterogeneous swarms allowed).
+        graph: The formation graph (edges, desired distances).
+        leader: Index of the leader (the vehicle that intercepts the target).
+        initial: Initial-state distribution.
+        target: Target trajectory.
+        disturbance: External force and torque model.
+        sensor_noise: Measurement noise on observations.
+        funnel: Prescribed-performance funnel on every edge.
+        constraints: Constraint thresholds and which terminate.
+        reward: Reward weights.
+        sim_dt: Physics (RK4) step, s.
+        control_dt: Control sample, s: the agent step in ``wrench`` mode, and the rate at
+            which the env runs the hosted expert in residual modes. Must be a whole multiple of
+            ``sim_dt``.
+        duration: Episode length, s (``max_steps = duration / agent step`` unless overridden).
+        disturbance_phase_range: Each swarm's disturbance clock is offset at reset by a time
+            drawn uniformly from ``[0, disturbance_phase_range)`` s (0: no randomisation; the
+            paper's wind has period pi s).
+    """
+
+    name: str
+    vehicles: tuple[VehicleParams, ...]
+    graph: FormationGraph
+    leader: int
+    initial: InitialState
+    target: Target = field(default_factory=Target)
+    disturbance: Disturbance = NO_DISTURBANCE
+    sensor_noise: SensorNoise = field(default_factory=SensorNoise)
+    funnel: Funnel = field(default_factory=Funnel)
+    constraints: Constraints = field(default_factory=Constraints)
+    reward: RewardWeights = field(default_factory=RewardWeights)
+    sim_dt: float = 1e-3
+    control_dt: float = 2e-3
+    duration: float = 60.0
+    disturbance_phase_range: float = 0.0
+
+    def __post_init__(self) -> None:
+        n = self.graph.n
+        if len(self.vehicles) != n:
+            raise ValueError(f"Scenario {self.name!r}: {len(self.vehicles)} vehicles for a {n}-vertex formation graph")
+        if not all(isinstance(v, VehicleParams) for v in self.vehicles):
+            raise TypeError("Scenario.vehicles must be a tuple of VehicleParams")
+        if not (isinstance(self.leader, (int, np.integer)) and 0 <= self.leader < n):
+            raise ValueError(f"Scenario.leader = {self.leader!r} is out of range for {n} vehicles (0..{n - 1})")
+        if self.initial.n != n:
+            raise ValueError(f"Scenario.initial has {self.initial.n} positions for {n} vehicles")
+        if not (self.sim_dt > 0 and self.control_dt > 0 and self.duration > 0):
+            raise ValueError("Scenario.sim_dt, control_dt and duration must be positive")
+        ratio = self.control_dt / self.sim_dt
+        if abs(ratio - round(ratio)) > 1e-9 * ratio or round(ratio) < 1:
+            raise ValueError(
+                f"Scenario.sim_dt = {self.sim_dt} s does not divide control_dt = {self.control_dt} s "
+                f"(ratio {ratio:.6g}); choose control_dt a whole multiple of sim_dt"
+            )
+        if not self.disturbance_phase_range >= 0:
+            raise ValueError("Scenario.disturbance_phase_range must be >= 0 s")
+        d_min = min(self.graph.distances)
+        if not self.funnel.L0 < d_min**2:
+            raise ValueError(
+                f"Scenario.funnel.L0 = {self.funnel.L0} must be below the smallest d_ij^2 = {d_min**2:.4g} m^2 "
+                "(the lower funnel wall sqrt(d^2 - L0) must be a positive distance)"
+            )
+        self.graph.validate()
+
+    @property
+    def n(self) -> int:
+        """Number of vehicles."""
+        return self.graph.n
+
+    @property
+    def substeps(self) -> int:
+        """Physics steps per control sample."""
+        return round(self.control_dt / self.sim_dt)

@@ -1,0 +1,160 @@
+"""Physics of the compiled integrator, checked against analytic solutions and invariants."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from quadformation_env.dynamics import (
+    GRAVITY,
+    euler_zyx_to_rotation,
+    integrate,
+    paper_wind,
+    quaternion_to_rotation,
+    rotation_to_euler_zyx,
+    rotation_to_quaternion,
+    so3_exp,
+)
+
+J_PAPER = np.diag([0.18, 0.34, 0.28])
+EDGES = np.array([[0, 1]], dtype=np.int64)
+
+
+def run(x0, wrench, t_end, dt, mass=8.2, inertia=J_PAPER, dist_fn=None):
+    """Integrate one swarm from ``x0`` (N, 13) with a constant wrench for ``t_end`` seconds."""
+    x = np.ascontiguousarray(np.asarray(x0, dtype=np.float64)[None].copy())
+    n = x.shape[1]
+    steps = round(t_end / dt)
+    b = 1
+    m = np.full((b, n), mass)
+    jm = np.broadcast_to(inertia, (b, n, 3, 3)).copy()
+    ji = np.linalg.inv(jm)
+    w = np.broadcast_to(np.asarray(wrench, dtype=np.float64), (b, n, 4)).copy()
+    out = [np.zeros((b, n)), np.zeros((b, 1)), np.zeros((b, 1)), np.zeros((b, n)), np.zeros(b, dtype=np.int64)]
+    funnel = np.array([0.5, 0.1, 100.0, 0.1, 0.1])
+    limits = np.array([1e6, 1e6])
+    chunk = 100 if steps % 100 == 0 else 1
+    stage = np.arange(2 * chunk + 1) * 0.5 * dt
+    for k in range(steps // chunk):
+        t0 = k * chunk * dt
+        if dist_fn is None:
+            dist = np.zeros((b, 2 * chunk + 1, n, 6))
+        else:
+            dist = np.ascontiguousarray(dist_fn((t0 + stage)[None], n))
+        integrate(x, w, m, jm, ji, dist, np.array([t0]), dt, chunk, EDGES, np.array([1.0]), funnel, limits, *out)
+        assert out[-1][0] == 0
+    return x[0]
+
+
+def rest_state(n=2, rot=None):
+    x = np.zeros((n, 13))
+    x[:, 0] = np.arange(n) * 2.0
+    x[:, 6] = 1.0
+    if rot is not None:
+        x[:, 6:10] = rotation_to_quaternion(rot)
+    return x
+
+
+def test_hover_equilibrium_stays_put_for_10s():
+    x0 = rest_state()
+    x = run(x0, [8.2 * GRAVITY, 0, 0, 0], 10.0, 1e-3)
+    assert np.max(np.abs(x - x0)) < 1e-9
+
+
+def test_free_fall_matches_half_g_t_squared():
+    x0 = rest_state()
+    t = 3.0
+    x = run(x0, [0, 0, 0, 0], t, 1e-3)
+    np.testing.assert_allclose(x[:, 2], -0.5 * GRAVITY * t * t, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(x[:, 5], -GRAVITY * t, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(x[:, [0, 1]], x0[:, [0, 1]], atol=1e-12)
+
+
+def test_torque_free_rotation_conserves_momentum_and_energy():
+    x0 = rest_state(1)
+    x0[0, 10:13] = [1.0, 0.2, 2.0]  # tumbling about a non-principal axis
+    j = J_PAPER
+
+    def invariants(x):
+        r = quaternion_to_rotation(x[0, 6:10])
+        w = x[0, 10:13]
+        return r @ (j @ w), 0.5 * w @ j @ w
+
+    l0, e0 = invariants(x0)
+    x = run(x0, [0, 0, 0, 0], 10.0, 1e-3)
+    l1, e1 = invariants(x)
+    assert np.linalg.norm(l1 - l0) / np.linalg.norm(l0) < 1e-9
+    assert abs(e1 - e0) / e0 < 1e-9
+
+
+def test_rotation_stays_orthonormal():
+    x0 = rest_state(1)
+    x0[0, 10:13] = [3.0, -2.0, 5.0]
+    x = run(x0, [50.0, 0.3, -0.2, 0.1], 5.0, 1e-3, dist_fn=paper_wind())
+    r = quaternion_to_rotation(x[0, 6:10])
+    assert abs(np.linalg.norm(x[0, 6:10]) - 1.0) < 1e-12
+    np.testing.assert_allclose(r.T @ r, np.eye(3), atol=1e-12)
+    assert np.linalg.det(r) == pytest.approx(1.0, abs=1e-12)
+
+
+def test_rk4_is_fourth_order_in_sim_dt():
+    rot0 = euler_zyx_to_rotation(np.array([[0.3, -0.2, 0.5]]))
+    x0 = rest_state(1, rot0)
+    x0[0, 3:6] = [1.0, -0.5, 0.2]
+    x0[0, 10:13] = [2.0, -1.0, 3.0]
+    wrench = [90.0, 2.0, -1.0, 0.5]
+    t_end = 1.0
+    ref = run(x0, wrench, t_end, 1e-3 / 16, dist_fn=paper_wind())
+    errs = []
+    for dt in (2e-2, 1e-2, 5e-3):
+        x = run(x0, wrench, t_end, dt, dist_fn=paper_wind())
+        errs.append(np.max(np.abs(x - ref)))
+    orders = np.log2(np.array(errs[:-1]) / np.array(errs[1:]))
+    assert np.all(orders > 3.7), (errs, orders)
+    assert np.all(orders < 4.5), (errs, orders)
+
+
+def test_constant_wrench_against_independent_integration():
+    """Constant torque about body x from rest and constant thrust: analytic attitude,
+    position from an independent fine quadrature of the acceleration."""
+    tau, f, m, t_end = 0.9, 100.0, 8.2, 1.0
+    x0 = rest_state(1)
+    x = run(x0, [f, tau, 0, 0], t_end, 1e-3)
+    alpha = tau / J_PAPER[0, 0]
+    theta = 0.5 * alpha * t_end**2
+    r_exact = so3_exp(np.array([theta, 0.0, 0.0]))
+    np.testing.assert_allclose(quaternion_to_rotation(x[0, 6:10]), r_exact, atol=1e-10)
+    np.testing.assert_allclose(x[0, 10:13], [alpha * t_end, 0, 0], atol=1e-10)
+    # Independent integration of p'' = f/m (0, -sin th, cos th) - g e3, th = alpha t^2 / 2.
+    ts = np.linspace(0.0, t_end, 400_001)
+    th = 0.5 * alpha * ts**2
+    acc = np.stack([0 * ts, -f / m * np.sin(th), f / m * np.cos(th) - GRAVITY], -1)
+    dt = ts[1] - ts[0]
+    vel = np.concatenate([[np.zeros(3)], np.cumsum(0.5 * (acc[1:] + acc[:-1]) * dt, 0)])
+    pos = np.concatenate([[np.zeros(3)], np.cumsum(0.5 * (vel[1:] + vel[:-1]) * dt, 0)])
+    np.testing.assert_allclose(x[0, 3:6], vel[-1], atol=1e-8)
+    np.testing.assert_allclose(x[0, 0:3], pos[-1], atol=1e-8)
+
+
+def test_euler_and_quaternion_conversions_round_trip():
+    rng = np.random.default_rng(0)
+    e = rng.uniform([-1.5, -1.5, -3.1], [1.5, 1.5, 3.1], size=(50, 3))
+    r = euler_zyx_to_rotation(e)
+    np.testing.assert_allclose(rotation_to_euler_zyx(r), e, atol=1e-12)
+    np.testing.assert_allclose(quaternion_to_rotation(rotation_to_quaternion(r)), r, atol=1e-12)
+    # R e3 is the thrust axis: b3_z = cos(phi) cos(theta).
+    np.testing.assert_allclose(r[:, 2, 2], np.cos(e[:, 0]) * np.cos(e[:, 1]), atol=1e-12)
+
+
+def test_nonfinite_state_is_flagged_and_restored():
+    x = rest_state()[None].copy()
+    x0 = x.copy()
+    b, n = 1, 2
+    out = [np.zeros((b, n)), np.zeros((b, 1)), np.zeros((b, 1)), np.zeros((b, n)), np.zeros(b, dtype=np.int64)]
+    w = np.zeros((b, n, 4))
+    w[0, 0, 0] = np.inf
+    jm = np.broadcast_to(J_PAPER, (b, n, 3, 3)).copy()
+    integrate(x, w, np.full((b, n), 8.2), jm, np.linalg.inv(jm), np.zeros((b, 5, n, 6)), np.zeros(1), 1e-3, 2,
+              EDGES, np.array([1.0]), np.array([0.5, 0.1, 100.0, 0.1, 0.1]), np.array([1e3, 1e3]), *out)
+    assert out[-1][0] == 1
+    np.testing.assert_array_equal(x, x0)
