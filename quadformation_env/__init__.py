@@ -6,6 +6,8 @@
 """
 
 from . import obs_layout
+from .control.gains import ExpertGains
+from .control.policy import ExpertPolicy
 from .envs import FormationParallelEnv, FormationSim, FormationVectorEnv, env, parallel_env, vector_env
 from .scenarios import SCENARIOS, Scenario, make_scenario
 
@@ -13,6 +15,8 @@ __version__ = "0.1.0"
 
 __all__ = [
     "SCENARIOS",
+    "ExpertGains",
+    "ExpertPolicy",
     "FormationParallelEnv",
     "FormationSim",
     "FormationVectorEnv",

@@ -21,7 +21,7 @@ from .rotations import (
     so3_exp,
     tilt_angle,
 )
-from .vehicle import GRAVITY, PAPER_VEHICLE, VehicleParams, stack_vehicles
+from .vehicle import GRAVITY, PAPER_VEHICLE, VehicleParams, action_to_wrench, stack_vehicles, wrench_to_action
 
 __all__ = [
     "GRAVITY",
@@ -29,6 +29,8 @@ __all__ = [
     "PAPER_VEHICLE",
     "STATE_SIZE",
     "Disturbance",
+    "action_to_wrench",
+    "wrench_to_action",
     "FunctionDisturbance",
     "SinusoidalDisturbance",
     "VehicleParams",

@@ -80,15 +80,18 @@ class SinusoidalDisturbance(Disturbance):
             arr = np.asarray(getattr(self, name), dtype=np.float64).reshape(-1, 6) if m else np.zeros((0, 6))
             if arr.shape != (m, 6):
                 raise ValueError(f"SinusoidalDisturbance.{name} must have shape ({m}, 6), got {arr.shape}")
+            object.__setattr__(self, f"_{name}", arr)
+        object.__setattr__(self, "_bias", np.asarray(self.bias, dtype=np.float64))
+        object.__setattr__(self, "_freqs", np.asarray(self.freqs, dtype=np.float64))
 
     def __call__(self, t: np.ndarray, n: int) -> np.ndarray:
         t = np.asarray(t, dtype=np.float64)
-        out = np.broadcast_to(np.asarray(self.bias, dtype=np.float64), t.shape + (6,)).copy()
-        if self.freqs:
-            wt = t[..., None] * np.asarray(self.freqs)  # (..., M)
-            out += np.cos(wt) @ np.asarray(self.cos_amp, dtype=np.float64)
-            out += np.sin(wt) @ np.asarray(self.sin_amp, dtype=np.float64)
-        return np.broadcast_to(out[..., None, :], t.shape + (n, 6)).copy()
+        if len(self.freqs):
+            wt = t[..., None] * self._freqs  # (..., M)
+            out = self._bias + np.cos(wt) @ self._cos_amp + np.sin(wt) @ self._sin_amp
+        else:
+            out = np.broadcast_to(self._bias, t.shape + (6,))
+        return np.repeat(out[..., None, :], n, axis=-2)
 
     def bound(self) -> np.ndarray:
         b = np.abs(np.asarray(self.bias, dtype=np.float64))

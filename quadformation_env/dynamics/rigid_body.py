@@ -97,6 +97,7 @@ def integrate(
     funnel_margin,
     min_b3z,
     status,
+    accumulate=False,
 ):
     """Advance every swarm by ``n_sub`` RK4 steps of ``sim_dt`` and check the constraints.
 
@@ -119,6 +120,9 @@ def integrate(
             negative outside the funnel.
         min_b3z: ``(B, N)`` out: minimum of ``b3_z = cos(phi) cos(theta)``.
         status: ``(B,)`` int64 out: 0 ok, 1 non-finite state, 2 diverged.
+        accumulate: If True, the extremes and the status carry on from their values on
+            entry (several control samples aggregated into one agent step) instead of being
+            re-initialised.
     """
     nb_, n = x.shape[0], x.shape[1]
     ne = edges.shape[0]
@@ -131,13 +135,16 @@ def integrate(
     x_start = np.empty((n, STATE_SIZE))
     for b in range(nb_):
         x_start[:, :] = x[b]
-        status[b] = STATUS_OK
-        for i in range(n):
-            min_pair_dist[b, i] = np.inf
-            min_b3z[b, i] = np.inf
-        for e in range(ne):
-            max_edge_len[b, e] = 0.0
-            funnel_margin[b, e] = np.inf
+        if not accumulate:
+            status[b] = STATUS_OK
+            for i in range(n):
+                min_pair_dist[b, i] = np.inf
+                min_b3z[b, i] = np.inf
+            for e in range(ne):
+                max_edge_len[b, e] = 0.0
+                funnel_margin[b, e] = np.inf
+        elif status[b] != STATUS_OK:
+            continue
         for s in range(n_sub):
             for i in range(n):
                 xi = x[b, i]

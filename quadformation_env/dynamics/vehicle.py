@@ -99,3 +99,23 @@ def stack_vehicles(vehicles: tuple[VehicleParams, ...]) -> dict[str, np.ndarray]
         "f_max": np.array([v.f_max for v in vehicles], dtype=np.float64),
         "tau_max": np.array([v.tau_max for v in vehicles], dtype=np.float64),
     }
+
+
+def action_to_wrench(action: np.ndarray, f_max: np.ndarray, tau_max: np.ndarray) -> np.ndarray:
+    """The normalised action map: ``(..., 4)`` in ``[-1, 1]`` -> physical wrench ``(..., 4)``.
+
+    ``f = (a_0 + 1) / 2 * f_max`` (N) and ``tau_k = a_k * tau_max_k`` (N m, body axes);
+    ``f_max`` has the action's leading shape, ``tau_max`` that plus ``(3,)``.
+    """
+    w = np.empty(np.shape(action), dtype=np.float64)
+    w[..., 0] = 0.5 * (action[..., 0] + 1.0) * f_max
+    w[..., 1:] = action[..., 1:] * tau_max
+    return w
+
+
+def wrench_to_action(wrench: np.ndarray, f_max: np.ndarray, tau_max: np.ndarray) -> np.ndarray:
+    """Inverse of :func:`action_to_wrench` (not clipped)."""
+    a = np.empty(np.shape(wrench), dtype=np.float64)
+    a[..., 0] = 2.0 * wrench[..., 0] / f_max - 1.0
+    a[..., 1:] = wrench[..., 1:] / tau_max
+    return a

@@ -1,5 +1,6 @@
 """Layer 5: the batched core and its PettingZoo / Gymnasium views."""
 
+from ..dynamics.vehicle import action_to_wrench, wrench_to_action
 from .core import (
     ACTION_MODES,
     DEFAULT_RESIDUAL_AGENT_DT,
@@ -7,8 +8,6 @@ from .core import (
     TERMINATION_REASONS,
     FormationSim,
     StepResult,
-    action_to_wrench,
-    wrench_to_action,
 )
 from .parallel import FormationParallelEnv, env, parallel_env
 from .vector import FormationVectorEnv, vector_env

@@ -26,10 +26,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from .. import obs_layout as ol
-from ..dynamics import STATE_SIZE, integrate, rotation_to_quaternion, stack_vehicles
+from ..dynamics import STATE_SIZE, action_to_wrench, integrate, rotation_to_quaternion, stack_vehicles
 from ..dynamics.rigid_body import STATUS_DIVERGED, STATUS_NONFINITE
 from ..scenarios import CONSTRAINT_NAMES, Scenario
 from .sensors import observe
+from .signals import FORMATION_ERROR, N_TERMS, R_CONTROL, R_COST, R_FORMATION, R_TARGET, step_signals
 
 ACTION_MODES = ("wrench", "residual")
 TERMINATION_REASONS = ("", "collision", "connectivity", "funnel", "overturn", "non_finite", "diverged")
@@ -49,22 +50,6 @@ class StepResult:
     terminated: np.ndarray
     truncated: np.ndarray
     info: dict[str, np.ndarray]
-
-
-def wrench_to_action(wrench: np.ndarray, f_max: np.ndarray, tau_max: np.ndarray) -> np.ndarray:
-    """Inverse of the action map: physical ``(..., 4)`` wrench -> action units ``(..., 4)``."""
-    a = np.empty_like(wrench)
-    a[..., 0] = 2.0 * wrench[..., 0] / f_max - 1.0
-    a[..., 1:] = wrench[..., 1:] / tau_max
-    return a
-
-
-def action_to_wrench(action: np.ndarray, f_max: np.ndarray, tau_max: np.ndarray) -> np.ndarray:
-    """The action map: ``(..., 4)`` action units in ``[-1, 1]`` -> physical wrench."""
-    w = np.empty(action.shape, dtype=np.float64)
-    w[..., 0] = 0.5 * (action[..., 0] + 1.0) * f_max
-    w[..., 1:] = action[..., 1:] * tau_max
-    return w
 
 
 class FormationSim:
@@ -171,6 +156,9 @@ class FormationSim:
         self._min_b3z = np.zeros((b, n))
         self._status = np.zeros(b, dtype=np.int64)
         self._tstage = np.arange(2 * scenario.substeps + 1) * (0.5 * scenario.sim_dt)
+        self._thresholds = np.array([c.collision_distance, c.sensing_range, self.cos_tilt_limit])
+        w = scenario.reward
+        self._weights = np.array([w.formation, w.target, w.control, w.cost, w.alive])
 
         self.expert = None
         if action_mode != "wrench":
@@ -248,9 +236,7 @@ class FormationSim:
         """
         a = self.check_actions(actions)
         p = self.params
-        m_samples = self.samples_per_step
-        agg = None
-        for _ in range(m_samples):
+        for k in range(self.samples_per_step):
             if self.expert is None:
                 applied = a
             else:
@@ -258,16 +244,15 @@ class FormationSim:
             wrench = action_to_wrench(applied, p["f_max"], p["tau_max"])
             if self.expert is not None:
                 self.expert.applied = wrench
-            self._integrate(wrench)
-            agg = self._aggregate(agg)
+            self._integrate(wrench, accumulate=k > 0)
             self.t += self.scenario.control_dt
             self._observe(None)
             if self.expert is not None:
                 self.expert.command(self.obs)
         self.steps += 1
-        return self._finish(a, agg)
+        return self._finish(a)
 
-    def _integrate(self, wrench: np.ndarray) -> None:
+    def _integrate(self, wrench: np.ndarray, accumulate: bool = False) -> None:
         sc = self.scenario
         times = (self.t + self.phase)[:, None] + self._tstage[None, :]
         dist = np.ascontiguousarray(sc.disturbance(times, self.n))
@@ -291,27 +276,11 @@ class FormationSim:
             self._funnel_m,
             self._min_b3z,
             self._status,
+            accumulate,
         )
 
-    def _aggregate(self, agg: dict | None) -> dict:
-        cur = {
-            "min_pair": self._min_pair.copy(),
-            "max_edge": self._max_edge.copy(),
-            "funnel": self._funnel_m.copy(),
-            "min_b3z": self._min_b3z.copy(),
-            "status": self._status.copy(),
-        }
-        if agg is None:
-            return cur
-        agg["min_pair"] = np.minimum(agg["min_pair"], cur["min_pair"])
-        agg["max_edge"] = np.maximum(agg["max_edge"], cur["max_edge"])
-        agg["funnel"] = np.minimum(agg["funnel"], cur["funnel"])
-        agg["min_b3z"] = np.minimum(agg["min_b3z"], cur["min_b3z"])
-        agg["status"] = np.maximum(agg["status"], cur["status"])
-        return agg
-
     def _observe(self, mask: np.ndarray | None) -> None:
-        tp = self.scenario.target.position(self.t)
+        tp = self._target_pos = self.scenario.target.position(self.t)
         if mask is None:
             observe(self.x, tp, self.t, self.keys, self.counters, self.noise, self.slot_nbr, self.slot_d,
                     self.scenario.leader, self.funnel, self.obs)
@@ -323,59 +292,35 @@ class FormationSim:
         self.obs[idx] = obs
         self.counters[idx] = counters
 
-    def _finish(self, a: np.ndarray, agg: dict) -> StepResult:
-        c = self.scenario.constraints
-        status = agg["status"]
-        # Per-agent constraint signals from the per-vehicle / per-edge extremes over the step.
-        inc = self.incidence  # (N, E)
-        max_edge_agent = np.where(inc[None], agg["max_edge"][:, None, :], -np.inf).max(-1)  # (B, N)
-        funnel_agent = np.where(inc[None], agg["funnel"][:, None, :], np.inf).min(-1)
-        margins = {
-            "collision": agg["min_pair"] - c.collision_distance,
-            "connectivity": c.sensing_range - max_edge_agent,
-            "funnel": funnel_agent,
-            "overturn": agg["min_b3z"] - self.cos_tilt_limit,
-        }
-        costs = {k: np.where(status[:, None] == 0, (margins[k] < 0) if k != "overturn" else (margins[k] <= 0), False)
-                 for k in CONSTRAINT_NAMES}
-        cost_total = sum(v.astype(np.float64) for v in costs.values())
-
-        # Rewards from the true state after the step.
-        pos = self.x[..., 0:3]
-        e_len = np.linalg.norm(pos[:, self.edges[:, 0]] - pos[:, self.edges[:, 1]], axis=-1)  # (B, E)
-        err = np.abs(e_len - self.edge_d)
-        form = (err[:, None, :] * inc[None]).sum(-1) / np.maximum(self.degree, 1)
-        tp = self.scenario.target.position(self.t)
-        icpt = np.linalg.norm(pos[:, self.scenario.leader] - tp, axis=-1)  # (B,)
-        w = self.scenario.reward
-        r_form = -w.formation * form
-        r_tgt = -w.target * np.broadcast_to(icpt[:, None], form.shape)
-        r_ctrl = -w.control * (a * a).sum(-1)
-        r_cost = -w.cost * cost_total
-        reward = r_form + r_tgt + r_ctrl + r_cost + w.alive
-
-        # Termination (swarm level): numerical failure, then the configured constraints.
-        reason = np.full(self.num_swarms, "", dtype=object)
+    def _finish(self, a: np.ndarray) -> StepResult:
+        b, n = self.num_swarms, self.n
+        cost = np.empty((b, n, 4))
+        margin = np.empty((b, n, 4))
+        terms = np.empty((b, n, N_TERMS))
+        reward = np.empty((b, n))
+        icpt = np.empty(b)
+        step_signals(self.x, self._min_pair, self._max_edge, self._funnel_m, self._min_b3z, self._status,
+                     self.edges, self.edge_d, self._thresholds, self.scenario.leader,
+                     self._target_pos, a, self._weights, cost, margin, terms, reward, icpt)
+        status = self._status
+        # Termination (swarm level): numerical failure first, then the configured constraints.
+        reason = np.full(b, "", dtype=object)
         for name in reversed(self.terminate_on):
-            hit = costs[name].any(-1)
-            reason[hit] = name
+            reason[cost[:, :, CONSTRAINT_NAMES.index(name)].any(-1)] = name
         reason[status == STATUS_DIVERGED] = "diverged"
         reason[status == STATUS_NONFINITE] = "non_finite"
         terminated = reason != ""
         truncated = (self.steps >= self.max_steps) & ~terminated
         self.done = terminated | truncated
-        if not np.all(np.isfinite(self.obs)):  # pragma: no cover - guarded by the integrator
-            raise FloatingPointError("non-finite observation escaped the integrator's guard")
-
         info = {
-            "cost": cost_total,
-            **{f"cost_{k}": v.astype(np.float64) for k, v in costs.items()},
-            **{f"margin_{k}": np.nan_to_num(v, nan=0.0, posinf=1e9, neginf=-1e9) for k, v in margins.items()},
-            "reward_formation": r_form,
-            "reward_target": r_tgt,
-            "reward_control": r_ctrl,
-            "reward_cost": r_cost,
-            "formation_error": form,
+            "cost": cost.sum(-1),
+            **{f"cost_{k}": cost[..., c] for c, k in enumerate(CONSTRAINT_NAMES)},
+            **{f"margin_{k}": margin[..., c] for c, k in enumerate(CONSTRAINT_NAMES)},
+            "reward_formation": terms[..., R_FORMATION],
+            "reward_target": terms[..., R_TARGET],
+            "reward_control": terms[..., R_CONTROL],
+            "reward_cost": terms[..., R_COST],
+            "formation_error": terms[..., FORMATION_ERROR],
             "interception_error": icpt,
             "termination_reason": reason,
             "time": self.t.copy(),

@@ -32,15 +32,11 @@ SWARM_INFO_KEYS = ("interception_error", "termination_reason", "time")
 
 
 def agent_infos(info: dict[str, np.ndarray], row: int, agents: list[str]) -> dict[str, dict]:
-    """Per-agent info dicts for swarm ``row`` from the core's batched info arrays."""
-    out = {}
-    for i, name in enumerate(agents):
-        d = {}
-        for key, val in info.items():
-            v = val[row] if key in SWARM_INFO_KEYS else val[row, i]
-            d[key] = v.item() if isinstance(v, np.generic) else v
-        out[name] = d
-    return out
+    """Per-agent info dicts (Python scalars) for swarm ``row`` from the core's batched arrays."""
+    swarm = {k: (info[k][row].item() if hasattr(info[k][row], "item") else info[k][row])
+             for k in SWARM_INFO_KEYS if k in info}
+    per_agent = {k: v[row].tolist() for k, v in info.items() if k not in SWARM_INFO_KEYS}
+    return {name: {**{k: v[i] for k, v in per_agent.items()}, **swarm} for i, name in enumerate(agents)}
 
 
 class FormationParallelEnv(ParallelEnv):
@@ -147,8 +143,13 @@ class FormationParallelEnv(ParallelEnv):
         unknown = [a for a in actions if a not in self.agents]
         if missing or unknown:
             raise ValueError(f"actions must have one entry per live agent: missing {missing}, unknown {unknown}")
-        out = np.empty((1, len(self.agents), 4))
-        for i, name in enumerate(self.agents):
+        try:  # fast path; the per-agent loop below only runs to name what is wrong
+            out = np.array([actions[a] for a in self.agents], dtype=np.float64)
+            if out.shape == (len(self.agents), 4) and np.isfinite(out).all():
+                return out[None]
+        except (TypeError, ValueError):
+            pass
+        for name in self.agents:
             try:
                 a = np.asarray(actions[name], dtype=np.float64)
             except (TypeError, ValueError):
@@ -157,8 +158,7 @@ class FormationParallelEnv(ParallelEnv):
                 raise ValueError(f"action of agent {name} must have shape (4,), got {a.shape}")
             if not np.all(np.isfinite(a)):
                 raise ValueError(f"action of agent {name} is not finite: {a.tolist()}")
-            out[0, i] = a
-        return out
+        raise AssertionError("unreachable: actions passed every per-agent check")  # pragma: no cover
 
     def step(self, actions: dict):
         if not self.agents:

@@ -1,0 +1,153 @@
+"""Throughput of the simulator core, the expert and the ParallelEnv.
+
+    python benchmarks/bench_core.py [--quick] [--out benchmarks/results]
+
+Prints a markdown table and writes ``core.md`` and ``core.json``. Figures:
+
+* physics: vehicle-physics-steps/s of the compiled RK4 kernel alone (hover wrench, no
+  disturbance, the paper's 1 ms step, one kernel call per 2 ms control step with its
+  constraint checks), for B x N in {1x3, 64x4, 1024x4};
+* core: the same through ``FormationSim.step`` (wrench mode: observations with noise,
+  constraint signals, rewards), in vehicle-physics-steps/s;
+* expert: microseconds per vehicle per call of the expert kernel (``BatchedExpert``);
+* parallel env: agent steps/s of ``parallel_env("paper")`` with hover actions, and the wall
+  time of the 60 s paper run with ``ExpertPolicy`` in the loop.
+
+Everything runs on one thread (numba compiles serial kernels; no ``prange``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import time
+
+import numpy as np
+
+import quadformation_env as qf
+from quadformation_env.control.hosted import BatchedExpert
+from quadformation_env.dynamics import integrate
+from quadformation_env.envs import FormationSim
+
+
+def _timeit(fn, min_time: float) -> tuple[float, int]:
+    fn()  # warm-up / compile
+    calls, t0 = 0, time.perf_counter()
+    while True:
+        fn()
+        calls += 1
+        dt = time.perf_counter() - t0
+        if dt >= min_time:
+            return dt, calls
+
+
+def bench_physics(b: int, n: int, min_time: float) -> float:
+    sc = qf.make_scenario("tetrahedron" if n == 4 else "paper", disturbance=None)
+    core = FormationSim(sc, b)
+    core.reset([np.random.default_rng(k) for k in range(b)])
+    p = core.params
+    wrench = np.zeros((b, n, 4))
+    wrench[..., 0] = p["mass"] * qf.dynamics.GRAVITY
+    dist = np.zeros((b, 2 * sc.substeps + 1, n, 6))
+
+    def call():
+        integrate(core.x, wrench, p["mass"], p["inertia"], p["inertia_inv"], dist, core.t, sc.sim_dt, sc.substeps,
+                  core.edges, core.edge_d, core.funnel, core.limits, core._min_pair, core._max_edge, core._funnel_m,
+                  core._min_b3z, core._status, False)
+
+    dt, calls = _timeit(call, min_time)
+    return calls * sc.substeps * b * n / dt
+
+
+def bench_core_step(b: int, n: int, min_time: float) -> float:
+    sc = qf.make_scenario("tetrahedron" if n == 4 else "paper")
+    core = FormationSim(sc, b)
+    core.reset([np.random.default_rng(k) for k in range(b)])
+    act = np.zeros((b, n, 4))
+    dt, calls = _timeit(lambda: core.step(act), min_time)
+    return calls * sc.substeps * b * n / dt
+
+
+def bench_expert(b: int, n: int, min_time: float) -> float:
+    sc = qf.make_scenario("tetrahedron" if n == 4 else "paper")
+    core = FormationSim(sc, b)
+    obs = core.reset([np.random.default_rng(k) for k in range(b)]).copy()
+    p = core.params
+    ex = BatchedExpert(b, n, core.max_degree, p, (p["f_max"], p["tau_max"]), core.funnel, sc.control_dt)
+    ex(obs)
+    dt, calls = _timeit(lambda: ex(obs), min_time)
+    return dt / calls / (b * n) * 1e6
+
+
+def bench_parallel_env(min_time: float) -> float:
+    env = qf.parallel_env("paper")
+    env.reset(seed=0)
+    act = {a: np.zeros(4, np.float32) for a in env.possible_agents}
+
+    def call():
+        if not env.agents:
+            env.reset()
+        env.step(act)
+
+    dt, calls = _timeit(call, min_time)
+    return calls / dt
+
+
+def paper_run_wall() -> float:
+    env = qf.parallel_env("paper")
+    obs, _ = env.reset(seed=0)
+    pol = qf.ExpertPolicy(env)
+    pol(obs)  # compile outside the timing
+    obs, _ = env.reset(seed=0)
+    t0 = time.perf_counter()
+    while env.agents:
+        obs, *_ = env.step(pol(obs))
+    return time.perf_counter() - t0
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--quick", action="store_true", help="shorter timings (smoke test)")
+    ap.add_argument("--out", default="benchmarks/results")
+    args = ap.parse_args()
+    mt = 0.2 if args.quick else 2.0
+    rows = []
+    for b, n in ((1, 3), (64, 4), (1024, 4)):
+        rows.append({
+            "B": b, "N": n,
+            "physics_vps": bench_physics(b, n, mt),
+            "core_step_vps": bench_core_step(b, n, mt),
+            "expert_us_per_vehicle_call": bench_expert(b, n, mt),
+        })
+    res = {
+        "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}",
+        "rows": rows,
+        "parallel_env_steps_per_s": bench_parallel_env(mt),
+        "paper_60s_wall_s": None if args.quick else paper_run_wall(),
+    }
+    lines = [
+        "| B x N | physics kernel (vehicle-physics-steps/s) | FormationSim.step (vehicle-physics-steps/s) "
+        "| expert (us / vehicle / call) |",
+        "|---|---|---|---|",
+    ]
+    for r in rows:
+        lines.append(f"| {r['B']} x {r['N']} | {r['physics_vps']:.3g} | {r['core_step_vps']:.3g} "
+                     f"| {r['expert_us_per_vehicle_call']:.3g} |")
+    lines.append("")
+    lines.append(f"ParallelEnv (paper, hover actions): {res['parallel_env_steps_per_s']:.0f} agent steps/s")
+    if res["paper_60s_wall_s"] is not None:
+        lines.append(f"60 s paper scenario, ExpertPolicy through the ParallelEnv: {res['paper_60s_wall_s']:.2f} s wall")
+    md = "\n".join(lines)
+    print(md)
+    os.makedirs(args.out, exist_ok=True)
+    for name, text in (("core.md", md + "\n"), ("core.json", json.dumps(res, indent=2))):
+        tmp = os.path.join(args.out, name + ".tmp")
+        with open(tmp, "w") as f:
+            f.write(text)
+        os.replace(tmp, os.path.join(args.out, name))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,102 @@
+"""The expert run batched over ``(B, N)`` on observation arrays: shared by the policy and the env.
+
+:class:`BatchedExpert` owns the controller's internal states and calls
+:func:`~quadformation_env.control.expert.expert_kernel` once per control sample on the
+observation rows an agent sees. Its command leaves in action units, quantised to float32
+exactly as an agent's action is, so the expert acting through the action interface
+(``ExpertPolicy`` in wrench mode) and the expert hosted by the env (residual modes) apply
+bit-identical wrenches.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .. import obs_layout as ol
+from ..dynamics.vehicle import action_to_wrench, wrench_to_action
+from .expert import NDIAG, STATE_SIZE, expert_kernel
+from .gains import ExpertGains
+
+
+class BatchedExpert:
+    """Internal states and one call per control sample for ``B`` swarms of ``N`` vehicles.
+
+    Args:
+        num_swarms, n: Batch shape.
+        max_degree: Neighbour slots ``K`` of the observation layout.
+        nominal: The vehicle parameters the expert believes: ``mass (B, N)``,
+            ``inertia (B, N, 3, 3)``, ``f_max (B, N)``, ``tau_max (B, N, 3)``.
+        action_limits: ``(f_max (B, N), tau_max (B, N, 3))`` of the env's action map.
+        funnel: ``(5,)`` funnel parameters. dt: Control period, s.
+        gains: :class:`ExpertGains` (default: ``controller.md`` §8).
+    """
+
+    def __init__(self, num_swarms, n, max_degree, nominal, action_limits, funnel, dt, gains=None):
+        self.gains = ExpertGains() if gains is None else gains
+        if not isinstance(self.gains, ExpertGains):
+            raise TypeError(f"expert gains must be ExpertGains, got {type(self.gains).__name__}")
+        self.gain_array = self.gains.as_array()
+        self.dt = float(dt)
+        self.width = ol.obs_dim(max_degree)
+        self.nominal = {k: np.ascontiguousarray(nominal[k], dtype=np.float64)
+                        for k in ("mass", "inertia", "f_max", "tau_max")}
+        self.f_lim, self.tau_lim = action_limits
+        self.funnel = np.ascontiguousarray(funnel, dtype=np.float64)
+        shape = (num_swarms, n)
+        self.state = np.zeros(shape + (STATE_SIZE,))
+        self.needs_init = np.ones(num_swarms, dtype=bool)
+        self.applied = np.zeros(shape + (4,))
+        self.wrench = np.zeros(shape + (4,))
+        self.action = np.zeros(shape + (4,))
+        self.flags = np.zeros(shape, dtype=np.int64)
+        self.diag = np.zeros(shape + (NDIAG,))
+
+    def reset(self, mask: np.ndarray | None = None) -> None:
+        """Re-initialise the swarms in ``mask`` (all if None) at their next call."""
+        m = slice(None) if mask is None else np.asarray(mask, dtype=bool)
+        self.needs_init[m] = True
+        self.applied[m] = 0.0
+
+    def __call__(self, obs: np.ndarray, applied_prev: np.ndarray | None = None) -> np.ndarray:
+        """The expert's command at this sample, in action units ``(B, N, 4)`` float64.
+
+        Args:
+            obs: ``(B, N, D)`` observation rows (float32 or float64; extra columns ignored).
+            applied_prev: Physical wrench applied over the previous sample; default: the
+                previous command as the env applies it.
+        """
+        if applied_prev is not None:
+            self.applied[...] = applied_prev
+        o = np.ascontiguousarray(obs[..., : self.width], dtype=np.float64)
+        nm = self.nominal
+        expert_kernel(o, self.applied, self.state, self.needs_init, nm["mass"], nm["inertia"], nm["f_max"],
+                      nm["tau_max"], self.funnel, self.gain_array, self.dt, self.wrench, self.flags, self.diag)
+        self.needs_init[:] = False
+        a = np.clip(wrench_to_action(self.wrench, self.f_lim, self.tau_lim), -1.0, 1.0)
+        self.action = a.astype(np.float32).astype(np.float64)
+        self.applied = action_to_wrench(self.action, self.f_lim, self.tau_lim)
+        return self.action
+
+
+class HostedExpert(BatchedExpert):
+    """The expert inside the env core (residual action modes).
+
+    The core calls :meth:`command` after every observation; it writes the command into the
+    observation's expert block (``obs_layout.EXPERT``: the last 4 entries, action units) and
+    keeps it in ``last_action``. The core sets ``applied`` to the wrench it actually applied
+    (expert plus residual, saturated) before the next call.
+    """
+
+    def __init__(self, core, gains=None):
+        p = core.params
+        super().__init__(core.num_swarms, core.n, core.max_degree, p, (p["f_max"], p["tau_max"]),
+                         core.funnel, core.scenario.control_dt, gains)
+
+    @property
+    def last_action(self) -> np.ndarray:
+        return self.action
+
+    def command(self, obs: np.ndarray) -> None:
+        """Run the expert on ``obs`` (in place: its expert block receives the command)."""
+        self(obs)
+        obs[..., -ol.EXPERT_SIZE :] = self.action

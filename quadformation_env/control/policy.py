@@ -1,0 +1,128 @@
+"""``ExpertPolicy``: the paper's controller as a policy in the env's own action space.
+
+>>> env = quadformation_env.parallel_env()
+>>> obs, _ = env.reset(seed=0)
+>>> expert = quadformation_env.ExpertPolicy(env)
+>>> while env.agents:
+...     obs, rew, term, trunc, infos = env.step(expert(obs))
+
+The policy reads only the observations (agent ``i``'s command depends on agent ``i``'s row
+and the controller's own states) and returns float32 actions in ``Box(-1, 1, (4,))``, so
+its commands pass through the env's clipping, saturation and constraint checks like any
+agent's. It is a sampled-data controller running at the env's agent step; ``controller.md``
+§9 needs at least 200 Hz (at 25 Hz the loop overturns), so an env whose agent step is
+coarser than :data:`MAX_EXPERT_DT` is refused.
+
+In residual action modes the env already hosts the expert; there the policy returns the zero
+residual, so ``ExpertPolicy`` is the expert in every mode.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .. import obs_layout as ol
+from .hosted import BatchedExpert
+
+MAX_EXPERT_DT = 0.005
+"""Coarsest agent step (s) at which the expert may act in wrench mode: 200 Hz (``controller.md`` §9)."""
+
+
+def core_of(env):
+    """The batched ``FormationSim`` behind a ParallelEnv, AEC env or VectorEnv."""
+    for cand in (env, getattr(env, "unwrapped", None), getattr(getattr(env, "unwrapped", None), "env", None)):
+        core = getattr(cand, "core", None)
+        if core is not None:
+            return core
+    raise TypeError(f"ExpertPolicy needs a quadformation_env env, got {type(env).__name__}")
+
+
+class ExpertPolicy:
+    """The barrier-backstepping expert of ``controller.md`` acting through the env's actions.
+
+    Args:
+        env: A ``parallel_env()`` (dict observations) or ``vector_env()`` (arrays
+            ``(B, N, D)``).
+        gains: :class:`~quadformation_env.control.ExpertGains` (default: ``controller.md`` §8).
+
+    Raises:
+        ValueError: The env's agent step is coarser than :data:`MAX_EXPERT_DT` in wrench
+            mode, or (at the first call of an episode) an edge starts outside the funnel,
+            where the expert's barrier is undefined.
+    """
+
+    def __init__(self, env, gains=None) -> None:
+        core = core_of(env)
+        self.core = core
+        self.agents = [f"quad_{i}" for i in range(core.n)]
+        self.mode = core.action_mode
+        if self.mode == "wrench" and core.agent_dt > MAX_EXPERT_DT * (1 + 1e-9):
+            raise ValueError(
+                f"ExpertPolicy needs an agent step of at most {MAX_EXPERT_DT * 1e3:g} ms in wrench mode "
+                f"(the expert is a sampled-data controller for >= 200 Hz, controller.md §9: at 25 Hz the "
+                f"loop overturns); this env steps every {core.agent_dt * 1e3:g} ms. Use agent_dt <= "
+                f"{MAX_EXPERT_DT} or action_mode='residual', where the env runs the expert at its own rate"
+            )
+        p = core.params
+        self.expert = BatchedExpert(core.num_swarms, core.n, core.max_degree, p, (p["f_max"], p["tau_max"]),
+                                    core.funnel, core.agent_dt, gains)
+
+    def reset(self) -> None:
+        """Forget the controller's internal states (done automatically at t = 0)."""
+        self.expert.reset()
+
+    def __call__(self, observations):
+        """Actions for a ParallelEnv's dict (returns a dict) or a VectorEnv's ``(B, N, D)`` array."""
+        if isinstance(observations, dict):
+            obs = np.stack([observations[a] for a in self.agents])[None]
+            act = self.act(obs)[0]
+            return {a: act[i] for i, a in enumerate(self.agents) if a in observations}
+        return self.act(np.asarray(observations))
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        """Batched form: ``(B, N, D)`` observations -> ``(B, N, 4)`` float32 actions."""
+        if obs.shape[:2] != self.expert.state.shape[:2]:
+            raise ValueError(f"observations of shape {obs.shape} do not match the env's (B, N) = "
+                             f"{self.expert.state.shape[:2]}")
+        fresh = obs[:, 0, ol.TIME] == 0.0
+        if fresh.any():
+            self.check_funnel(obs[fresh])
+            self.expert.reset(fresh)
+        if self.mode != "wrench":
+            return np.zeros(obs.shape[:2] + (4,), dtype=np.float32)
+        return self.expert(obs).astype(np.float32)
+
+    @property
+    def flags(self) -> np.ndarray:
+        """``(B, N)`` bitmask of the last call (``control.expert.FLAG_*``)."""
+        return self.expert.flags
+
+    @property
+    def diagnostics(self) -> np.ndarray:
+        """``(B, N, NDIAG)`` diagnostics of the last call (``control.expert.D_*``)."""
+        return self.expert.diag
+
+    def check_funnel(self, obs: np.ndarray) -> None:
+        """Refuse a start outside the funnel ``L(0) < l_ij(0) < U(0)`` (``controller.md`` §4)."""
+        core = self.core
+        for row in obs:
+            for i in range(core.n):
+                lo, up = float(row[i, ol.FUNNEL_L]), float(row[i, ol.FUNNEL_U])
+                for s in range(core.max_degree):
+                    base = ol.slot_start(s)
+                    if row[i, base + ol.SLOT_MASK] == 0:
+                        continue
+                    d = float(row[i, base + ol.SLOT_DIST])
+                    dist = float(np.linalg.norm(row[i, base + 2 : base + 5]))
+                    ell = dist * dist - d * d
+                    if lo < ell < up:
+                        continue
+                    j = int(core.slot_nbr[i, s])
+                    d_lo, d_up = np.sqrt(max(d * d + lo, 0.0)), np.sqrt(d * d + up)
+                    by = d_lo - dist if ell <= lo else dist - d_up
+                    raise ValueError(
+                        f"funnel infeasible at t = 0 for edge quad_{min(i, j)}-quad_{max(i, j)}: distance "
+                        f"{dist:.3f} m lies outside the funnel ({d_lo:.3f}, {d_up:.3f}) m by {by:.3f} m; the "
+                        "expert's barrier is undefined there (controller.md §4). Move the initial positions or "
+                        "widen Funnel.L0 / Funnel.U0"
+                    )

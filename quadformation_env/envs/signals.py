@@ -1,0 +1,82 @@
+"""Per-agent constraint costs, margins and reward terms of one agent step (compiled).
+
+Inputs are the integrator's worst values over the step (``dynamics.integrate``), evaluated on
+the true state at every physics step; edge signals are charged to both endpoints.
+"""
+
+from __future__ import annotations
+
+import numba as nb
+import numpy as np
+
+# Columns of ``cost`` and ``margin`` (the order of ``scenarios.CONSTRAINT_NAMES``).
+C_COLLISION, C_CONNECTIVITY, C_FUNNEL, C_OVERTURN = 0, 1, 2, 3
+# Columns of ``terms``.
+R_FORMATION, R_TARGET, R_CONTROL, R_COST, FORMATION_ERROR = 0, 1, 2, 3, 4
+N_TERMS = 5
+
+
+@nb.njit(cache=True)
+def step_signals(x, min_pair, max_edge, funnel_m, min_b3z, status, edges, edge_d, thresholds, leader,
+                 target_pos, actions, weights, cost, margin, terms, reward, icpt):
+    """Constraint signals and reward of every agent.
+
+    Args:
+        x: ``(B, N, 13)`` true state after the step.
+        min_pair, min_b3z: ``(B, N)``; max_edge, funnel_m: ``(B, E)``; status: ``(B,)``
+            (from the integrator).
+        edges: ``(E, 2)``; edge_d: ``(E,)`` desired distances, m.
+        thresholds: ``(3,)`` ``(collision distance m, sensing range m, cos tilt limit)``.
+        leader: Leader index. target_pos: ``(B, 3)`` target position after the step, m.
+        actions: ``(B, N, 4)`` the agents' (clipped) actions.
+        weights: ``(5,)`` ``(formation, target, control, cost, alive)`` reward weights.
+        cost: ``(B, N, 4)`` out, 0/1 per constraint (0 for a swarm with a numerical failure).
+        margin: ``(B, N, 4)`` out, signed margins (positive = satisfied): m, m, m, unitless.
+        terms: ``(B, N, 5)`` out: reward terms and the formation error (mean incident |e_ij|, m).
+        reward: ``(B, N)`` out. icpt: ``(B,)`` out: leader interception error, m.
+    """
+    nb_, n = x.shape[0], x.shape[1]
+    ne = edges.shape[0]
+    d_c, r_c, cos_tilt = thresholds[0], thresholds[1], thresholds[2]
+    deg = np.zeros(n)
+    for e in range(ne):
+        deg[edges[e, 0]] += 1.0
+        deg[edges[e, 1]] += 1.0
+    for b in range(nb_):
+        for i in range(n):
+            margin[b, i, C_COLLISION] = min(min_pair[b, i], 1e9) - d_c
+            margin[b, i, C_CONNECTIVITY] = 1e9
+            margin[b, i, C_FUNNEL] = 1e9
+            margin[b, i, C_OVERTURN] = min_b3z[b, i] - cos_tilt
+            terms[b, i, FORMATION_ERROR] = 0.0
+        for e in range(ne):
+            i, j = edges[e, 0], edges[e, 1]
+            mc = r_c - max_edge[b, e]
+            dx = x[b, i, 0] - x[b, j, 0]
+            dy = x[b, i, 1] - x[b, j, 1]
+            dz = x[b, i, 2] - x[b, j, 2]
+            err = abs(np.sqrt(dx * dx + dy * dy + dz * dz) - edge_d[e])
+            for k in (i, j):
+                margin[b, k, C_CONNECTIVITY] = min(margin[b, k, C_CONNECTIVITY], mc)
+                margin[b, k, C_FUNNEL] = min(margin[b, k, C_FUNNEL], funnel_m[b, e])
+                terms[b, k, FORMATION_ERROR] += err / deg[k]
+        tx = x[b, leader, 0] - target_pos[b, 0]
+        ty = x[b, leader, 1] - target_pos[b, 1]
+        tz = x[b, leader, 2] - target_pos[b, 2]
+        icpt[b] = np.sqrt(tx * tx + ty * ty + tz * tz)
+        ok = status[b] == 0
+        for i in range(n):
+            total = 0.0
+            for c in range(4):
+                hit = margin[b, i, c] <= 0.0 if c == C_OVERTURN else margin[b, i, c] < 0.0
+                cost[b, i, c] = 1.0 if (hit and ok) else 0.0
+                total += cost[b, i, c]
+            a2 = 0.0
+            for k in range(4):
+                a2 += actions[b, i, k] * actions[b, i, k]
+            terms[b, i, R_FORMATION] = -weights[0] * terms[b, i, FORMATION_ERROR]
+            terms[b, i, R_TARGET] = -weights[1] * icpt[b]
+            terms[b, i, R_CONTROL] = -weights[2] * a2
+            terms[b, i, R_COST] = -weights[3] * total
+            reward[b, i] = (terms[b, i, R_FORMATION] + terms[b, i, R_TARGET] + terms[b, i, R_CONTROL]
+                            + terms[b, i, R_COST] + weights[4])
