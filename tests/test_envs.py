@@ -18,21 +18,26 @@ MATRIX = [
     ("tetrahedron", {}),
     ("octahedron", {"agent_dt": 0.01}),
     ("k5", {"duration": 0.2}),
+    ("paper", {"action_mode": "residual"}),
+    ("tetrahedron", {"action_mode": "residual", "agent_dt": 0.004, "residual_scale": 0.5}),
 ]
 
 
 @pytest.mark.parametrize(("scenario", "kwargs"), MATRIX)
 def test_parallel_api(scenario, kwargs):
-    env = qf.parallel_env(scenario, max_steps=kwargs.pop("max_steps", 60), **kwargs)
+    env = qf.parallel_env(scenario, max_steps=60, **kwargs)
     parallel_api_test(env, num_cycles=80)
 
 
-@pytest.mark.parametrize(("scenario", "kwargs"), MATRIX[:3])
+SUBSET = [MATRIX[0], MATRIX[2], MATRIX[5]]
+
+
+@pytest.mark.parametrize(("scenario", "kwargs"), SUBSET)
 def test_parallel_seed(scenario, kwargs):
     parallel_seed_test(lambda: qf.parallel_env(scenario, max_steps=40, **kwargs), num_cycles=30)
 
 
-@pytest.mark.parametrize(("scenario", "kwargs"), MATRIX[:3])
+@pytest.mark.parametrize(("scenario", "kwargs"), SUBSET)
 def test_aec_api(scenario, kwargs):
     api_test(qf.env(scenario, max_steps=40, **kwargs), num_cycles=30)
 

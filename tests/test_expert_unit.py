@@ -303,6 +303,31 @@ def test_alpha_dot_is_directional_derivative():
         np.testing.assert_allclose(dg[0, i, ex.D_ALPHA_DOT : ex.D_ALPHA_DOT + 3], fd, rtol=1e-5, atol=1e-5)
 
 
+@pytest.mark.parametrize("feedforward", ["none", "jacobi"])
+def test_vartheta_dot_is_total_derivative(feedforward):
+    """§5.3: D_VARTHETA_DOT is d/dt vartheta along the true relative motion, the clock and the
+    estimator's model rates (at init v_T hat = a_T hat = 0, so s_hat' = -v_i)."""
+    gains = ExpertGains(feedforward=feedforward)
+    g = gains.as_array()
+    rng = np.random.default_rng(14)
+    pos, vel, rot, omega = triangle_scene(rng, spread=1.5)
+    adj = np.ones((3, 3), bool) & ~np.eye(3, dtype=bool)
+    pt = np.array([4.0, 1.0, 3.0])
+    t = 2.5
+    _, _, dg, _ = run_kernel(make_obs(pos, vel, rot, omega, pt, t, adj), gains=gains)
+    h = 1e-4
+    for i in range(3):
+
+        def profile(s, i=i):
+            o = make_obs(pos + s * vel, vel, rot, omega, pt, t + s, adj)[0, i]
+            sh = pt - pos[i] - s * vel[i]
+            return np.array(ex.velocity_profile(o, 2, 0.0, t + s, 0.0, 0.0, 0.0, *sh, i == 2, FUNNEL, g)[:3])
+
+        fd = (profile(h) - profile(-h)) / (2 * h)
+        np.testing.assert_allclose(dg[0, i, ex.D_VARTHETA_DOT : ex.D_VARTHETA_DOT + 3], fd, rtol=1e-5, atol=1e-6)
+        np.testing.assert_allclose(dg[0, i, ex.D_VARTHETA : ex.D_VARTHETA + 3], profile(0.0), rtol=1e-12)
+
+
 # ---------------------------------------------------------------------------------------------
 # §7.1 command filter
 # ---------------------------------------------------------------------------------------------

@@ -277,7 +277,20 @@ def test_four_dimensional_simplex_reports_residuals() -> None:
     g = complete_graph(5, [1.0] * 10)  # the regular 4-simplex: every tetrahedron is fine
     with pytest.raises(UnrealisableFormationError, match="least-squares") as info:
         g.realise()
+    assert "more than 3 dimensions" in str(info.value)
     assert "residual" in str(info.value) and "desired 1 m" in str(info.value)
+
+
+def test_graph_without_trilateration_order_is_realised() -> None:
+    # The bare octahedron (12 edges, no diagonals) is rigid, but after any seed triangle no
+    # vertex has 3 placed neighbours, so realise falls back to Levenberg-Marquardt.
+    full = octahedron()
+    edges = tuple(e for e, d in zip(full.edges, full.distances, strict=True) if d < 1.2)
+    g = FormationGraph(6, edges, (1.0,) * len(edges))
+    assert g.num_edges == 12
+    p = g.realise()
+    assert_realises(g, p)
+    assert g.is_minimally_rigid(p)
 
 
 # ---------------------------------------------------------------------------- collision cover

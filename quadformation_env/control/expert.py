@@ -79,6 +79,7 @@ from .gains import (
     G_H_ALPHA,
     G_H_THETA,
     G_K0,
+    G_K_CONST,
     G_K1,
     G_K2,
     G_K_L,
@@ -267,7 +268,7 @@ def velocity_profile(row, n_slots, h, t, vt0, vt1, vt2, sh0, sh1, sh2, leader, f
     """
     lower, upper, lower_dot, upper_dot = funnel_bounds(funnel, t)
     eta_bar = 1.0 / (-lower) + 1.0 / upper  # dz/dl at l = 0
-    k_z = gains[G_K0] / (4.0 * eta_bar * eta_bar)
+    k_z = gains[G_K0] / (4.0 * eta_bar * eta_bar) if gains[G_K_CONST] < 0.0 else gains[G_K_CONST]
     k_l = gains[G_K_L]
     eps = gains[G_CLAMP_EPS]
     jacobi = int(gains[G_FEEDFORWARD]) == FEEDFORWARD_JACOBI
@@ -592,9 +593,11 @@ def _vehicle_law(row, n_slots, applied, st, init, mass, jm, f_max, tau_max, funn
             k_o = gains[G_K_OMEGA_O + c]
             st[S_QOM + c] += dt * (-k_o * st[S_QOM + c] - k_o * (-gyro + applied[1 + c] + k_o * jp))
         # §5.6 anti-windup with the applied force vector f_applied b3d(t_{k-1})
-        du = np.empty(3)
-        for c in range(3):
-            du[c] = f_app * st[S_PREV_B3D + c] - st[S_PREV_U0 + c]
+        du = (
+            f_app * st[S_PREV_B3D] - st[S_PREV_U0],
+            f_app * st[S_PREV_B3D + 1] - st[S_PREV_U0 + 1],
+            f_app * st[S_PREV_B3D + 2] - st[S_PREV_U0 + 2],
+        )
         _anti_windup_step(st[S_XI : S_XI + 3], du, st[S_PREV_VE : S_PREV_VE + 3], gains, dt)
         # §7.1 command filter (triple pole at -omega_f)
         command_filter_step(st[S_X1 : S_X3 + 2], st[S_PREV_ZETA_D], st[S_PREV_ZETA_D + 1], omega_f, dt)

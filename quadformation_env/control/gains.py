@@ -16,6 +16,7 @@ per-vehicle arrays, so that heterogeneous swarms and model mismatch need no new 
 from __future__ import annotations
 
 import math
+import numbers
 from dataclasses import dataclass, fields
 
 import numpy as np
@@ -72,8 +73,13 @@ G_ALPHA_DOT = 29
 G_FEEDFORWARD = 30
 G_LEVANT_L = 31
 G_CLAMP_EPS = 32
-NGAINS = 33
+G_K_CONST = 33  # < 0: the scaled schedule k0 / (4 eta_bar^2)
+NGAINS = 34
 """Length of :meth:`ExpertGains.as_array`."""
+
+
+def _is_real(value: object) -> bool:
+    return isinstance(value, numbers.Real) and not isinstance(value, bool)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -88,6 +94,10 @@ class ExpertGains:
     k0: float = 3.0
     """Barrier gain of the formation law, 1/s (§5.1 c): k_z(t) = k0 / (4 eta_bar(t)^2), so the
     near-equilibrium rate of the kinematic loop is about k0 * lambda(M M^T) at all times."""
+    k_const: float | None = None
+    """The paper's constant barrier gain k of eq. (22), 1/s, used as k_z(t) = k instead of the
+    scaled schedule when set. ``k_const=10.0, k_l=0.0`` is the paper's law: a documented failure
+    case (§5.1 c, §12.2: the funnel is violated and the formation never converges). Default None."""
     k_l: float = 0.1
     """Far-field rigidity gain k_l, 1/(m^2 s) (§5.1 d): the term 2 k_l l_ij p~_ij. 0 gives the
     paper's structure (gentler transients, slower settling)."""
@@ -181,13 +191,16 @@ class ExpertGains:
         )  # fmt: skip
         for name in positive:
             value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0.0):
+            if not (_is_real(value) and math.isfinite(value) and value > 0.0):
                 raise ValueError(f"ExpertGains.{name} must be a finite number > 0, got {value!r}")
+        if self.k_const is not None and not (_is_real(self.k_const) and math.isfinite(self.k_const)
+                                             and self.k_const > 0.0):
+            raise ValueError(f"ExpertGains.k_const must be None or a finite number > 0, got {self.k_const!r}")
         for name in ("k_l", "k_T"):
             value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0.0):
+            if not (_is_real(value) and math.isfinite(value) and value >= 0.0):
                 raise ValueError(f"ExpertGains.{name} must be a finite number >= 0, got {value!r}")
-        if not math.isfinite(self.psi_amp):
+        if not (_is_real(self.psi_amp) and math.isfinite(self.psi_amp)):
             raise ValueError(f"ExpertGains.psi_amp must be finite, got {self.psi_amp!r}")
         if not 0.0 < self.theta_max_deg < 90.0:
             raise ValueError(
@@ -250,6 +263,7 @@ class ExpertGains:
         g[G_FEEDFORWARD] = FEEDFORWARD_CODES[self.feedforward]
         g[G_LEVANT_L] = self.levant_L
         g[G_CLAMP_EPS] = self.clamp_eps
+        g[G_K_CONST] = -1.0 if self.k_const is None else self.k_const
         return g
 
     @classmethod

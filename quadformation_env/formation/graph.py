@@ -85,6 +85,10 @@ def _pair(edge: tuple[int, int]) -> str:
     return f"({edge[0]}, {edge[1]})"
 
 
+def _format_values(values: np.ndarray) -> str:
+    return "[" + ", ".join(f"{v:.3g}" for v in values) + "]"
+
+
 def _rigidity_matrix(positions: np.ndarray, edges: np.ndarray) -> np.ndarray:
     """Rigidity matrix of the rows ``edges`` (int (E, 2)); positions (..., n, 3) -> (..., E, 3n)."""
     n = positions.shape[-2]
@@ -202,7 +206,7 @@ def _levenberg_marquardt(start: np.ndarray, edges: np.ndarray, distances: np.nda
     return positions
 
 
-def _trilateration_orders(neighbours: Sequence[set[int]], max_seeds: int = 20) -> Iterable[list[int]]:
+def _trilateration_orders(neighbours: Sequence[set[int]], max_seeds: int = 3) -> Iterable[list[int]]:
     """Vertex orders in which every vertex after a seed triangle has >= 3 earlier neighbours.
 
     Yields one order per seed triangle that reaches every vertex (at most ``max_seeds``
@@ -261,7 +265,7 @@ def _trilaterate(
     order: Sequence[int],
     neighbours: Sequence[set[int]],
     lookup: dict[tuple[int, int], float],
-    max_nodes: int = 20_000,
+    max_nodes: int = 3_000,
 ) -> np.ndarray | None:
     """Place vertices in ``order`` by intersecting spheres, backtracking over the mirror choices.
 
@@ -306,9 +310,7 @@ def _trilaterate(
         if best is None or best_quality < 1e-6:
             return []
         points = _sphere_intersections(positions[list(best)], np.array([dist(u, v) for u in best]))
-        checked = [
-            p for p in points if all(abs(np.linalg.norm(p - positions[u]) - dist(u, v)) < tol for u in anchors)
-        ]
+        checked = [p for p in points if all(abs(np.linalg.norm(p - positions[u]) - dist(u, v)) < tol for u in anchors)]
         others = positions[list(placed)]
         return sorted(checked, key=lambda p: -np.min(np.linalg.norm(others - p, axis=-1)))
 
@@ -538,7 +540,7 @@ class FormationGraph:
     def rigidity_margin(self, positions: np.ndarray) -> float | np.ndarray:
         """The ``(3n-6)``-th singular value of ``M``, a continuous rigidity margin, m.
 
-        It is 0 when the framework is not infinitesimally rigid; for a minimally rigid
+        It is (numerically) 0 when the framework is not infinitesimally rigid; for a minimally rigid
         framework its square is ``lambda_min(M M^T)``. For ``n = 2`` it is the first
         singular value (``sqrt(2) |p_0 - p_1|`` with the edge), for ``n = 1`` it is ``inf``.
 
@@ -570,10 +572,20 @@ class FormationGraph:
         The complete graph is embedded by classical multidimensional scaling, which also
         decides embeddability exactly (the centred Gram matrix must be positive
         semi-definite with rank <= 3). Any other graph is solved by Levenberg-Marquardt on
-        the squared-length residuals, first from the MDS embedding of the shortest-path
-        completion of the distances (which tends to pick the most spread-out of several
-        realisations), then from ``seed``-ed random starts. A candidate is accepted when
-        every edge length is within ``1e-9 * max d_ij`` of its desired value.
+        the squared-length residuals, from these starts in turn until one converges:
+
+        1. trilateration with backtracking (branch and prune), when the graph has an order
+           in which every vertex after a seed triangle has >= 3 earlier neighbours (every
+           Henneberg type-1 graph has one; the first three seed triangles are tried); of
+           the two mirror positions of a vertex, the one farther from the vertices already
+           placed is tried first;
+        2. the MDS embedding of the shortest-path completion of the distances;
+        3. ``seed``-ed random starts.
+
+        Both 1 and 2 favour the most spread-out of several realisations (the unfolded shape).
+        A candidate is accepted when every edge length is within ``1e-9 * max d_ij`` of its
+        desired value. For a graph that is not complete the search is local (the problem is
+        NP-hard in general): it can fail on realisable distances, and says so.
 
         A graph that is not globally rigid has several non-congruent realisations; this
         returns one of them (deterministic for a given seed). A flexible graph has a
@@ -611,12 +623,22 @@ class FormationGraph:
             start, eigenvalues = _classical_mds(squared)
             eig_tol = 1e-9 * max(np.max(np.abs(eigenvalues)), 1.0)
             embeddable = eigenvalues[-1] > -eig_tol and (n <= 3 or eigenvalues[3] < eig_tol)
-            best = _levenberg_marquardt(start, edges, unit, 0.01 * _REALISE_RTOL) if embeddable else start
-            if accept(best):
+            best = _levenberg_marquardt(start, edges, unit, 0.01 * _REALISE_RTOL)
+            if embeddable and accept(best):
                 return scale * (best - best.mean(axis=0))
-            if not embeddable:
-                best = _levenberg_marquardt(start, edges, unit, 0.01 * _REALISE_RTOL)
-            raise UnrealisableFormationError(self._conflict_message(scale * best, atol))
+        if self.is_complete and not embeddable:
+            extra = eigenvalues[3:] if n > 3 else eigenvalues[:0]
+            note = (
+                f"the centred Gram matrix of the distances has eigenvalues {_format_values(eigenvalues)} "
+                f"(in units of the largest distance squared): "
+                + (
+                    "a negative one means no Euclidean embedding"
+                    if eigenvalues[-1] <= -eig_tol
+                    else f"{int(np.sum(extra >= eig_tol))} positive beyond the third mean it needs "
+                    "more than 3 dimensions"
+                )
+            )
+            raise UnrealisableFormationError(self._conflict_message(scale * best, atol, note))
 
         def starts() -> Iterable[np.ndarray]:
             neighbours = [set(v) for v in self.neighbours]
@@ -642,8 +664,12 @@ class FormationGraph:
                 best, best_err = candidate, err
         raise UnrealisableFormationError(self._conflict_message(scale * best, atol))
 
-    def _conflict_message(self, best: np.ndarray, atol: float) -> str:
-        """Explain why the distances cannot be realised; ``best`` is the least-squares attempt."""
+    def _conflict_message(self, best: np.ndarray, atol: float, gram_note: str | None = None) -> str:
+        """Explain why the distances cannot be realised; ``best`` is the least-squares attempt.
+
+        ``gram_note`` is the MDS verdict for a complete graph (a proof of non-embeddability);
+        without it, a clean triangle/tetrahedron check only means the search found nothing.
+        """
         edges, dists = self.edge_array, self.distance_array
         lookup = {e: d for e, d in zip(self.edges, self.distances, strict=True)}
         adjacency = self.adjacency
@@ -684,9 +710,17 @@ class FormationGraph:
             f"(residual {errors[e]:+.3g} m)"
             for e in order[: 2 * _MAX_LISTED]
         )
+        if gram_note is not None:
+            return (
+                f"{head}: every triangle and tetrahedron is consistent, but {gram_note}; the best "
+                f"least-squares fit leaves these edge residuals (worst first): {worst}"
+            )
         return (
-            f"{head}: every triangle and tetrahedron is consistent, but the best least-squares "
-            f"fit leaves these edge residuals (worst first): {worst}"
+            f"no 3D realisation of the desired distances of this {self.n}-vehicle formation was found: "
+            "every triangle and tetrahedron of the graph is consistent, but the local search "
+            "(trilateration, then Levenberg-Marquardt from several starts) failed, so the distances "
+            "may still be realisable (pass a known realisation to validate(positions)); the best "
+            f"least-squares fit leaves these edge residuals (worst first): {worst}"
         )
 
     def _cayley_menger(self, cliques: np.ndarray) -> np.ndarray:

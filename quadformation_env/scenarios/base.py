@@ -102,9 +102,12 @@ class InitialState:
     """Initial-state distribution of the swarm.
 
     The nominal state is ``positions`` (``(N, 3)``, m, world) at rest, attitudes from ZYX
-    ``euler`` angles (``(N, 3)``, rad; any range) with the tilt clipped to ``max_tilt_deg``
-    keeping the tilt direction and yaw (``controller.md`` §8: the paper's vehicle 2 starts
-    overturned and is clipped to 80 degrees). Randomisation at each reset, drawn from the env's
+    ``euler`` angles (``(N, 3)``, rad; any range). A vehicle that starts overturned
+    (``b3_z <= 0``, outside the controller's domain) is re-tilted to ``overturn_clip_deg``
+    keeping its tilt direction and yaw (``controller.md`` §8: the paper's vehicle 2 starts at
+    104.5 degrees and is clipped to 80; vehicles 1 and 3 keep 75.5 and 82.4);
+    ``overturn_clip_deg=None`` keeps the attitudes as given (the paper's printed initial
+    condition, a failure case). Randomisation at each reset, drawn from the env's
     generator: a uniform position offset in ``[-position_jitter, position_jitter]^3`` per
     vehicle, and, when ``random_tilt_deg`` is set, a fresh attitude with tilt uniform in
     ``[0, random_tilt_deg]``, uniform tilt direction and uniform yaw (replacing ``euler``).
@@ -112,7 +115,7 @@ class InitialState:
 
     positions: tuple[tuple[float, float, float], ...]
     euler: tuple[tuple[float, float, float], ...] | None = None
-    max_tilt_deg: float = 80.0
+    overturn_clip_deg: float | None = 80.0
     position_jitter: float = 0.0
     random_tilt_deg: float | None = None
 
@@ -122,8 +125,8 @@ class InitialState:
             raise ValueError(f"InitialState.positions must be finite (N, 3), got shape {p.shape}")
         if self.euler is not None and np.asarray(self.euler).shape != p.shape:
             raise ValueError("InitialState.euler must have the same (N, 3) shape as positions")
-        if not 0 < self.max_tilt_deg < 90:
-            raise ValueError(f"InitialState.max_tilt_deg must lie in (0, 90), got {self.max_tilt_deg}")
+        if self.overturn_clip_deg is not None and not 0 < self.overturn_clip_deg < 90:
+            raise ValueError(f"InitialState.overturn_clip_deg must lie in (0, 90), got {self.overturn_clip_deg}")
         if self.position_jitter < 0:
             raise ValueError("InitialState.position_jitter must be >= 0")
         if self.random_tilt_deg is not None and not 0 <= self.random_tilt_deg < 90:
@@ -134,18 +137,20 @@ class InitialState:
         return len(self.positions)
 
     def nominal_rotations(self) -> np.ndarray:
-        """``(N, 3, 3)`` initial attitudes after the tilt clip."""
+        """``(N, 3, 3)`` initial attitudes after the overturn clip."""
         if self.euler is None:
             return np.broadcast_to(np.eye(3), (self.n, 3, 3)).copy()
-        return clip_tilt(np.asarray(self.euler, dtype=np.float64), math.radians(self.max_tilt_deg))
+        if self.overturn_clip_deg is None:
+            return euler_zyx_to_rotation(np.asarray(self.euler, dtype=np.float64))
+        return clip_tilt(np.asarray(self.euler, dtype=np.float64), math.radians(self.overturn_clip_deg))
 
 
 def clip_tilt(euler: np.ndarray, max_tilt: float) -> np.ndarray:
-    """Rotations from ZYX ``euler`` ``(N, 3)`` with the tilt clipped to ``max_tilt`` rad.
+    """Rotations from ZYX ``euler`` ``(N, 3)``; overturned ones re-tilted to ``max_tilt`` rad.
 
-    Keeps yaw ``psi`` and the horizontal direction of the thrust axis, following
-    ``controller.md`` §6: ``w = Rz(psi)^T b3``, ``phi = -asin(w_y)``, ``theta = atan2(w_x, w_z)``.
-    An overturned vehicle (``b3_z <= 0``) is brought back to ``max_tilt`` the same way.
+    Only attitudes with ``b3_z <= 0`` change. They keep yaw ``psi`` and the horizontal
+    direction of the thrust axis, following ``controller.md`` §6: ``w = Rz(psi)^T b3``,
+    ``phi = -asin(w_y)``, ``theta = atan2(w_x, w_z)``.
     """
     r = euler_zyx_to_rotation(euler)
     out = r.copy()
@@ -154,8 +159,7 @@ def clip_tilt(euler: np.ndarray, max_tilt: float) -> np.ndarray:
         b3 = r[k][:, 2]
         c, s = math.cos(psi), math.sin(psi)
         w = np.array([c * b3[0] + s * b3[1], -s * b3[0] + c * b3[1], b3[2]])
-        tilt = math.acos(max(-1.0, min(1.0, w[2])))
-        if tilt <= max_tilt:
+        if w[2] > 0.0:
             continue
         h = math.hypot(w[0], w[1])
         direction = w[:2] / h if h > 1e-12 else np.array([1.0, 0.0])

@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import warnings
 from collections.abc import Callable
 
 
@@ -52,7 +51,7 @@ def _paper_family(name: str, graph, duration: float = 60.0) -> Scenario:
         vehicles=(PAPER_VEHICLE,) * n,
         graph=graph,
         leader=n - 1,
-        initial=InitialState(positions=PAPER_POSITIONS[:n], euler=paper_euler(n), max_tilt_deg=80.0),
+        initial=InitialState(positions=PAPER_POSITIONS[:n], euler=paper_euler(n), overturn_clip_deg=80.0),
         disturbance=paper_wind(),
         sensor_noise=SensorNoise(),
         duration=duration,
@@ -75,10 +74,11 @@ def k5() -> Scenario:
 
 
 def pyramid_ambiguous() -> Scenario:
-    """The 9-edge minimally rigid pyramid: a documented failure case (``controller.md`` §3)."""
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        return _paper_family("pyramid_ambiguous", shapes.square_pyramid_one_diagonal(1.0))
+    """The 9-edge minimally rigid pyramid: a documented failure case (``controller.md`` §3).
+
+    Constructing it warns (``UncoveredPairWarning``): vehicles 1 and 3 are not neighbours.
+    """
+    return _paper_family("pyramid_ambiguous", shapes.square_pyramid_one_diagonal(1.0))
 
 
 def octahedron() -> Scenario:

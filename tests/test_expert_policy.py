@@ -1,0 +1,182 @@
+"""ExpertPolicy as a policy, the residual mode, and the documented failure cases."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+import quadformation_env as qf
+from quadformation_env import obs_layout as ol
+from quadformation_env.scenarios import Constraints, InitialState
+
+
+def expert_rollout(seconds, seed=1, **kw):
+    env = qf.parallel_env("paper", duration=seconds, **kw)
+    obs, _ = env.reset(seed=seed)
+    pol = qf.ExpertPolicy(env)
+    states = []
+    while env.agents:
+        obs, *_ = env.step(pol(obs))
+        states.append(env.state())
+    return np.stack(states)
+
+
+@pytest.mark.parametrize("agent_dt", [0.002, 0.02])
+def test_zero_residual_reproduces_the_expert(agent_dt):
+    seconds = 2.0
+    ref = expert_rollout(seconds)
+    env = qf.parallel_env("paper", action_mode="residual", agent_dt=agent_dt, duration=seconds)
+    obs, _ = env.reset(seed=1)
+    every = round(agent_dt / 0.002)
+    states = []
+    while env.agents:
+        obs, *_ = env.step({a: np.zeros(4, np.float32) for a in env.agents})
+        states.append(env.state())
+    states = np.stack(states)
+    assert states.shape[0] * every == ref.shape[0]
+    assert np.max(np.abs(states - ref[every - 1 :: every])) <= 1e-9
+
+
+def test_residual_observation_carries_the_expert_command():
+    wenv = qf.parallel_env("paper")
+    renv = qf.parallel_env("paper", action_mode="residual", agent_dt=0.002)
+    wobs, _ = wenv.reset(seed=4)
+    robs, _ = renv.reset(seed=4)
+    pol = qf.ExpertPolicy(wenv)
+    for _ in range(20):
+        act = pol(wobs)
+        for a in wenv.agents:
+            np.testing.assert_array_equal(robs[a][-ol.EXPERT_SIZE :], act[a])
+            np.testing.assert_array_equal(robs[a][: -ol.EXPERT_SIZE], wobs[a])
+        wobs, *_ = wenv.step(act)
+        robs, *_ = renv.step({a: np.zeros(4, np.float32) for a in renv.agents})
+
+
+def test_expert_actions_lie_in_the_action_space():
+    env = qf.parallel_env("paper")
+    obs, _ = env.reset(seed=0)
+    pol = qf.ExpertPolicy(env)
+    for _ in range(50):
+        act = pol(obs)
+        assert all(env.action_space(a).contains(act[a]) for a in env.agents)
+        obs, *_ = env.step(act)
+
+
+def test_expert_in_residual_env_returns_zero_residual():
+    env = qf.parallel_env("paper", action_mode="residual")
+    obs, _ = env.reset(seed=0)
+    act = qf.ExpertPolicy(env)(obs)
+    assert all(np.all(v == 0) and v.dtype == np.float32 for v in act.values())
+
+
+def test_expert_refuses_a_coarse_agent_step():
+    env = qf.parallel_env("paper", agent_dt=0.04)
+    with pytest.raises(ValueError, match="200 Hz"):
+        qf.ExpertPolicy(env)
+
+
+def test_expert_refuses_an_infeasible_funnel_naming_the_edge():
+    pos = ((-5.0, -2.0, 0.0), (30.0, 3.0, 4.0), (10.0, -3.0, 4.0))
+    sc = qf.make_scenario("paper")
+    env = qf.parallel_env("paper", initial=dataclasses.replace(sc.initial, positions=pos))
+    obs, _ = env.reset(seed=0)
+    pol = qf.ExpertPolicy(env)
+    with pytest.raises(ValueError, match=r"quad_0-quad_1.*outside the funnel"):
+        pol(obs)
+
+
+def test_batched_expert_equals_single_swarm_expert():
+    b, seconds = 3, 0.5
+    venv = qf.vector_env(b, "paper", duration=seconds)
+    obs, _ = venv.reset(seed=20)
+    pol = qf.ExpertPolicy(venv)
+    for _ in range(round(seconds / 0.002)):
+        obs, *_ = venv.step(pol(obs))
+    vstate = venv.state()
+    for row in range(b):
+        ref = expert_rollout(seconds, seed=20 + row)
+        np.testing.assert_array_equal(vstate[row], ref[-1])
+
+
+def test_overturned_start_is_flagged_not_hidden():
+    """controller.md §12.2: vehicle 2 left overturned as printed thrusts itself downward."""
+    sc = qf.make_scenario("paper")
+    env = qf.parallel_env(
+        "paper", duration=3.0, initial=dataclasses.replace(sc.initial, overturn_clip_deg=None),
+        constraints=Constraints(terminate_on=()),
+    )
+    obs, _ = env.reset(seed=0)
+    pol = qf.ExpertPolicy(env)
+    z0 = env.state()[18 * 1 + 2]
+    flagged = 0
+    while env.agents:
+        obs, rew, term, trunc, infos = env.step(pol(obs))
+        flagged += infos["quad_1"]["cost_overturn"]
+        assert infos["quad_0"]["cost_overturn"] == 0.0
+    assert flagged == round(3.0 / 0.002)  # every step
+    assert env.state()[18 * 1 + 2] < z0 - 5.0  # it drives itself down
+    # With the default configuration the episode ends at once.
+    env = qf.parallel_env("paper", initial=dataclasses.replace(sc.initial, overturn_clip_deg=None))
+    obs, _ = env.reset(seed=0)
+    obs, rew, term, trunc, infos = env.step(qf.ExpertPolicy(env)(obs))
+    assert all(term.values()) and infos["quad_1"]["termination_reason"] == "overturn"
+
+
+def test_initial_conditions_of_the_paper_scenario():
+    """controller.md §8: tilts 75.5, 80 (clipped), 82.4 degrees; vehicle 2 at (61.7, 68.5, 30) deg."""
+    from quadformation_env.dynamics import rotation_to_euler_zyx
+
+    env = qf.parallel_env("paper")
+    env.reset(seed=0)
+    s = env.state()
+    rot = np.stack([s[18 * i + 6 : 18 * i + 15].reshape(3, 3) for i in range(3)])
+    tilt = np.degrees(np.arccos(rot[:, 2, 2]))
+    np.testing.assert_allclose(tilt, [75.52, 80.0, 82.36], atol=0.01)
+    np.testing.assert_allclose(np.degrees(rotation_to_euler_zyx(rot[1])), [61.7, 68.5, 30.0], atol=0.1)
+    np.testing.assert_allclose(rot[:, 2, 2], [0.25, np.cos(np.radians(80)), 0.1330], atol=1e-3)
+    np.testing.assert_allclose(s[:54].reshape(3, 18)[:, :3], [[-5, -2, 0], [10, 3, 4], [10, -3, 4]])
+
+
+def first_costs(env, pol, obs):
+    first = {}
+    while env.agents:
+        obs, rew, term, trunc, infos = env.step(pol(obs))
+        for a, inf in infos.items():
+            for c in ("collision", "connectivity", "funnel", "overturn"):
+                if inf[f"cost_{c}"] and (a, c) not in first:
+                    first[(a, c)] = inf["time"]
+    return first, infos
+
+
+def test_paper_gain_k10_violates_the_funnel_and_the_env_flags_it():
+    """controller.md §5.1 c / §12.2: the paper's constant k = 10 (k_l = 0) leaves the funnel."""
+    env = qf.parallel_env("paper", duration=20.0, constraints=Constraints(terminate_on=("funnel",)))
+    obs, _ = env.reset(seed=0)
+    first, infos = first_costs(env, qf.ExpertPolicy(env, gains=qf.ExpertGains(k_const=10.0, k_l=0.0)), obs)
+    assert infos["quad_0"]["termination_reason"] == "funnel"
+    assert any(c == "funnel" for _, c in first)
+    assert not any(c in ("collision", "overturn") for _, c in first)
+
+
+def test_ambiguous_pyramid_lets_non_neighbours_collide_and_the_env_flags_it():
+    """controller.md §3: the 9-edge pyramid's non-neighbours (1 and 3, 0-based) collide."""
+    from quadformation_env.formation.graph import UncoveredPairWarning
+
+    with pytest.warns(UncoveredPairWarning, match="1 and 3"):
+        env = qf.parallel_env("pyramid_ambiguous", duration=30.0)
+    obs, _ = env.reset(seed=0)
+    first, infos = first_costs(env, qf.ExpertPolicy(env), obs)
+    assert infos["quad_1"]["termination_reason"] == "collision"
+    assert set(first) == {("quad_1", "collision"), ("quad_3", "collision")}
+    assert (1, 3) not in qf.make_scenario("pyramid_ambiguous").graph.edges
+
+
+def test_k5_and_tetrahedron_fly_without_violations():
+    for name, seconds in (("tetrahedron", 20.0), ("k5", 20.0)):
+        env = qf.parallel_env(name, duration=seconds)
+        obs, _ = env.reset(seed=0)
+        first, infos = first_costs(env, qf.ExpertPolicy(env), obs)
+        assert first == {}, name
+        assert infos["quad_0"]["termination_reason"] == ""
