@@ -352,3 +352,65 @@ def test_rgb_array_render():
     assert frame.ndim == 3 and frame.shape[2] == 3 and frame.dtype == np.uint8
     assert frame.std() > 0
     env.close()
+
+
+def test_heterogeneous_swarm_hovers_with_its_own_parameters():
+    from quadformation_env.dynamics import GRAVITY, VehicleParams
+    from quadformation_env.scenarios import InitialState
+
+    vehicles = (
+        VehicleParams.diagonal(8.2, (0.18, 0.34, 0.28)),
+        VehicleParams.diagonal(1.5, (0.02, 0.02, 0.04), tau_max=(5.0, 5.0, 2.0)),
+        VehicleParams.diagonal(0.03, (1.4e-5, 1.4e-5, 2.2e-5), f_max=0.6, tau_max=(0.01, 0.01, 0.005)),
+    )
+    env = qf.parallel_env(
+        "paper", vehicles=vehicles, disturbance=None, sensor_noise=None,
+        initial=InitialState(positions=((0, 0, 0), (1.0, 0, 0), (0.5, 0.87, 0))),
+    )
+    env.reset(seed=0)
+    s0 = env.state()
+    act = {f"quad_{i}": np.array([2 * v.mass * GRAVITY / v.f_max - 1, 0, 0, 0]) for i, v in enumerate(vehicles)}
+    for _ in range(500):
+        env.step(act)
+    assert np.max(np.abs(env.state()[:54] - s0[:54])) < 1e-9  # the vehicles; the target moves
+    np.testing.assert_allclose(env.core.params["mass"][0], [8.2, 1.5, 0.03])
+
+
+def test_sensor_noise_is_on_observations_only_with_the_stated_statistics():
+    from quadformation_env.scenarios import SensorNoise
+
+    sn = SensorNoise(pos=0.02, vel=0.03, att=0.004, rate=0.05, target=0.1)
+    clean = qf.parallel_env("paper", sensor_noise=None, disturbance=None)
+    noisy = qf.parallel_env("paper", sensor_noise=sn, disturbance=None)
+    oc, _ = clean.reset(seed=0)
+    on, _ = noisy.reset(seed=0)
+    act = {a: np.zeros(4, np.float32) for a in clean.agents}
+    diffs = []
+    for _ in range(400):
+        diffs.append(np.stack([on[a] - oc[a] for a in clean.agents]))
+        oc, *_ = clean.step(act)
+        on, *_ = noisy.step(act)
+        np.testing.assert_array_equal(clean.state(), noisy.state())  # the true state is untouched
+    d = np.stack(diffs)  # (T, N, D)
+    s0 = ol.slot_start(0)
+    np.testing.assert_allclose(d[..., ol.VEL].std(), sn.vel, rtol=0.1)
+    np.testing.assert_allclose(d[..., ol.OMEGA].std(), sn.rate, rtol=0.1)
+    np.testing.assert_allclose(d[..., ol.TARGET].std(), sn.target, rtol=0.1)
+    np.testing.assert_allclose(d[..., s0 + 2 : s0 + 5].std(), sn.pos, rtol=0.1)  # relative position
+    np.testing.assert_allclose(d[..., s0 + 5 : s0 + 8].std(), sn.vel * np.sqrt(2), rtol=0.1)
+    assert 0.5 * sn.att < d[..., ol.ROT].std() < 1.5 * sn.att
+    # Relative positions agree between agents: p_1 - p_0 seen by 0 is -(p_0 - p_1) seen by 1.
+    np.testing.assert_allclose(on["quad_0"][s0 + 2 : s0 + 5], -on["quad_1"][s0 + 2 : s0 + 5], atol=1e-6)
+
+
+def test_human_render_mode_runs_headless(monkeypatch):
+    pytest.importorskip("matplotlib")
+    import matplotlib
+
+    matplotlib.use("Agg")
+    env = qf.parallel_env("paper", render_mode="human", max_steps=3)
+    env.reset(seed=0)
+    while env.agents:
+        env.step(hover_action(env))
+    assert env.render() is None
+    env.close()
