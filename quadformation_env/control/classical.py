@@ -1,0 +1,154 @@
+"""A classical baseline: gradient distance-formation control with a geometric attitude loop.
+
+No barrier, no funnel, no disturbance observer: the textbook structure the paper's expert
+improves on, for comparisons under the same constraints.
+
+Per vehicle ``i`` (ENU world, FLU body), from its own observation row only:
+
+* **Formation (outer) loop**, the unconstrained rigidity gradient law of Cai and de Queiroz
+  (``controller.md`` §0): ``v_d = -k_f sum_{j in N_i} l_ij (p_i - p_j) + v_T_hat``, saturated at
+  ``v_max``, plus ``k_T (p_T - p_i)`` for the leader. ``v_T_hat`` is a first-order low-pass of
+  the finite-difference target velocity ``(s_k - s_{k-1}) / dt + v_i`` with time constant
+  ``tau_T``, where ``s = p_T - p_i`` is the measured target offset.
+* **Thrust**: ``F = m (k_v (v_d - v) + g e3)``, tilted at most ``theta_max``;
+  ``f = F . b3`` clipped to ``[0, f_max]``, desired thrust axis ``b3_d = F / |F|``.
+* **Geometric attitude loop** (Lee, Leok and McClamroch, "Geometric tracking control of a
+  quadrotor UAV on SE(3)", CDC 2010): ``R_d = [b1_d, b3_d x b1_d, b3_d]`` with heading
+  ``psi_d = 0``; ``e_R = 1/2 vee(R_d^T R - R^T R_d)``, ``tau = -k_R e_R - k_Om Omega + Omega x J Omega``,
+  ``k_R = J w_n^2``, ``k_Om = 2 zeta J w_n`` (per axis), clipped to ``tau_max``.
+
+Batched over ``(B, N)`` with numpy; it runs through the env's action space like any agent.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .. import obs_layout as ol
+from ..dynamics.vehicle import GRAVITY, wrench_to_action
+from .policy import MAX_EXPERT_DT, core_of
+
+
+@dataclass(frozen=True)
+class GradientGains:
+    """Gains of :class:`GradientFormationPolicy` (SI units)."""
+
+    k_f: float = 0.5
+    """Rigidity-gradient gain, 1/(m^2 s)."""
+    v_max: float = 2.0
+    """Saturation of the formation velocity, m/s."""
+    k_T: float = 0.5
+    """Leader interception gain, 1/s."""
+    tau_T: float = 0.5
+    """Time constant of the target-velocity low-pass, s."""
+    k_v: float = 2.0
+    """Velocity-loop gain, 1/s."""
+    theta_max_deg: float = 60.0
+    """Tilt limit of the thrust vector, degrees."""
+    w_n: float = 12.0
+    """Attitude-loop natural frequency, rad/s."""
+    zeta: float = 0.9
+    """Attitude-loop damping ratio."""
+
+    def __post_init__(self) -> None:
+        for name in ("k_f", "v_max", "tau_T", "k_v", "w_n", "zeta"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"GradientGains.{name} must be > 0, got {getattr(self, name)!r}")
+        if self.k_T < 0 or not 0 < self.theta_max_deg < 90:
+            raise ValueError("GradientGains needs k_T >= 0 and 0 < theta_max_deg < 90")
+
+
+class GradientFormationPolicy:
+    """The classical baseline as a policy (same interface as ``ExpertPolicy``).
+
+    Args:
+        env: A ``parallel_env()`` or ``vector_env()`` in ``wrench`` mode with an agent step of
+            at most 5 ms (the attitude loop is a sampled-data loop too).
+        gains: :class:`GradientGains`.
+    """
+
+    def __init__(self, env, gains: GradientGains | None = None) -> None:
+        core = core_of(env)
+        if core.action_mode != "wrench":
+            raise ValueError("GradientFormationPolicy acts in action_mode='wrench' only")
+        if core.agent_dt > MAX_EXPERT_DT * (1 + 1e-9):
+            raise ValueError(f"GradientFormationPolicy needs an agent step <= {MAX_EXPERT_DT} s, got {core.agent_dt}")
+        self.core = core
+        self.gains = GradientGains() if gains is None else gains
+        self.agents = [f"quad_{i}" for i in range(core.n)]
+        p = core.params
+        self.mass, self.inertia = p["mass"], p["inertia"]
+        self.f_max, self.tau_max = p["f_max"], p["tau_max"]
+        jd = np.diagonal(self.inertia, axis1=-2, axis2=-1)
+        g = self.gains
+        self.k_r = jd * g.w_n**2
+        self.k_om = 2.0 * g.zeta * g.w_n * jd
+        shape = (core.num_swarms, core.n)
+        self.prev_s = np.zeros(shape + (3,))
+        self.vt_hat = np.zeros(shape + (3,))
+        self.fresh = np.ones(core.num_swarms, dtype=bool)
+
+    def reset(self) -> None:
+        self.fresh[:] = True
+
+    def __call__(self, observations):
+        if isinstance(observations, dict):
+            obs = np.stack([observations[a] for a in self.agents])[None]
+            act = self.act(obs)[0]
+            return {a: act[i] for i, a in enumerate(self.agents) if a in observations}
+        return self.act(np.asarray(observations))
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        """``(B, N, D)`` observations -> ``(B, N, 4)`` float32 actions."""
+        o = obs.astype(np.float64)
+        g, dt = self.gains, self.core.agent_dt
+        v = o[..., ol.VEL]
+        r = o[..., ol.ROT].reshape(o.shape[:2] + (3, 3))
+        om = o[..., ol.OMEGA]
+        s = o[..., ol.TARGET]
+        fresh = (o[:, 0, ol.TIME] == 0.0) | self.fresh
+        self.fresh[:] = False
+        self.prev_s[fresh] = s[fresh]
+        self.vt_hat[fresh] = 0.0
+        # Target-velocity low-pass of the finite difference.
+        raw = (s - self.prev_s) / dt + v
+        self.vt_hat += (dt / (g.tau_T + dt)) * (raw - self.vt_hat)
+        self.prev_s = s.copy()
+        # Rigidity gradient from the neighbour slots (p_tilde = p_i - p_j = -relpos).
+        grad = np.zeros_like(v)
+        for k in range(self.core.max_degree):
+            base = ol.slot_start(k)
+            mask = o[..., base + ol.SLOT_MASK][..., None]
+            d = o[..., base + ol.SLOT_DIST][..., None]
+            pt = -o[..., base + 2 : base + 5]
+            ell = (pt * pt).sum(-1, keepdims=True) - d * d
+            grad += mask * ell * pt
+        vd = -g.k_f * grad
+        nrm = np.linalg.norm(vd, axis=-1, keepdims=True)
+        vd *= np.minimum(1.0, g.v_max / np.maximum(nrm, 1e-12))
+        vd += self.vt_hat + g.k_T * o[..., ol.LEADER][..., None] * s
+        # Thrust vector with a tilt limit.
+        m = self.mass[..., None]
+        force = m * (g.k_v * (vd - v))
+        force[..., 2] += self.mass * GRAVITY
+        force[..., 2] = np.maximum(force[..., 2], 0.1 * self.mass * GRAVITY)
+        h = np.linalg.norm(force[..., :2], axis=-1, keepdims=True)
+        hmax = force[..., 2:3] * np.tan(np.radians(g.theta_max_deg))
+        force[..., :2] *= np.minimum(1.0, hmax / np.maximum(h, 1e-12))
+        b3d = force / np.linalg.norm(force, axis=-1, keepdims=True)
+        f = np.clip((force * r[..., :, 2]).sum(-1), 0.0, self.f_max)
+        # Geometric attitude loop, heading psi_d = 0.
+        b1c = np.broadcast_to(np.array([1.0, 0.0, 0.0]), b3d.shape)
+        b2d = np.cross(b3d, b1c)
+        b2d /= np.maximum(np.linalg.norm(b2d, axis=-1, keepdims=True), 1e-12)
+        b1d = np.cross(b2d, b3d)
+        rd = np.stack([b1d, b2d, b3d], axis=-1)
+        e_mat = np.swapaxes(rd, -1, -2) @ r - np.swapaxes(r, -1, -2) @ rd
+        e_r = 0.5 * np.stack([e_mat[..., 2, 1], e_mat[..., 0, 2], e_mat[..., 1, 0]], -1)
+        jw = (self.inertia @ om[..., None])[..., 0]
+        tau = -self.k_r * e_r - self.k_om * om + np.cross(om, jw)
+        tau = np.clip(tau, -self.tau_max, self.tau_max)
+        wrench = np.concatenate([f[..., None], tau], -1)
+        return np.clip(wrench_to_action(wrench, self.f_max, self.tau_max), -1, 1).astype(np.float32)
