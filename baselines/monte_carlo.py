@@ -1,0 +1,56 @@
+"""Monte Carlo validation of the expert: many randomised swarms in one batched ``vector_env``.
+
+Random initial positions (uniform jitter around the scenario's), random upright attitudes (tilt
+up to ``--max-tilt`` degrees, random direction and yaw), random disturbance phases and per-swarm
+noise seeds; draws outside the controller's domain (an edge outside the funnel at t = 0) are
+redrawn. Prints the summary as a markdown table and writes ``monte_carlo.json`` (summary and
+per-run arrays) and ``monte_carlo.png`` into ``--out``::
+
+    python baselines/monte_carlo.py --runs 200
+    python baselines/monte_carlo.py --runs 50 --duration 30 --scenario tetrahedron
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import sys
+
+from quadformation_env.evaluation import format_table, monte_carlo, write_json
+from quadformation_env.scenarios import all_scenario_names
+
+
+def parse_args(argv=None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--runs", type=int, default=200, help="number of swarms (one batch)")
+    p.add_argument("--scenario", default="paper", choices=all_scenario_names())
+    p.add_argument("--duration", type=float, default=60.0, help="episode length in s")
+    p.add_argument("--seed", type=int, default=0, help="swarm b is seeded with seed + b")
+    p.add_argument("--jitter", type=float, default=2.0, help="uniform position jitter per component, m")
+    p.add_argument("--max-tilt", type=float, default=60.0, help="bound of the random initial tilt, degrees")
+    p.add_argument("--phase-range", type=float, default=math.pi, help="disturbance phase range, s")
+    p.add_argument("--out", default=os.path.join("outputs", "monte_carlo"), help="output folder")
+    p.add_argument("--no-plots", action="store_true", help="skip the histogram figure")
+    return p.parse_args(argv)
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    res = monte_carlo(args.scenario, args.runs, duration=args.duration, seed=args.seed,
+                      position_jitter=args.jitter, max_tilt_deg=args.max_tilt, phase_range=args.phase_range)
+    summary = res.summary()
+    print(f"## Monte Carlo: {res.runs} runs of '{args.scenario}', {args.duration:g} s\n")
+    print(format_table({k: v for k, v in summary.items() if k != "settings"}))
+    print("\nsettings: " + ", ".join(f"{k} = {v}" for k, v in summary["settings"].items()))
+    path = write_json({"summary": summary, "per_run": res.per_run()}, os.path.join(args.out, "monte_carlo.json"))
+    print(f"\nwrote {path}")
+    if not args.no_plots:
+        from quadformation_env.plotting import plot_monte_carlo
+
+        print(f"wrote {plot_monte_carlo(res, os.path.join(args.out, 'monte_carlo.png'))}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

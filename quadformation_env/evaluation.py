@@ -1,0 +1,764 @@
+"""Evaluation of the analytic baseline: logged expert rollouts, the ``controller.md`` §12 metrics,
+batched Monte Carlo validation, and an atomic JSON writer.
+
+Numpy only (the figures are in :mod:`quadformation_env.plotting`).
+
+>>> from quadformation_env.evaluation import run_expert, monte_carlo
+>>> run = run_expert("paper", duration=5.0)          # ExpertPolicy through parallel_env, wrench mode
+>>> run.metrics()["min_distance_m"]                   # doctest: +SKIP
+>>> mc = monte_carlo("paper", runs=8, duration=5.0)   # one batched vector_env, one batched ExpertPolicy
+>>> mc.summary()["success_rate"]                      # doctest: +SKIP
+
+Sampling and time conventions (both functions):
+
+* The expert is a sampled-data controller. Sample ``k`` is the true state at ``t_k = k * agent_dt``
+  (2 ms in the paper's scenario) together with the command computed from the observation at
+  ``t_k`` and the expert's diagnostics of that call. "Final" values are those of the last sample
+  (``t = duration - agent_dt`` for :func:`run_expert`, the terminal state for :func:`monte_carlo`).
+* Constraint signals (minimum distance over *all* pairs, minimum ``b3_z``, costs) come from the
+  env's ``infos``, which the core evaluates on the true state after every physics step (1 ms,
+  ``controller.md`` §10) and reduces to the worst value over the agent step. The sample at
+  ``t_k`` carries the worst value over ``(t_k, t_{k+1}]``; the initial state is added separately.
+* ``e_ij = |p_i - p_j| - d_ij`` per edge (m); the settle time is the first sample time after
+  which every ``|e_ij| < SETTLE_TOL`` at every later sample (``None`` if that never happens).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import tempfile
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .control import expert as _ex
+from .control.policy import ExpertPolicy
+from .dynamics import GRAVITY, action_to_wrench, rotation_to_euler_zyx
+from .envs import parallel_env, vector_env
+from .scenarios import CONSTRAINT_NAMES, InitialState, make_scenario
+
+__all__ = [
+    "PAPER_REFERENCE",
+    "SETTLE_TOL",
+    "ExpertRun",
+    "MonteCarloResult",
+    "edge_labels",
+    "format_table",
+    "monte_carlo",
+    "run_expert",
+    "settle_time",
+    "to_jsonable",
+    "write_json",
+]
+
+SETTLE_TOL = 0.05
+"""``|e_ij|`` (m) below which an edge counts as settled (``controller.md`` §12)."""
+
+_EPS_T = 1e-9  # tolerance on time-window boundaries (the env's clock accumulates float error)
+
+PAPER_REFERENCE: dict[str, str] = {
+    "initial_edge_error_m": "15.3, 14.6, 5.0",
+    "settle_time_s": "12.3",
+    "max_abs_edge_error_after_20s_m": "0.005, 0.013, 0.016",
+    "final_edge_error_m": "+0.002, +0.001, -0.004",
+    "interception_error_mean_last10s_m": "0.077",
+    "interception_error_final_m": "0.083",
+    "interception_error_max_after_20s_m": "<= 0.20",
+    "target_velocity_error_mean_last10s_mps": "0.013",
+    "min_distance_m": "0.766 (0.765 at 2 ms)",
+    "max_tilt_deg": "82.4",
+    "max_tilt_after_1s_deg": "37.2 (37.5 at 2 ms)",
+    "min_b3z": "0.133",
+    "min_b3z_initial": "0.133",
+    "thrust_min_N": "39.8 (35.2 at 2 ms)",
+    "thrust_max_N": "160.7",
+    "thrust_min_after_20s_N": "73",
+    "thrust_max_after_20s_N": "89",
+    "torque_peak_Nm": "386",
+    "torque_peak_after_1s_Nm": "80 (91 at 2 ms)",
+    "torque_peak_after_20s_Nm": "<= 4.8",
+    "torque_std_after_20s_Nm": "0.6, 0.8, 0.2",
+    "violations": "none",
+    "expert_clamped_samples": "0",
+    "wall_time_per_sim_s": "0.48 (numpy prototype)",
+}
+"""``controller.md`` §12.1 values of the paper's scenario, keyed like :meth:`ExpertRun.metrics`."""
+
+
+# ---------------------------------------------------------------------------------------------
+# Helpers
+# ---------------------------------------------------------------------------------------------
+def edge_labels(edges: np.ndarray) -> list[str]:
+    """``["e12", "e13", ...]`` (1-based vehicle numbers as in the paper) for ``(E, 2)`` edges."""
+    n = int(np.max(edges)) + 1 if len(edges) else 0
+    sep = "" if n < 10 else "_"
+    return [f"e{int(i) + 1}{sep}{int(j) + 1}" for i, j in edges]
+
+
+def settle_time(t: np.ndarray, abs_err_max: np.ndarray, tol: float = SETTLE_TOL) -> float | None:
+    """First time of ``t`` after which ``abs_err_max < tol`` holds at every later sample.
+
+    Args:
+        t: ``(T,)`` sample times. abs_err_max: ``(T,)`` the largest ``|e_ij|`` at each sample.
+
+    Returns:
+        The time of the first sample of the final all-good stretch, or ``None`` if the last sample
+        is not good.
+    """
+    bad = np.flatnonzero(~(np.asarray(abs_err_max) < tol))
+    if len(bad) == 0:
+        return float(t[0])
+    k = int(bad[-1]) + 1
+    return float(t[k]) if k < len(t) else None
+
+
+def _wrap(a: np.ndarray) -> np.ndarray:
+    return (a + np.pi) % (2.0 * np.pi) - np.pi
+
+
+def _pair_min_distance(pos: np.ndarray) -> np.ndarray:
+    """Minimum distance over all pairs ``i < j``; ``(..., N, 3) -> (...)``."""
+    n = pos.shape[-2]
+    iu, ju = np.triu_indices(n, 1)
+    return np.linalg.norm(pos[..., iu, :] - pos[..., ju, :], axis=-1).min(-1)
+
+
+def _f(x) -> float | None:
+    """A JSON-friendly float (``None`` for NaN / inf / missing)."""
+    if x is None:
+        return None
+    x = float(x)
+    return x if math.isfinite(x) else None
+
+
+def to_jsonable(obj):
+    """Recursively convert numpy scalars/arrays to Python types; NaN and inf become ``None``."""
+    if isinstance(obj, dict):
+        return {str(k): to_jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [to_jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return to_jsonable(obj.tolist())
+    if isinstance(obj, (bool, np.bool_)):
+        return bool(obj)
+    if isinstance(obj, (int, np.integer)):
+        return int(obj)
+    if isinstance(obj, (float, np.floating)):
+        return _f(obj)
+    return obj
+
+
+def write_json(obj, path: str | os.PathLike) -> str:
+    """Write ``obj`` as JSON atomically: a temporary file in the same folder, then ``os.replace``.
+
+    Numpy types are converted and NaN / inf are written as ``null`` (strict JSON). The folder is
+    created if missing. Returns the path written.
+    """
+    path = os.fspath(path)
+    folder = os.path.dirname(os.path.abspath(path))
+    os.makedirs(folder, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=".tmp_", suffix=".json", dir=folder)
+    try:
+        with os.fdopen(fd, "w") as fh:
+            json.dump(to_jsonable(obj), fh, indent=2, allow_nan=False)
+            fh.write("\n")
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return path
+
+
+def _fmt(v) -> str:
+    if v is None:
+        return "-"
+    if isinstance(v, bool):
+        return str(v)
+    if isinstance(v, (int, np.integer)):
+        return str(int(v))
+    if isinstance(v, float):
+        return f"{v:.4g}"
+    if isinstance(v, dict):
+        return ", ".join(f"{k} {_fmt(x)}" for k, x in v.items())
+    if isinstance(v, (list, tuple)):
+        return ", ".join(_fmt(x) for x in v)
+    return str(v)
+
+
+def format_table(values: dict, reference: dict | None = None, title: str = "quantity") -> str:
+    """A markdown table of a metrics / summary dict (nested dicts inline), with an optional
+    reference column (e.g. :data:`PAPER_REFERENCE`)."""
+    head = f"| {title} | value |" + (" controller.md §12.1 |" if reference else "")
+    sep = "|---|---|" + ("---|" if reference else "")
+    rows = [head, sep]
+    for k, v in values.items():
+        row = f"| {k} | {_fmt(v)} |"
+        if reference:
+            row += f" {reference.get(k, '')} |"
+        rows.append(row)
+    return "\n".join(rows)
+
+
+# ---------------------------------------------------------------------------------------------
+# Single logged rollout
+# ---------------------------------------------------------------------------------------------
+@dataclass
+class ExpertRun:
+    """One logged rollout of the expert (see the module docstring for the sampling conventions).
+
+    Shapes: ``T`` samples, ``N`` vehicles, ``E`` edges. Units SI, angles in rad, frames as in
+    :mod:`quadformation_env.dynamics.rotations` (world ENU, body FLU).
+    """
+
+    scenario: str
+    seed: int
+    agent_dt: float  # s, between consecutive env steps (the log spacing is agent_dt * log_every)
+    log_every: int
+    leader: int
+    edges: np.ndarray  # (E, 2) int
+    edge_d: np.ndarray  # (E,) desired distances, m
+    collision_distance: float  # m
+    sensing_range: float  # m
+    cos_tilt_limit: float
+    t: np.ndarray  # (T,) s
+    pos: np.ndarray  # (T, N, 3) m, world
+    vel: np.ndarray  # (T, N, 3) m/s, world
+    rot: np.ndarray  # (T, N, 3, 3) body-to-world
+    omega: np.ndarray  # (T, N, 3) body rates, rad/s
+    target_pos: np.ndarray  # (T, 3) m
+    target_vel: np.ndarray  # (T, 3) m/s
+    thrust: np.ndarray  # (T, N) commanded collective thrust, N (after the env's clip and action map)
+    torque: np.ndarray  # (T, N, 3) commanded body torques, N m
+    edge_error: np.ndarray  # (T, E) e_ij = |p_i - p_j| - d_ij, m
+    funnel_lower: np.ndarray  # (T, E) lower wall sqrt(d^2 + L(t)), m
+    funnel_upper: np.ndarray  # (T, E) upper wall sqrt(d^2 + U(t)), m
+    euler: np.ndarray  # (T, N, 3) true ZYX (phi, theta, psi), rad
+    euler_desired: np.ndarray  # (T, N, 3) expert's (phi_d, theta_d, psi_d), rad
+    attitude_error: np.ndarray  # (T, N, 3) (phi - phi_d, theta - theta_d, wrap(psi - psi_d)), rad
+    omega_error: np.ndarray  # (T, N, 3) Omega - alpha (expert's D_OMEGA_E), rad/s
+    target_vel_est: np.ndarray  # (T, N, 3) each vehicle's v_T hat, m/s
+    target_vel_error: np.ndarray  # (T,) |v_T hat (leader) - v_T|, m/s
+    interception_error: np.ndarray  # (T,) |p_leader - p_T|, m
+    min_distance: np.ndarray  # (T,) min over all pairs and physics steps of (t_k, t_k + log spacing], m
+    min_b3z: np.ndarray  # (T,) min over vehicles and physics steps of b3_z in the same window
+    costs: np.ndarray  # (T, 4) agent-steps flagged per kind (CONSTRAINT_NAMES order) in the window
+    expert_flags: np.ndarray  # (T, N) bitwise OR of the expert's FLAG_* over the window
+    termination_reason: str  # "" while running / on truncation (env convention)
+    truncated: bool
+    wall_time: float  # s, rollout wall-clock time (logging included)
+    extra: dict = field(default_factory=dict)  # steps, f_max (N,) and hover_thrust (N,) in N
+
+    # -------------------------------------------------------------- derived series
+    @property
+    def n(self) -> int:
+        return self.pos.shape[1]
+
+    @property
+    def edge_names(self) -> list[str]:
+        return edge_labels(self.edges)
+
+    @property
+    def simulated_time(self) -> float:
+        """Simulated seconds (number of env steps times ``agent_dt``)."""
+        return float(self.extra.get("steps", len(self.t) * self.log_every) * self.agent_dt)
+
+    @property
+    def tilt(self) -> np.ndarray:
+        """``(T, N)`` angle between b3 and world up, rad."""
+        return np.arccos(np.clip(self.rot[..., 2, 2], -1.0, 1.0))
+
+    @property
+    def b3z(self) -> np.ndarray:
+        """``(T, N)`` ``cos(phi) cos(theta)`` at the samples."""
+        return self.rot[..., 2, 2]
+
+    def funnel_error_walls(self) -> tuple[np.ndarray, np.ndarray]:
+        """The funnel walls as distance errors ``(sqrt(d^2 + L) - d, sqrt(d^2 + U) - d)``, ``(T, E)`` m."""
+        return self.funnel_lower - self.edge_d, self.funnel_upper - self.edge_d
+
+    # -------------------------------------------------------------- metrics
+    def metrics(self) -> dict:
+        """The ``controller.md`` §12.1 quantities (JSON-serialisable; ``None`` where undefined).
+
+        Per-edge entries are dicts keyed by :attr:`edge_names`, per-axis entries lists
+        ``[x, y, z]``. Windows: "after 1 s" is ``t > 1``, "after 20 s" is ``t >= 20``, "last 10 s"
+        is ``t >= t_end - 10`` with ``t_end`` the time of the last sample plus ``agent_dt``.
+        ``violations`` counts agent steps in which at least one agent's ``cost_<kind>`` was set.
+        """
+        t = self.t
+        names = self.edge_names
+        abs_e = np.abs(self.edge_error)
+        emax = abs_e.max(-1) if abs_e.shape[1] else np.zeros(len(t))
+        after1 = t > 1.0 + _EPS_T
+        after20 = t >= 20.0 - _EPS_T
+        t_end = float(t[-1]) + self.agent_dt * self.log_every
+        last10 = t >= t_end - 10.0 - _EPS_T
+
+        def per_edge(vals):
+            return {k: _f(v) for k, v in zip(names, vals, strict=True)}
+
+        def masked(a, m, red):
+            return _f(red(a[m])) if np.any(m) else None
+
+        tilt_deg = np.degrees(self.tilt)
+        tau_abs = np.abs(self.torque)
+        min_dist = min(float(np.min(self.min_distance)), float(_pair_min_distance(self.pos[0])))
+        b3z0 = float(self.b3z[0].min())
+        flags = np.bitwise_or.reduce(self.expert_flags, axis=1) if len(t) else np.zeros(0, np.int64)
+        ncost = self.costs.astype(np.int64)
+        return {
+            "scenario": self.scenario,
+            "seed": int(self.seed),
+            "initial_edge_error_m": per_edge(self.edge_error[0]),
+            "settle_time_s": settle_time(t, emax),
+            "max_abs_edge_error_after_20s_m": per_edge(abs_e[after20].max(0)) if after20.any() else None,
+            "final_edge_error_m": per_edge(self.edge_error[-1]),
+            "interception_error_mean_last10s_m": masked(self.interception_error, last10, np.mean),
+            "interception_error_final_m": _f(self.interception_error[-1]),
+            "interception_error_max_after_20s_m": masked(self.interception_error, after20, np.max),
+            "target_velocity_error_mean_last10s_mps": masked(self.target_vel_error, last10, np.mean),
+            "min_distance_m": _f(min_dist),
+            "max_tilt_deg": _f(tilt_deg.max()),
+            "max_tilt_after_1s_deg": masked(tilt_deg, after1, np.max),
+            "min_b3z": _f(min(float(np.min(self.min_b3z)), b3z0)),
+            "min_b3z_initial": _f(b3z0),
+            "thrust_min_N": _f(self.thrust.min()),
+            "thrust_max_N": _f(self.thrust.max()),
+            "thrust_min_after_20s_N": masked(self.thrust, after20, np.min),
+            "thrust_max_after_20s_N": masked(self.thrust, after20, np.max),
+            "torque_peak_Nm": _f(tau_abs.max()),
+            "torque_peak_after_1s_Nm": masked(tau_abs, after1, np.max),
+            "torque_peak_after_20s_Nm": masked(tau_abs, after20, np.max),
+            "torque_std_after_20s_Nm": (
+                [_f(s) for s in self.torque[after20].reshape(-1, 3).std(0)] if after20.any() else None
+            ),
+            "violations": {k: int(np.count_nonzero(ncost[:, c])) for c, k in enumerate(CONSTRAINT_NAMES)},
+            "expert_clamped_samples": int(np.count_nonzero(flags & _ex.FLAG_CLAMPED)),
+            "expert_singular_samples": int(np.count_nonzero(flags & _ex.FLAG_SINGULAR)),
+            "termination_reason": self.termination_reason or ("truncated" if self.truncated else "running"),
+            "wall_time_s": _f(self.wall_time),
+            "simulated_s": _f(self.simulated_time),
+            "wall_time_per_sim_s": _f(self.wall_time / max(self.simulated_time, 1e-12)),
+        }
+
+
+def run_expert(scenario="paper", *, duration: float | None = None, seed: int = 0, log_every: int = 1,
+               **env_kwargs) -> ExpertRun:
+    """Run :class:`~quadformation_env.ExpertPolicy` through ``parallel_env`` (wrench mode) and log it.
+
+    Args:
+        scenario: Registered name or a :class:`~quadformation_env.Scenario`.
+        duration: Episode length in s (default: the scenario's).
+        seed: ``reset(seed=...)``.
+        log_every: Keep every ``log_every``-th agent step (1: every 2 ms sample). Constraint
+            signals are reduced over the skipped steps (min distance, min ``b3_z``, summed costs,
+            OR of flags), so no violation is missed; the other metrics use the kept samples.
+        **env_kwargs: Passed to :func:`quadformation_env.parallel_env` (``agent_dt``,
+            ``max_steps``, scenario overrides such as ``sensor_noise=None``).
+
+    Raises:
+        ValueError: ``action_mode`` other than ``"wrench"``, ``log_every < 1``, or (from the
+            policy) an initial state outside the funnel.
+    """
+    if env_kwargs.get("action_mode", "wrench") != "wrench":
+        raise ValueError("run_expert logs the expert acting through the wrench action; use action_mode='wrench'")
+    if not (isinstance(log_every, (int, np.integer)) and log_every >= 1):
+        raise ValueError(f"log_every must be a positive integer, got {log_every!r}")
+    if duration is not None:
+        env_kwargs["duration"] = float(duration)
+    env = parallel_env(scenario, **env_kwargs)
+    core = env.core
+    sc = env.scenario
+    n, ne = sc.n, len(core.edges)
+    f_max, tau_max = core.params["f_max"][0], core.params["tau_max"][0]
+    d_c, cos_lim = sc.constraints.collision_distance, core.cos_tilt_limit
+    leader = sc.leader
+
+    t0 = time.perf_counter()
+    obs, _ = env.reset(seed=seed)
+    policy = ExpertPolicy(env)
+    agents = env.possible_agents
+    cap = core.max_steps // log_every + 2
+    state_w = 18 * n
+    buf = {
+        "t": np.empty(cap),
+        "state": np.empty((cap, state_w + 6)),
+        "wrench": np.empty((cap, n, 4)),
+        "diag": np.empty((cap, n, _ex.NDIAG)),
+        "min_distance": np.full(cap, np.inf),
+        "min_b3z": np.full(cap, np.inf),
+        "costs": np.zeros((cap, len(CONSTRAINT_NAMES))),
+        "flags": np.zeros((cap, n), dtype=np.int64),
+    }
+    k = 0  # env steps taken
+    row = -1
+    reason, truncated = "", False
+    while env.agents:
+        actions = policy(obs)
+        if k % log_every == 0:
+            row += 1
+            buf["t"][row] = core.t[0]
+            buf["state"][row] = env.state()[: state_w + 6]
+            a = np.clip(np.stack([actions[ag] for ag in agents]).astype(np.float64), -1.0, 1.0)
+            buf["wrench"][row] = action_to_wrench(a, f_max, tau_max)
+            buf["diag"][row] = policy.diagnostics[0]
+        buf["flags"][row] |= policy.flags[0]
+        obs, _, term, trunc, infos = env.step(actions)
+        k += 1
+        inf = [infos[ag] for ag in agents]
+        buf["min_distance"][row] = min(buf["min_distance"][row], min(d["margin_collision"] for d in inf) + d_c)
+        buf["min_b3z"][row] = min(buf["min_b3z"][row], min(d["margin_overturn"] for d in inf) + cos_lim)
+        for c, name in enumerate(CONSTRAINT_NAMES):
+            buf["costs"][row, c] += sum(d[f"cost_{name}"] > 0 for d in inf)
+        if any(term.values()) or any(trunc.values()):
+            reason = inf[0]["termination_reason"]
+            truncated = bool(trunc[agents[0]]) and not bool(term[agents[0]])
+    wall = time.perf_counter() - t0
+    m = row + 1
+    b = {key: v[:m] for key, v in buf.items()}
+
+    veh = b["state"][:, :state_w].reshape(m, n, 18)
+    pos, vel = veh[..., 0:3], veh[..., 3:6]
+    rot = veh[..., 6:15].reshape(m, n, 3, 3)
+    omega = veh[..., 15:18]
+    tp, tv = b["state"][:, state_w : state_w + 3], b["state"][:, state_w + 3 : state_w + 6]
+    e_i, e_j = core.edges[:, 0], core.edges[:, 1]
+    d = core.edge_d
+    edge_err = np.linalg.norm(pos[:, e_i] - pos[:, e_j], axis=-1) - d if ne else np.zeros((m, 0))
+    lo, up = sc.funnel.bounds(b["t"])
+    f_lo = np.sqrt(np.maximum(d[None] ** 2 + lo[:, None], 0.0))
+    f_up = np.sqrt(d[None] ** 2 + up[:, None])
+    eul = rotation_to_euler_zyx(rot)
+    diag = b["diag"]
+    eul_d = diag[..., [_ex.D_PHI_D, _ex.D_THETA_D, _ex.D_PSI_D]]
+    att_err = eul - eul_d
+    att_err[..., 2] = _wrap(att_err[..., 2])
+    vt_hat = diag[..., _ex.D_VT_HAT : _ex.D_VT_HAT + 3]
+    return ExpertRun(
+        scenario=sc.name,
+        seed=int(seed),
+        agent_dt=float(core.agent_dt),
+        log_every=int(log_every),
+        leader=int(leader),
+        edges=core.edges.copy(),
+        edge_d=d.copy(),
+        collision_distance=float(d_c),
+        sensing_range=float(sc.constraints.sensing_range),
+        cos_tilt_limit=float(cos_lim),
+        t=b["t"],
+        pos=pos.copy(),
+        vel=vel.copy(),
+        rot=rot.copy(),
+        omega=omega.copy(),
+        target_pos=tp.copy(),
+        target_vel=tv.copy(),
+        thrust=b["wrench"][..., 0].copy(),
+        torque=b["wrench"][..., 1:4].copy(),
+        edge_error=edge_err,
+        funnel_lower=f_lo,
+        funnel_upper=f_up,
+        euler=eul,
+        euler_desired=eul_d.copy(),
+        attitude_error=att_err,
+        omega_error=diag[..., _ex.D_OMEGA_E : _ex.D_OMEGA_E + 3].copy(),
+        target_vel_est=vt_hat.copy(),
+        target_vel_error=np.linalg.norm(vt_hat[:, leader] - tv, axis=-1),
+        interception_error=np.linalg.norm(pos[:, leader] - tp, axis=-1),
+        min_distance=b["min_distance"],
+        min_b3z=b["min_b3z"],
+        costs=b["costs"],
+        expert_flags=b["flags"],
+        termination_reason=str(reason),
+        truncated=truncated,
+        wall_time=wall,
+        extra={
+            "steps": k,
+            "f_max": [float(x) for x in f_max],
+            "hover_thrust": [float(x) for x in core.params["mass"][0] * GRAVITY],
+        },
+    )
+
+
+# ---------------------------------------------------------------------------------------------
+# Batched Monte Carlo
+# ---------------------------------------------------------------------------------------------
+@dataclass
+class MonteCarloResult:
+    """Per-run results of :func:`monte_carlo` (arrays of length ``runs``) and the settings.
+
+    ``NaN`` marks "undefined" (never settled; a window the run did not reach).
+    """
+
+    scenario: str
+    settings: dict
+    edges: np.ndarray  # (E, 2)
+    success: np.ndarray  # (R,) bool: truncated, no constraint flagged, all |e_ij| < SETTLE_TOL at the end
+    violated: dict  # kind -> (R,) bool, any agent flagged at any step
+    violation_steps: dict  # kind -> (R,) int, agent steps with that kind flagged
+    termination_reason: np.ndarray  # (R,) str, "truncated" at the time limit
+    end_time: np.ndarray  # (R,) s, time of the terminal state
+    settle_time: np.ndarray  # (R,) s (NaN: not settled at the end)
+    final_edge_error: np.ndarray  # (R, E) m
+    max_edge_error_after_20s: np.ndarray  # (R,) m, max |e_ij| over t >= 20 s (NaN if not reached)
+    min_distance: np.ndarray  # (R,) m, all pairs, every physics step and the initial state
+    min_b3z: np.ndarray  # (R,) min over vehicles / physics steps of cos(phi) cos(theta)
+    min_b3z_initial: np.ndarray  # (R,)
+    interception_error_last10s: np.ndarray  # (R,) m, mean |p_leader - p_T| over the last 10 s
+    target_velocity_error_last10s: np.ndarray  # (R,) m/s, mean |v_T hat - v_T| (leader) over the last 10 s
+    initial_positions: np.ndarray  # (R, N, 3) m
+    resamples: np.ndarray  # (R,) int, initial draws rejected as outside the controller's domain
+    wall_time: float  # s
+
+    @property
+    def runs(self) -> int:
+        return len(self.success)
+
+    def summary(self) -> dict:
+        """Aggregate statistics (JSON-serialisable; ``None`` where no run defines a value)."""
+
+        def stats(a, qs=(5, 50, 95)):
+            a = np.asarray(a, dtype=np.float64)
+            a = a[np.isfinite(a)]
+            if len(a) == 0:
+                return None
+            out = {"min": _f(a.min()), "mean": _f(a.mean())}
+            out.update({f"p{q}": _f(np.percentile(a, q)) for q in qs})
+            out["max"] = _f(a.max())
+            return out
+
+        reasons, counts = np.unique(self.termination_reason.astype(str), return_counts=True)
+        settled = np.isfinite(self.settle_time)
+        return {
+            "scenario": self.scenario,
+            "runs": self.runs,
+            "success_rate": _f(self.success.mean()),
+            "successes": int(self.success.sum()),
+            "runs_violating": {k: int(v.sum()) for k, v in self.violated.items()},
+            "end_reason": {str(r): int(c) for r, c in zip(reasons, counts, strict=True)},
+            "settled_fraction": _f(settled.mean()),
+            "settle_time_s": stats(self.settle_time),
+            "final_max_abs_edge_error_m": stats(np.abs(self.final_edge_error).max(-1)),
+            "max_abs_edge_error_after_20s_m": stats(self.max_edge_error_after_20s),
+            "min_distance_m": stats(self.min_distance),
+            "min_b3z": stats(self.min_b3z),
+            "runs_min_b3z_below_initial": int(np.sum(self.min_b3z < self.min_b3z_initial - 1e-9)),
+            "interception_error_last10s_m": stats(self.interception_error_last10s),
+            "target_velocity_error_last10s_mps": stats(self.target_velocity_error_last10s),
+            "initial_draws_rejected": int(self.resamples.sum()),
+            "wall_time_s": _f(self.wall_time),
+            "simulated_s_total": _f(self.end_time.sum()),
+            "settings": self.settings,
+        }
+
+    def per_run(self) -> dict:
+        """The per-run arrays as a JSON-friendly dict."""
+        return {
+            "success": self.success,
+            "termination_reason": self.termination_reason.astype(str).tolist(),
+            "end_time_s": self.end_time,
+            "settle_time_s": self.settle_time,
+            "final_edge_error_m": self.final_edge_error,
+            "max_abs_edge_error_after_20s_m": self.max_edge_error_after_20s,
+            "min_distance_m": self.min_distance,
+            "min_b3z": self.min_b3z,
+            "min_b3z_initial": self.min_b3z_initial,
+            "interception_error_last10s_m": self.interception_error_last10s,
+            "target_velocity_error_last10s_mps": self.target_velocity_error_last10s,
+            "violated": self.violated,
+            "resamples": self.resamples,
+        }
+
+
+def _infeasible(core, margin: float) -> np.ndarray:
+    """``(B,)`` True where the true initial state is outside the expert's domain, with ``margin`` m.
+
+    Domain: every edge strictly inside the funnel at t = 0, ``sqrt(d^2 - L0) < |p_ij| <
+    sqrt(d^2 + U0)`` (``controller.md`` §4), and every pair at least the collision distance
+    apart; both by ``margin`` so that the measurement noise the policy's own check sees cannot
+    flip the decision. Attitudes are drawn upright (tilt < 90 degrees), always inside.
+    """
+    sc = core.scenario
+    pos = core.x[..., 0:3]
+    fun = sc.funnel
+    d = core.edge_d
+    dist = np.linalg.norm(pos[:, core.edges[:, 0]] - pos[:, core.edges[:, 1]], axis=-1)
+    lo = np.sqrt(np.maximum(d**2 - fun.L0, 0.0)) + margin
+    up = np.sqrt(d**2 + fun.U0) - margin
+    bad = ((dist <= lo) | (dist >= up)).any(-1)
+    bad |= _pair_min_distance(pos) <= sc.constraints.collision_distance + margin
+    return bad
+
+
+def _ensure_feasible(venv, obs, mask, margin, max_tries, counts=None):
+    """Redraw (from each swarm's own generator) the swarms in ``mask`` whose state is infeasible."""
+    for _ in range(max_tries):
+        bad = _infeasible(venv.core, margin) & mask
+        if not bad.any():
+            return obs
+        if counts is not None:
+            counts += bad
+        obs, _ = venv.reset(options={"reset_mask": bad})
+    raise RuntimeError(
+        f"no feasible initial state after {max_tries} draws; reduce position_jitter (the funnel's upper wall at "
+        "t = 0 is sqrt(d^2 + U0) and its lower wall sqrt(d^2 - L0))"
+    )
+
+
+def monte_carlo(scenario="paper", runs: int = 200, *, duration: float = 60.0, seed: int = 0,
+                position_jitter: float = 2.0, max_tilt_deg: float = 60.0, phase_range: float = np.pi,
+                feasibility_margin: float = 0.1, max_redraws: int = 1000, **env_kwargs) -> MonteCarloResult:
+    """Batched Monte Carlo of the expert: one ``vector_env(num_envs=runs)``, one batched policy.
+
+    Each swarm starts at the scenario's nominal positions plus a uniform offset in
+    ``[-position_jitter, position_jitter]^3`` per vehicle, at rest, with a random upright
+    attitude (tilt uniform in ``[0, max_tilt_deg]``, uniform tilt direction and yaw), a random
+    disturbance phase in ``[0, phase_range)`` s and its own noise stream; swarm ``b`` is seeded
+    with ``seed + b``.
+
+    **Initial-state domain (resampling).** The expert is defined only inside the funnel at
+    ``t = 0`` (``controller.md`` §4). Draws that put an edge within ``feasibility_margin`` of a
+    funnel wall (or any pair within it of the collision distance) are *rejected and redrawn*
+    from the same swarm's generator, so the sample is the jitter distribution conditioned on
+    the domain; ``MonteCarloResult.resamples`` counts the rejections (with the paper's
+    positions, a 2 m jitter occasionally stretches edge 1-2, 16.3 m nominal, past the 20 m
+    upper wall). Swarms that end early are autoreset by the env (NEXT_STEP); they are redrawn
+    the same way so the policy never sees an infeasible start, and their later steps are ignored.
+
+    Each run stops at its first termination or truncation (the step where the flag is set);
+    with ``max_steps = duration / agent_dt`` all surviving runs truncate together.
+
+    Args:
+        scenario: Registered name or ``Scenario``. runs: Number of swarms ``B``.
+        duration: Episode length, s. seed: Base seed.
+        position_jitter: m. max_tilt_deg: Tilt bound of the random attitudes, degrees (< 90).
+        phase_range: Disturbance phase range, s (``Scenario.disturbance_phase_range``).
+        feasibility_margin: m, see above. max_redraws: Give up after this many redraw rounds.
+        **env_kwargs: More :func:`quadformation_env.vector_env` arguments / scenario overrides.
+    """
+    if not (isinstance(runs, (int, np.integer)) and runs >= 1):
+        raise ValueError(f"runs must be a positive integer, got {runs!r}")
+    if env_kwargs.get("action_mode", "wrench") != "wrench":
+        raise ValueError("monte_carlo runs the expert through the wrench action; use action_mode='wrench'")
+    base = make_scenario(scenario)
+    ini = InitialState(positions=base.initial.positions, euler=None, position_jitter=float(position_jitter),
+                       random_tilt_deg=float(max_tilt_deg))
+    venv = vector_env(num_envs=int(runs), scenario=base, initial=ini, duration=float(duration),
+                      disturbance_phase_range=float(phase_range), **env_kwargs)
+    core = venv.core
+    sc = venv.scenario
+    b = core.num_swarms
+    edges = core.edges
+    ne = len(edges)
+    d_c, cos_lim = sc.constraints.collision_distance, core.cos_tilt_limit
+    leader = sc.leader
+    dt = core.agent_dt
+    t_final = core.max_steps * dt
+
+    t0 = time.perf_counter()
+    resamples = np.zeros(b, dtype=np.int64)
+    obs, _ = venv.reset(seed=int(seed))
+    obs = _ensure_feasible(venv, obs, np.ones(b, dtype=bool), feasibility_margin, max_redraws, resamples)
+    policy = ExpertPolicy(venv)
+
+    pos0 = core.x[..., 0:3].copy()
+    b3z0 = (1.0 - 2.0 * (core.x[..., 7] ** 2 + core.x[..., 8] ** 2)).min(-1)
+    alive = np.ones(b, dtype=bool)
+    min_dist = _pair_min_distance(pos0)
+    min_b3z = b3z0.copy()
+    e0 = np.abs(np.linalg.norm(pos0[:, edges[:, 0]] - pos0[:, edges[:, 1]], axis=-1) - core.edge_d)
+    last_bad = np.where(e0.max(-1) >= SETTLE_TOL, 0.0, -np.inf) if ne else np.full(b, -np.inf)
+    e20 = np.full(b, -np.inf)
+    vsteps = {k: np.zeros(b, dtype=np.int64) for k in CONSTRAINT_NAMES}
+    icpt_sum, icpt_cnt = np.zeros(b), np.zeros(b)
+    vt_sum, vt_cnt = np.zeros(b), np.zeros(b)
+    final_e = np.full((b, ne), np.nan)
+    end_time = np.full(b, np.nan)
+    reason = np.full(b, "", dtype=object)
+    window0 = t_final - 10.0 - _EPS_T
+
+    while alive.any():
+        t_pre = core.t.copy()
+        act = policy(obs)
+        # Target-velocity estimate at t_k (the expert's call on the observation of t_k).
+        vt_err = np.linalg.norm(policy.diagnostics[:, leader, _ex.D_VT_HAT : _ex.D_VT_HAT + 3]
+                                - sc.target.velocity(t_pre), axis=-1)
+        win = alive & (t_pre >= window0)
+        vt_sum[win] += vt_err[win]
+        vt_cnt[win] += 1
+        obs, _, term, trunc, info = venv.step(act)
+        t = info["time"]
+        pos = core.x[..., 0:3]  # terminal states stay in place until the next step's autoreset
+        abs_e = (np.abs(np.linalg.norm(pos[:, edges[:, 0]] - pos[:, edges[:, 1]], axis=-1) - core.edge_d)
+                 if ne else np.zeros((b, 0)))
+        emax = abs_e.max(-1) if ne else np.zeros(b)
+        live = alive
+        last_bad = np.where(live & (emax >= SETTLE_TOL), t, last_bad)
+        e20 = np.where(live & (t >= 20.0 - _EPS_T), np.maximum(e20, emax), e20)
+        min_dist = np.where(live, np.minimum(min_dist, info["margin_collision"].min(-1) + d_c), min_dist)
+        min_b3z = np.where(live, np.minimum(min_b3z, info["margin_overturn"].min(-1) + cos_lim), min_b3z)
+        for k in CONSTRAINT_NAMES:
+            vsteps[k] += live & (info[f"cost_{k}"] > 0).any(-1)
+        win = live & (t >= window0)
+        icpt_sum[win] += info["interception_error"][win]
+        icpt_cnt[win] += 1
+        done = live & (term | trunc)
+        if done.any():
+            idx = np.flatnonzero(done)
+            final_e[idx] = (np.linalg.norm(pos[idx][:, edges[:, 0]] - pos[idx][:, edges[:, 1]], axis=-1)
+                            - core.edge_d)
+            end_time[idx] = t[idx]
+            reason[idx] = [r if r else "truncated" for r in info["termination_reason"][idx]]
+            alive = alive & ~done
+        # Swarms that ended at the previous step were autoreset by this step: keep them feasible.
+        fresh = ~alive & (core.t == 0.0)
+        if fresh.any() and alive.any():
+            obs = _ensure_feasible(venv, obs, fresh, feasibility_margin, max_redraws)
+    wall = time.perf_counter() - t0
+
+    violated = {k: v > 0 for k, v in vsteps.items()}
+    any_violation = np.zeros(b, dtype=bool)
+    for v in violated.values():
+        any_violation |= v
+    settle = np.where(last_bad < 0, 0.0, last_bad + dt)
+    settle = np.where(np.isclose(last_bad, end_time, atol=_EPS_T, rtol=0.0), np.nan, settle)
+    final_ok = (np.abs(final_e) < SETTLE_TOL).all(-1) if ne else np.ones(b, dtype=bool)
+    success = (reason == "truncated") & ~any_violation & final_ok
+    with np.errstate(invalid="ignore", divide="ignore"):
+        icpt = np.where(icpt_cnt > 0, icpt_sum / np.maximum(icpt_cnt, 1), np.nan)
+        vt = np.where(vt_cnt > 0, vt_sum / np.maximum(vt_cnt, 1), np.nan)
+    settings = {
+        "duration_s": float(duration),
+        "seed": int(seed),
+        "position_jitter_m": float(position_jitter),
+        "max_tilt_deg": float(max_tilt_deg),
+        "phase_range_s": float(phase_range),
+        "feasibility_margin_m": float(feasibility_margin),
+        "agent_dt_s": float(dt),
+        "collision_distance_m": float(d_c),
+        "initial_domain": "rejection resampling (funnel feasible and no collision at t = 0)",
+    }
+    return MonteCarloResult(
+        scenario=sc.name,
+        settings=settings,
+        edges=edges.copy(),
+        success=success,
+        violated=violated,
+        violation_steps=vsteps,
+        termination_reason=reason.astype(str),
+        end_time=end_time,
+        settle_time=settle,
+        final_edge_error=final_e,
+        max_edge_error_after_20s=np.where(np.isfinite(e20), e20, np.nan),
+        min_distance=min_dist,
+        min_b3z=min_b3z,
+        min_b3z_initial=b3z0,
+        interception_error_last10s=icpt,
+        target_velocity_error_last10s=vt,
+        initial_positions=pos0,
+        resamples=resamples,
+        wall_time=wall,
+    )
