@@ -250,6 +250,7 @@ class ExpertRun:
     termination_reason: str  # "" while running / on truncation (env convention)
     truncated: bool
     wall_time: float  # s, rollout wall-clock time (logging included)
+    compile_time: float  # s, numba compilation or cache load before the rollout (not in wall_time)
     extra: dict = field(default_factory=dict)  # steps, f_max (N,) and hover_thrust (N,) in N
 
     # -------------------------------------------------------------- derived series
@@ -341,9 +342,23 @@ class ExpertRun:
             "expert_singular_samples": int(np.count_nonzero(flags & _ex.FLAG_SINGULAR)),
             "termination_reason": self.termination_reason or ("truncated" if self.truncated else "running"),
             "wall_time_s": _f(self.wall_time),
+            "compile_time_s": _f(self.compile_time),
             "simulated_s": _f(self.simulated_time),
             "wall_time_per_sim_s": _f(self.wall_time / max(self.simulated_time, 1e-12)),
         }
+
+
+def warm_up() -> float:
+    """Compile (or load from numba's cache) every kernel of an expert rollout; returns seconds.
+
+    Called before the timed part of :func:`run_expert` and :func:`monte_carlo`, so their wall
+    times measure the simulation, not the one-off compilation (reported as ``compile_time_s``).
+    """
+    t0 = time.perf_counter()
+    env = parallel_env("paper")
+    obs, _ = env.reset(seed=0)
+    env.step(ExpertPolicy(env)(obs))
+    return time.perf_counter() - t0
 
 
 def run_expert(scenario="paper", *, duration: float | None = None, seed: int = 0, log_every: int = 1,
@@ -378,6 +393,7 @@ def run_expert(scenario="paper", *, duration: float | None = None, seed: int = 0
     d_c, cos_lim = sc.constraints.collision_distance, core.cos_tilt_limit
     leader = sc.leader
 
+    warm = warm_up()
     t0 = time.perf_counter()
     obs, _ = env.reset(seed=seed)
     policy = ExpertPolicy(env)
@@ -475,6 +491,7 @@ def run_expert(scenario="paper", *, duration: float | None = None, seed: int = 0
         termination_reason=str(reason),
         truncated=truncated,
         wall_time=wall,
+        compile_time=warm,
         extra={
             "steps": k,
             "f_max": [float(x) for x in f_max],
@@ -512,6 +529,7 @@ class MonteCarloResult:
     initial_positions: np.ndarray  # (R, N, 3) m
     resamples: np.ndarray  # (R,) int, initial draws rejected as outside the controller's domain
     wall_time: float  # s
+    compile_time: float  # s, numba compilation or cache load before the run (not in wall_time)
 
     @property
     def runs(self) -> int:
@@ -550,6 +568,7 @@ class MonteCarloResult:
             "target_velocity_error_last10s_mps": stats(self.target_velocity_error_last10s),
             "initial_draws_rejected": int(self.resamples.sum()),
             "wall_time_s": _f(self.wall_time),
+            "compile_time_s": _f(self.compile_time),
             "simulated_s_total": _f(self.end_time.sum()),
             "settings": self.settings,
         }
@@ -658,6 +677,7 @@ def monte_carlo(scenario="paper", runs: int = 200, *, duration: float = 60.0, se
     dt = core.agent_dt
     t_final = core.max_steps * dt
 
+    warm = warm_up()
     t0 = time.perf_counter()
     resamples = np.zeros(b, dtype=np.int64)
     obs, _ = venv.reset(seed=int(seed))
@@ -761,4 +781,5 @@ def monte_carlo(scenario="paper", runs: int = 200, *, duration: float = 60.0, se
         initial_positions=pos0,
         resamples=resamples,
         wall_time=wall,
+        compile_time=warm,
     )

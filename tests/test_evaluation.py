@@ -38,7 +38,8 @@ METRIC_KEYS = {
     "max_tilt_deg", "max_tilt_after_1s_deg", "min_b3z", "min_b3z_initial", "thrust_min_N", "thrust_max_N",
     "thrust_min_after_20s_N", "thrust_max_after_20s_N", "torque_peak_Nm", "torque_peak_after_1s_Nm",
     "torque_peak_after_20s_Nm", "torque_std_after_20s_Nm", "violations", "expert_clamped_samples",
-    "expert_singular_samples", "termination_reason", "wall_time_s", "simulated_s", "wall_time_per_sim_s",
+    "expert_singular_samples", "termination_reason", "wall_time_s", "compile_time_s", "simulated_s",
+    "wall_time_per_sim_s",
 }
 
 # Metrics defined only for windows a 3 s run does not reach.
