@@ -180,3 +180,19 @@ def test_k5_and_tetrahedron_fly_without_violations():
         first, infos = first_costs(env, qf.ExpertPolicy(env), obs)
         assert first == {}, name
         assert infos["quad_0"]["termination_reason"] == ""
+
+
+def test_partial_reset_leaves_the_other_swarms_hosted_expert_alone():
+    """A swarm's residual-mode trajectory does not depend on when the others are reset."""
+    venv = qf.vector_env(3, "paper", action_mode="residual", agent_dt=0.004)
+    ref = qf.vector_env(3, "paper", action_mode="residual", agent_dt=0.004)
+    obs, _ = venv.reset(seed=7)
+    robs, _ = ref.reset(seed=7)
+    zero = np.zeros((3, 3, 4), np.float32)
+    for k in range(30):
+        if k == 10:
+            venv.reset(options={"reset_mask": np.array([False, True, False])})
+        obs, *_ = venv.step(zero)
+        robs, *_ = ref.step(zero)
+        np.testing.assert_array_equal(obs[[0, 2]], robs[[0, 2]])
+    np.testing.assert_array_equal(venv.state()[[0, 2]], ref.state()[[0, 2]])

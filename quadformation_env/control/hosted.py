@@ -57,25 +57,44 @@ class BatchedExpert:
         self.needs_init[m] = True
         self.applied[m] = 0.0
 
-    def __call__(self, obs: np.ndarray, applied_prev: np.ndarray | None = None) -> np.ndarray:
+    def __call__(self, obs: np.ndarray, applied_prev: np.ndarray | None = None,
+                 rows: np.ndarray | None = None) -> np.ndarray:
         """The expert's command at this sample, in action units ``(B, N, 4)`` float64.
 
         Args:
             obs: ``(B, N, D)`` observation rows (float32 or float64; extra columns ignored).
             applied_prev: Physical wrench applied over the previous sample; default: the
                 previous command as the env applies it.
+            rows: ``(B,)`` bool: advance only these swarms (a partial reset); the others keep
+                their states, commands and applied wrenches untouched.
         """
         if applied_prev is not None:
             self.applied[...] = applied_prev
-        o = np.ascontiguousarray(obs[..., : self.width], dtype=np.float64)
         nm = self.nominal
-        expert_kernel(o, self.applied, self.state, self.needs_init, nm["mass"], nm["inertia"], nm["f_max"],
-                      nm["tau_max"], self.funnel, self.gain_array, self.dt, self.wrench, self.flags, self.diag)
-        self.needs_init[:] = False
-        a = np.clip(wrench_to_action(self.wrench, self.f_lim, self.tau_lim), -1.0, 1.0)
-        self.action = a.astype(np.float32).astype(np.float64)
-        self.applied = action_to_wrench(self.action, self.f_lim, self.tau_lim)
+        if rows is None:
+            o = np.ascontiguousarray(obs[..., : self.width], dtype=np.float64)
+            expert_kernel(o, self.applied, self.state, self.needs_init, nm["mass"], nm["inertia"], nm["f_max"],
+                          nm["tau_max"], self.funnel, self.gain_array, self.dt, self.wrench, self.flags, self.diag)
+            self.needs_init[:] = False
+            self.action = self._quantise(self.wrench, self.f_lim, self.tau_lim)
+            self.applied = action_to_wrench(self.action, self.f_lim, self.tau_lim)
+            return self.action
+        idx = np.flatnonzero(rows)
+        o = np.ascontiguousarray(obs[idx, :, : self.width], dtype=np.float64)
+        state, wrench, flags, diag = self.state[idx], self.wrench[idx], self.flags[idx], self.diag[idx]
+        expert_kernel(o, self.applied[idx], state, self.needs_init[idx], *(nm[k][idx] for k in
+                      ("mass", "inertia", "f_max", "tau_max")), self.funnel, self.gain_array, self.dt,
+                      wrench, flags, diag)
+        self.state[idx], self.wrench[idx], self.flags[idx], self.diag[idx] = state, wrench, flags, diag
+        self.needs_init[idx] = False
+        self.action[idx] = self._quantise(wrench, self.f_lim[idx], self.tau_lim[idx])
+        self.applied[idx] = action_to_wrench(self.action[idx], self.f_lim[idx], self.tau_lim[idx])
         return self.action
+
+    @staticmethod
+    def _quantise(wrench: np.ndarray, f_lim: np.ndarray, tau_lim: np.ndarray) -> np.ndarray:
+        """The command in action units, clipped and rounded to float32 as an agent's action is."""
+        return np.clip(wrench_to_action(wrench, f_lim, tau_lim), -1.0, 1.0).astype(np.float32).astype(np.float64)
 
 
 class HostedExpert(BatchedExpert):
@@ -96,7 +115,13 @@ class HostedExpert(BatchedExpert):
     def last_action(self) -> np.ndarray:
         return self.action
 
-    def command(self, obs: np.ndarray) -> None:
-        """Run the expert on ``obs`` (in place: its expert block receives the command)."""
-        self(obs)
-        obs[..., -ol.EXPERT_SIZE :] = self.action
+    def command(self, obs: np.ndarray, rows: np.ndarray | None = None) -> None:
+        """Run the expert on ``obs`` (in place: its expert block receives the command).
+
+        ``rows`` restricts the call to some swarms (the ones a partial reset restarts).
+        """
+        self(obs, rows=rows)
+        if rows is None:
+            obs[..., -ol.EXPERT_SIZE :] = self.action
+        else:
+            obs[rows, :, -ol.EXPERT_SIZE :] = self.action[rows]

@@ -204,7 +204,7 @@ class FormationSim:
         self._observe(mask)
         if self.expert is not None:
             self.expert.reset(mask)
-            self.expert.command(self.obs)
+            self.expert.command(self.obs, rows=mask)
         return self.obs
 
     # ------------------------------------------------------------------ step
