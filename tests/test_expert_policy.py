@@ -196,3 +196,33 @@ def test_partial_reset_leaves_the_other_swarms_hosted_expert_alone():
         robs, *_ = ref.step(zero)
         np.testing.assert_array_equal(obs[[0, 2]], robs[[0, 2]])
     np.testing.assert_array_equal(venv.state()[[0, 2]], ref.state()[[0, 2]])
+
+
+def test_velocity_offset_enters_the_velocity_profile_only():
+    from quadformation_env.control import expert as ex
+
+    env = qf.parallel_env("paper")
+    obs, _ = env.reset(seed=0)
+    o = np.stack([obs[a] for a in env.possible_agents])[None].astype(np.float64)
+    p = env.core.params
+    g = qf.ExpertGains().as_array()
+
+    def call(offset):
+        state = ex.make_state(1, 3)
+        w, f, d = ex.make_outputs(1, 3)
+        args = (p["mass"], p["inertia"], p["f_max"], p["tau_max"], env.core.funnel, g, 0.002, w, f, d)
+        if offset is None:
+            ex.expert_kernel(o, np.zeros((1, 3, 4)), state, np.ones(1, bool), *args)
+        else:
+            ex.expert_kernel_offset(o, np.zeros((1, 3, 4)), offset, state, np.ones(1, bool), *args)
+        return w.copy(), d.copy()
+
+    w0, d0 = call(None)
+    wz, dz = call(np.zeros((1, 3, 3)))
+    np.testing.assert_array_equal(w0, wz)
+    dv = np.array([[[0.3, -0.2, 0.1], [0.0, 0.0, 0.0], [-0.1, 0.4, 0.0]]])
+    w1, d1 = call(dv)
+    vt = slice(ex.D_VARTHETA, ex.D_VARTHETA + 3)
+    np.testing.assert_allclose(d1[..., vt] - d0[..., vt], dv, atol=1e-12)
+    np.testing.assert_array_equal(w1[0, 1], w0[0, 1])  # vehicle 1 had no offset
+    assert not np.array_equal(w1[0, 0], w0[0, 0])

@@ -538,8 +538,13 @@ def _hold_command(applied, mass, f_max, tau_max, gains, out_wrench):
 
 @njit(cache=True)
 def _vehicle_law(row, n_slots, applied, st, init, mass, jm, f_max, tau_max, funnel, gains, dt,
-                 out_wrench, out_diag, rw, st_backup):  # fmt: skip
-    """The controller of one vehicle at one control sample. Returns the flag bitmask."""
+                 out_wrench, out_diag, rw, st_backup, dv):  # fmt: skip
+    """The controller of one vehicle at one control sample. Returns the flag bitmask.
+
+    ``dv`` (3,) is an external offset added to the velocity profile (a residual policy's
+    velocity correction, m/s, held over the sample: it adds nothing to the profile's time
+    derivative); zeros for the expert alone.
+    """
     flags = 0
     if not _row_is_finite(row, n_slots):
         _hold_command(applied, mass, f_max, tau_max, gains, out_wrench)
@@ -665,6 +670,11 @@ def _vehicle_law(row, n_slots, applied, st, init, mass, jm, f_max, tau_max, funn
     thd0 = (tp0 - tm0) / (2.0 * h_th)
     thd1 = (tp1 - tm1) / (2.0 * h_th)
     thd2 = (tp2 - tm2) / (2.0 * h_th)
+
+    # external velocity offset (residual_velocity mode), held over the sample
+    th0 += dv[0]
+    th1 += dv[1]
+    th2 += dv[2]
 
     # ---- §5.4 velocity error and nominal force vector --------------------------------------
     ve0 = v0 - th0
@@ -879,7 +889,22 @@ def slot_count(obs_dim):
 def expert_kernel(obs, applied_prev, state, needs_init, mass, inertia, f_max, tau_max, funnel, gains, dt,
                   out_wrench, out_flags, out_diag):  # fmt: skip
     """The expert controller for every vehicle of every swarm; see the module docstring."""
+    expert_kernel_offset(obs, applied_prev, np.zeros((0, 0, 3)), state, needs_init, mass, inertia, f_max, tau_max,
+                         funnel, gains, dt, out_wrench, out_flags, out_diag)
+
+
+@njit(cache=True)
+def expert_kernel_offset(obs, applied_prev, v_offset, state, needs_init, mass, inertia, f_max, tau_max, funnel,
+                         gains, dt, out_wrench, out_flags, out_diag):  # fmt: skip
+    """:func:`expert_kernel` with ``v_offset`` ``(B, N, 3)`` (m/s, world) added to every
+    vehicle's velocity profile ``vartheta`` (the residual of ``action_mode="residual_velocity"``;
+    the thrust, attitude and tilt-barrier loops stay the expert's). An empty ``(0, 0, 3)``
+    array means no offset."""
     n_b, n_n, n_d = obs.shape
+    has_offset = v_offset.shape[0] > 0
+    if has_offset and (v_offset.shape[0] != n_b or v_offset.shape[1] != n_n or v_offset.shape[2] != 3):
+        raise ValueError("expert_kernel_offset: v_offset must have shape (B, N, 3)")
+    zero3 = np.zeros(3)
     n_slots = slot_count(n_d)
     if n_slots < 0:
         raise ValueError("expert_kernel: obs.shape[2] is not 22 + 8 K (+ 4) for any K")
@@ -904,7 +929,7 @@ def expert_kernel(obs, applied_prev, state, needs_init, mass, inertia, f_max, ta
             out_flags[b, i] = _vehicle_law(
                 obs[b, i], n_slots, applied_prev[b, i], state[b, i], needs_init[b],
                 mass[b, i], inertia[b, i], f_max[b, i], tau_max[b, i], funnel, gains, dt,
-                out_wrench[b, i], out_diag[b, i], rw, st_backup,
+                out_wrench[b, i], out_diag[b, i], rw, st_backup, v_offset[b, i] if has_offset else zero3,
             )  # fmt: skip
 
 
