@@ -122,7 +122,8 @@ def main() -> None:
             "expert_us_per_vehicle_call": bench_expert(b, n, mt),
         })
     res = {
-        "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}",
+        "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
+                   f"Python {platform.python_version()}",
         "rows": rows,
         "parallel_env_steps_per_s": bench_parallel_env(mt),
         "paper_60s_wall_s": None if args.quick else paper_run_wall(),

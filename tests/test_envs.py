@@ -146,7 +146,7 @@ def test_vector_env_next_step_autoreset():
     obs, _ = venv.reset(seed=0)
     first = obs.copy()
     zero = np.zeros((3, 3, 4), np.float32)
-    for k in range(4):
+    for _ in range(4):
         obs, rew, term, trunc, info = venv.step(zero)
     assert trunc.all() and not term.any()
     assert info["cost"].shape == (3, 3) and info["interception_error"].shape == (3,)

@@ -9,7 +9,7 @@ import pytest
 
 import quadformation_env as qf
 from quadformation_env import obs_layout as ol
-from quadformation_env.scenarios import Constraints, InitialState
+from quadformation_env.scenarios import Constraints
 
 
 def expert_rollout(seconds, seed=1, **kw):

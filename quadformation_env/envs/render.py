@@ -79,7 +79,7 @@ class SwarmRenderer:
         ax.scatter(*tp, marker="*", color="tab:purple", s=80)
         centre = pos.mean(0)
         span = max(2.0, float(np.abs(pos - centre).max()) * 1.2)
-        for setter, c in zip((ax.set_xlim, ax.set_ylim, ax.set_zlim), centre):
+        for setter, c in zip((ax.set_xlim, ax.set_ylim, ax.set_zlim), centre, strict=True):
             setter(c - span, c + span)
         ax.set_xlabel("x E [m]")
         ax.set_ylabel("y N [m]")

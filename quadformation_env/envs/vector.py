@@ -100,7 +100,7 @@ class FormationVectorEnv(VectorEnv):
             reward[resetting] = 0.0
             terminated[resetting] = False
             truncated[resetting] = False
-            for key, val in info.items():
+            for val in info.values():
                 if val.dtype == object:
                     val[resetting] = ""
                 else:
