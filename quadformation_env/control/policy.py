@@ -22,7 +22,7 @@ from __future__ import annotations
 import numpy as np
 
 from .. import obs_layout as ol
-from .hosted import BatchedExpert
+from .hosted import BatchedExpert, scenario_gains, similarity_scale
 
 MAX_EXPERT_DT = 0.005
 """Coarsest agent step (s) at which the expert may act in wrench mode: 200 Hz (``controller.md`` §9)."""
@@ -43,12 +43,17 @@ class ExpertPolicy:
     Args:
         env: A ``parallel_env()`` (dict observations) or ``vector_env()`` (arrays
             ``(B, N, D)``).
-        gains: :class:`~quadformation_env.control.ExpertGains` (default: ``controller.md`` §8).
+        gains: :class:`~quadformation_env.control.ExpertGains` (default: the scenario's
+            recommended overrides ``Scenario.expert_gains`` on ``controller.md`` §8's values).
+
+    The expert is given the nominal vehicle parameters (``core.params``), never the
+    randomised plant's.
 
     Raises:
-        ValueError: The env's agent step is coarser than :data:`MAX_EXPERT_DT` in wrench
-            mode, or (at the first call of an episode) an edge starts outside the funnel,
-            where the expert's barrier is undefined.
+        ValueError: The env is in ``ctbr`` or ``rotor`` mode (the expert commands torques;
+            use ``wrench``, or ``residual`` where the env hosts it), the env's agent step is
+            coarser than :data:`MAX_EXPERT_DT` in wrench mode, or (at the first call of an
+            episode) an edge starts outside the funnel, where the expert's barrier is undefined.
     """
 
     def __init__(self, env, gains=None) -> None:
@@ -56,6 +61,11 @@ class ExpertPolicy:
         self.core = core
         self.agents = [f"quad_{i}" for i in range(core.n)]
         self.mode = core.action_mode
+        if self.mode not in ("wrench", "residual"):
+            raise ValueError(
+                f"ExpertPolicy acts through the wrench action; this env's action_mode is {self.mode!r}. Use "
+                "action_mode='wrench' (the motor model, lag and latency still apply to its wrench) or 'residual'"
+            )
         if self.mode == "wrench" and core.agent_dt > MAX_EXPERT_DT * (1 + 1e-9):
             raise ValueError(
                 f"ExpertPolicy needs an agent step of at most {MAX_EXPERT_DT * 1e3:g} ms in wrench mode "
@@ -63,9 +73,10 @@ class ExpertPolicy:
                 f"loop overturns); this env steps every {core.agent_dt * 1e3:g} ms. Use agent_dt <= "
                 f"{MAX_EXPERT_DT} or action_mode='residual', where the env runs the expert at its own rate"
             )
-        p = core.params
+        p = core.params  # nominal: never the randomised plant's
+        gains = scenario_gains(core.scenario) if gains is None else gains
         self.expert = BatchedExpert(core.num_swarms, core.n, core.max_degree, p, (p["f_max"], p["tau_max"]),
-                                    core.funnel, core.agent_dt, gains)
+                                    core.funnel, core.agent_dt, gains, similarity_scale(core.scenario, p))
 
     def reset(self) -> None:
         """Forget the controller's internal states (done automatically at t = 0)."""

@@ -1,17 +1,23 @@
 """Layer 1: the rigid-body model of a quadrotor swarm, batched over (B swarms, N vehicles).
 
-Pure numpy set-up code and one numba-compiled integrator; no Gymnasium import.
+Pure numpy set-up code and the numba-compiled integrators (ideal actuators:
+:func:`integrate`; with rotors, lag, latency, rate loop and wind: :func:`integrate_actuated`),
+actuator models (``actuators``), wind (``wind``), the counter-based random streams (``rng``);
+no Gymnasium import.
 """
 
+from .actuators import MODE_CTBR, MODE_ROTOR, MODE_WRENCH, ROTOR_SPIN, Actuation, MotorModel, RateController
 from .disturbances import (
     NO_DISTURBANCE,
+    CompositeDisturbance,
     Disturbance,
     FunctionDisturbance,
+    Push,
     SinusoidalDisturbance,
     ZeroDisturbance,
     paper_wind,
 )
-from .rigid_body import STATE_SIZE, funnel_bounds, integrate, pack_state
+from .rigid_body import STATE_SIZE, funnel_bounds, integrate, integrate_actuated, pack_state
 from .rotations import (
     euler_zyx_to_rotation,
     quaternion_to_rotation,
@@ -21,9 +27,34 @@ from .rotations import (
     so3_exp,
     tilt_angle,
 )
-from .vehicle import GRAVITY, PAPER_VEHICLE, VehicleParams, action_to_wrench, stack_vehicles, wrench_to_action
+from .vehicle import (
+    CRAZYFLIE,
+    CRAZYFLIE_MOTOR,
+    GRAVITY,
+    PAPER_VEHICLE,
+    VehicleParams,
+    action_to_wrench,
+    stack_vehicles,
+    wrench_to_action,
+)
+from .wind import AIR_DENSITY, Wind, advance_gusts
 
 __all__ = [
+    "AIR_DENSITY",
+    "CRAZYFLIE",
+    "CRAZYFLIE_MOTOR",
+    "MODE_CTBR",
+    "MODE_ROTOR",
+    "MODE_WRENCH",
+    "ROTOR_SPIN",
+    "Actuation",
+    "CompositeDisturbance",
+    "MotorModel",
+    "Push",
+    "RateController",
+    "Wind",
+    "advance_gusts",
+    "integrate_actuated",
     "GRAVITY",
     "NO_DISTURBANCE",
     "PAPER_VEHICLE",

@@ -7,7 +7,10 @@ evaluates it at the RK4 stage times of one control step and hands the table to t
 compiled integrator, so a disturbance can be any vectorised numpy function of time.
 
 :class:`SinusoidalDisturbance` (a bias plus a sum of sinusoids) covers the paper's wind;
-:class:`FunctionDisturbance` wraps a user function; :data:`NO_DISTURBANCE` is zero.
+:class:`FunctionDisturbance` wraps a user function; :class:`Push` is a rectangular force
+pulse for robustness tests; ``d1 + d2`` (:class:`CompositeDisturbance`) sums models;
+:data:`NO_DISTURBANCE` is zero. Air-relative drag and gusts are not a disturbance table but
+:class:`quadformation_env.dynamics.Wind` (they depend on the vehicle's velocity).
 """
 
 from __future__ import annotations
@@ -23,6 +26,8 @@ __all__ = [
     "FunctionDisturbance",
     "ZeroDisturbance",
     "NO_DISTURBANCE",
+    "CompositeDisturbance",
+    "Push",
     "paper_wind",
 ]
 
@@ -36,6 +41,11 @@ class Disturbance:
     def bound(self) -> np.ndarray:
         """Upper bound on ``|component|`` over all time, shape ``(6,)`` (Assumption of boundedness)."""
         raise NotImplementedError
+
+    def __add__(self, other: Disturbance) -> CompositeDisturbance:
+        if not isinstance(other, Disturbance):
+            return NotImplemented
+        return CompositeDisturbance((self, other))
 
 
 @dataclass(frozen=True)
@@ -139,3 +149,83 @@ class FunctionDisturbance(Disturbance):
 
     def bound(self) -> np.ndarray:
         return np.asarray(self.max_abs, dtype=np.float64)
+
+
+@dataclass(frozen=True)
+class CompositeDisturbance(Disturbance):
+    """The sum of several disturbance models (``d1 + d2`` builds one).
+
+    Attributes:
+        parts: The summed models.
+    """
+
+    parts: tuple[Disturbance, ...] = ()
+
+    def __post_init__(self) -> None:
+        flat: list[Disturbance] = []
+        for p in self.parts:
+            if not isinstance(p, Disturbance):
+                raise TypeError(f"CompositeDisturbance.parts must be Disturbance objects, got {type(p).__name__}")
+            flat.extend(p.parts if isinstance(p, CompositeDisturbance) else (p,))
+        object.__setattr__(self, "parts", tuple(flat))
+
+    def __call__(self, t: np.ndarray, n: int) -> np.ndarray:
+        t = np.asarray(t, dtype=np.float64)
+        out = np.zeros(t.shape + (n, 6))
+        for p in self.parts:
+            out = out + p(t, n)
+        return out
+
+    def bound(self) -> np.ndarray:
+        return np.sum([p.bound() for p in self.parts], axis=0) if self.parts else np.zeros(6)
+
+
+@dataclass(frozen=True)
+class Push(Disturbance):
+    """A push: a constant force (and torque) on some vehicles for ``duration`` s from ``start``.
+
+    Active for ``start <= t < start + duration`` on the disturbance clock (the swarm's time
+    plus its ``disturbance_phase_range`` offset, 0 by default). The integrator samples a
+    disturbance at the RK4 stage times (every ``sim_dt / 2``), so the pulse edges are resolved
+    to half a physics step: the delivered impulse is ``force * duration`` to within
+    ``|force| * sim_dt``. Choose ``duration >= sim_dt``.
+
+    Attributes:
+        start: Onset, s. duration: Length, s (> 0).
+        force: World-frame force ``(Fx, Fy, Fz)``, N.
+        torque: Body-frame torque ``(tx, ty, tz)``, N m.
+        vehicles: Indices of the pushed vehicles (0-based); ``None``: all of them.
+    """
+
+    start: float = 0.0
+    duration: float = 0.1
+    force: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    torque: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    vehicles: tuple[int, ...] | None = None
+
+    def __post_init__(self) -> None:
+        if not (np.isfinite(self.start) and np.isfinite(self.duration) and self.duration > 0):
+            raise ValueError(f"Push needs a finite start and a duration > 0 s, got {self.start!r}, {self.duration!r}")
+        for name in ("force", "torque"):
+            v = tuple(float(x) for x in getattr(self, name))
+            if len(v) != 3 or not all(np.isfinite(v)):
+                raise ValueError(f"Push.{name} must be 3 finite numbers, got {getattr(self, name)!r}")
+            object.__setattr__(self, name, v)
+        if self.vehicles is not None:
+            idx = tuple(int(i) for i in self.vehicles)
+            if not idx or min(idx) < 0:
+                raise ValueError(f"Push.vehicles must be None or non-negative vehicle indices, got {self.vehicles!r}")
+            object.__setattr__(self, "vehicles", idx)
+
+    def __call__(self, t: np.ndarray, n: int) -> np.ndarray:
+        t = np.asarray(t, dtype=np.float64)
+        if self.vehicles is not None and max(self.vehicles) >= n:
+            raise ValueError(f"Push.vehicles {self.vehicles} has an index >= the number of vehicles {n}")
+        on = ((t >= self.start) & (t < self.start + self.duration)).astype(np.float64)
+        row = np.zeros((n, 6))
+        sel = slice(None) if self.vehicles is None else list(self.vehicles)
+        row[sel] = np.concatenate([self.force, self.torque])
+        return on[..., None, None] * row
+
+    def bound(self) -> np.ndarray:
+        return np.abs(np.concatenate([self.force, self.torque]))

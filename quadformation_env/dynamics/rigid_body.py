@@ -13,7 +13,21 @@ Omega (3, rad/s)]``; a swarm batch is ``x`` of shape ``(B, N, 13)``.
 :func:`integrate` runs ``n_sub`` fixed RK4 steps of ``sim_dt`` with the wrench held (zero-order
 hold over the control step), re-normalises the quaternion after every step and evaluates
 the constraints of ``controller.md`` §10 on the true state after every step, keeping the
-worst value of each over the control step.
+worst value of each over the control step. It is the ideal-actuator path (the paper's
+Assumption 5), used whenever no actuator or air model is on.
+
+:func:`integrate_actuated` is the same integrator with the actuator models of
+:mod:`quadformation_env.dynamics.actuators` (command latency, the body-rate loop, rotor
+allocation and limits, exact first-order lag, a per-vehicle plant mixer) and the wind of
+:mod:`quadformation_env.dynamics.wind`: quadratic drag on the air-relative velocity,
+evaluated inside every RK4 stage, plus a constant world force::
+
+    m v' = -m g e3 + f R e3 + Delta_x(t) + F_w - 1/2 rho C_d A |v - w| (v - w)
+
+Both share the derivative (the plant model) and the constraint checks below (one
+implementation of each); the four-stage RK4 combination is written out in each kernel (as a
+helper, numba's inlining cost the ideal kernel about 35 %, measured). With every option off
+the two give the same numbers.
 """
 
 from __future__ import annotations
@@ -21,6 +35,7 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
+from .actuators import MODE_CTBR, MODE_ROTOR
 from .vehicle import GRAVITY
 
 STATE_SIZE = 13
@@ -33,7 +48,9 @@ STATUS_OK = 0
 STATUS_NONFINITE = 1
 STATUS_DIVERGED = 2
 
-__all__ = ["STATE_SIZE", "POS", "VEL", "QUAT", "OMEGA", "integrate", "funnel_bounds", "pack_state"]
+__all__ = [
+    "STATE_SIZE", "POS", "VEL", "QUAT", "OMEGA", "funnel_bounds", "integrate", "integrate_actuated", "pack_state",
+]
 
 
 def pack_state(pos: np.ndarray, vel: np.ndarray, quat: np.ndarray, omega: np.ndarray) -> np.ndarray:
@@ -49,8 +66,11 @@ def funnel_bounds(t: float, funnel: np.ndarray) -> tuple[float, float]:
 
 
 @nb.njit(cache=True, inline="always")
-def _deriv(x, f, tau, m, jm, jinv, d, out):
-    """Time derivative of one vehicle's 13-state; writes ``out``."""
+def _deriv(x, f, tau, m, jm, jinv, d, kd, air, out):
+    """Time derivative of one vehicle's 13-state; writes ``out``.
+
+    ``kd = 1/2 rho C_d A`` (kg/m) and ``air`` (3, m/s) give the quadratic drag; ``kd = 0`` skips it.
+    """
     qw, qx, qy, qz = x[6], x[7], x[8], x[9]
     wx, wy, wz = x[10], x[11], x[12]
     # b3 = R e3 from the quaternion.
@@ -58,9 +78,18 @@ def _deriv(x, f, tau, m, jm, jinv, d, out):
     b3y = 2.0 * (qy * qz - qw * qx)
     b3z = 1.0 - 2.0 * (qx * qx + qy * qy)
     out[0], out[1], out[2] = x[3], x[4], x[5]
-    out[3] = (f * b3x + d[0]) / m
-    out[4] = (f * b3y + d[1]) / m
-    out[5] = (f * b3z + d[2]) / m - GRAVITY
+    fx = f * b3x + d[0]
+    fy = f * b3y + d[1]
+    fz = f * b3z + d[2]
+    if kd > 0.0:  # quadratic drag on the air-relative velocity
+        rx, ry, rz = x[3] - air[0], x[4] - air[1], x[5] - air[2]
+        c = kd * np.sqrt(rx * rx + ry * ry + rz * rz)
+        fx -= c * rx
+        fy -= c * ry
+        fz -= c * rz
+    out[3] = fx / m
+    out[4] = fy / m
+    out[5] = fz / m - GRAVITY
     out[6] = 0.5 * (-qx * wx - qy * wy - qz * wz)
     out[7] = 0.5 * (qw * wx + qy * wz - qz * wy)
     out[8] = 0.5 * (qw * wy - qx * wz + qz * wx)
@@ -75,6 +104,74 @@ def _deriv(x, f, tau, m, jm, jinv, d, out):
     out[10] = jinv[0, 0] * r0 + jinv[0, 1] * r1 + jinv[0, 2] * r2
     out[11] = jinv[1, 0] * r0 + jinv[1, 1] * r1 + jinv[1, 2] * r2
     out[12] = jinv[2, 0] * r0 + jinv[2, 1] * r1 + jinv[2, 2] * r2
+
+
+@nb.njit(cache=True, inline="always")
+def _begin(b, n, ne, accumulate, status, min_pair_dist, min_b3z, max_edge_len, funnel_margin):
+    """Re-initialise swarm ``b``'s extremes (unless accumulating); False if it is to be skipped."""
+    if not accumulate:
+        status[b] = STATUS_OK
+        for i in range(n):
+            min_pair_dist[b, i] = np.inf
+            min_b3z[b, i] = np.inf
+        for e in range(ne):
+            max_edge_len[b, e] = 0.0
+            funnel_margin[b, e] = np.inf
+        return True
+    return status[b] == STATUS_OK
+
+
+@nb.njit(cache=True, inline="always")
+def _check_state(x, b, n, limits, min_b3z, status):
+    """Finite, diverged, min b3_z after one physics step; returns False on a numerical failure."""
+    bad = False
+    for i in range(n):
+        xi = x[b, i]
+        for k in range(STATE_SIZE):
+            if not np.isfinite(xi[k]):
+                bad = True
+        if bad:
+            break
+        v2 = xi[3] * xi[3] + xi[4] * xi[4] + xi[5] * xi[5]
+        w2 = xi[10] * xi[10] + xi[11] * xi[11] + xi[12] * xi[12]
+        if v2 > limits[0] * limits[0] or w2 > limits[1] * limits[1]:
+            status[b] = STATUS_DIVERGED
+        b3z = 1.0 - 2.0 * (xi[7] * xi[7] + xi[8] * xi[8])
+        if b3z < min_b3z[b, i]:
+            min_b3z[b, i] = b3z
+    if bad:
+        status[b] = STATUS_NONFINITE
+    return status[b] == STATUS_OK
+
+
+@nb.njit(cache=True, inline="always")
+def _check_geometry(x, b, n, t_after, edges, edge_d, funnel, min_pair_dist, max_edge_len, funnel_margin):
+    ne = edges.shape[0]
+    for i in range(n):
+        for j in range(i + 1, n):
+            dx = x[b, i, 0] - x[b, j, 0]
+            dy = x[b, i, 1] - x[b, j, 1]
+            dz = x[b, i, 2] - x[b, j, 2]
+            dd = np.sqrt(dx * dx + dy * dy + dz * dz)
+            if dd < min_pair_dist[b, i]:
+                min_pair_dist[b, i] = dd
+            if dd < min_pair_dist[b, j]:
+                min_pair_dist[b, j] = dd
+    lo, up = funnel_bounds(t_after, funnel)
+    for e in range(ne):
+        i, j = edges[e, 0], edges[e, 1]
+        dx = x[b, i, 0] - x[b, j, 0]
+        dy = x[b, i, 1] - x[b, j, 1]
+        dz = x[b, i, 2] - x[b, j, 2]
+        dd = np.sqrt(dx * dx + dy * dy + dz * dz)
+        if dd > max_edge_len[b, e]:
+            max_edge_len[b, e] = dd
+        d2 = edge_d[e] * edge_d[e]
+        mlo = dd - np.sqrt(max(d2 + lo, 0.0))
+        mup = np.sqrt(d2 + up) - dd
+        mm = min(mlo, mup)
+        if mm < funnel_margin[b, e]:
+            funnel_margin[b, e] = mm
 
 
 @nb.njit(cache=True)
@@ -133,17 +230,10 @@ def integrate(
     k4 = np.empty(STATE_SIZE)
     xs = np.empty(STATE_SIZE)
     x_start = np.empty((n, STATE_SIZE))
+    no_air = np.zeros(3)
     for b in range(nb_):
         x_start[:, :] = x[b]
-        if not accumulate:
-            status[b] = STATUS_OK
-            for i in range(n):
-                min_pair_dist[b, i] = np.inf
-                min_b3z[b, i] = np.inf
-            for e in range(ne):
-                max_edge_len[b, e] = 0.0
-                funnel_margin[b, e] = np.inf
-        elif status[b] != STATUS_OK:
+        if not _begin(b, n, ne, accumulate, status, min_pair_dist, min_b3z, max_edge_len, funnel_margin):
             continue
         for s in range(n_sub):
             for i in range(n):
@@ -153,64 +243,258 @@ def integrate(
                 m = mass[b, i]
                 jm = inertia[b, i]
                 ji = inertia_inv[b, i]
-                _deriv(xi, f, tau, m, jm, ji, dist[b, 2 * s, i], k1)
+                # RK4 (written out: as a helper function numba's inlining costs about 35 %, measured)
+                _deriv(xi, f, tau, m, jm, ji, dist[b, 2 * s, i], 0.0, no_air, k1)
                 for k in range(STATE_SIZE):
                     xs[k] = xi[k] + 0.5 * h * k1[k]
-                _deriv(xs, f, tau, m, jm, ji, dist[b, 2 * s + 1, i], k2)
+                _deriv(xs, f, tau, m, jm, ji, dist[b, 2 * s + 1, i], 0.0, no_air, k2)
                 for k in range(STATE_SIZE):
                     xs[k] = xi[k] + 0.5 * h * k2[k]
-                _deriv(xs, f, tau, m, jm, ji, dist[b, 2 * s + 1, i], k3)
+                _deriv(xs, f, tau, m, jm, ji, dist[b, 2 * s + 1, i], 0.0, no_air, k3)
                 for k in range(STATE_SIZE):
                     xs[k] = xi[k] + h * k3[k]
-                _deriv(xs, f, tau, m, jm, ji, dist[b, 2 * s + 2, i], k4)
+                _deriv(xs, f, tau, m, jm, ji, dist[b, 2 * s + 2, i], 0.0, no_air, k4)
                 for k in range(STATE_SIZE):
                     xi[k] += h / 6.0 * (k1[k] + 2.0 * k2[k] + 2.0 * k3[k] + k4[k])
                 qn = np.sqrt(xi[6] * xi[6] + xi[7] * xi[7] + xi[8] * xi[8] + xi[9] * xi[9])
                 for k in range(6, 10):
                     xi[k] /= qn
-            # Constraint checks on the true state after this physics step (controller.md §10).
-            bad = False
-            for i in range(n):
-                xi = x[b, i]
-                for k in range(STATE_SIZE):
-                    if not np.isfinite(xi[k]):
-                        bad = True
-                if bad:
-                    break
-                v2 = xi[3] * xi[3] + xi[4] * xi[4] + xi[5] * xi[5]
-                w2 = xi[10] * xi[10] + xi[11] * xi[11] + xi[12] * xi[12]
-                if v2 > limits[0] * limits[0] or w2 > limits[1] * limits[1]:
-                    status[b] = STATUS_DIVERGED
-                b3z = 1.0 - 2.0 * (xi[7] * xi[7] + xi[8] * xi[8])
-                if b3z < min_b3z[b, i]:
-                    min_b3z[b, i] = b3z
-            if bad:
-                status[b] = STATUS_NONFINITE
-            if status[b] != STATUS_OK:
+            if not _check_state(x, b, n, limits, min_b3z, status):
                 x[b] = x_start
                 break
+            _check_geometry(x, b, n, t0[b] + (s + 1) * h, edges, edge_d, funnel, min_pair_dist, max_edge_len,
+                            funnel_margin)
+
+
+@nb.njit(cache=True, inline="always")
+def _matvec4(m, v, out):
+    for r in range(4):
+        out[r] = m[r, 0] * v[0] + m[r, 1] * v[1] + m[r, 2] * v[2] + m[r, 3] * v[3]
+
+
+@nb.njit(cache=True, inline="always")
+def _scale_to_fit(base, part, lo, hi):
+    """Largest ``lam`` in [0, 1] with ``lo <= base + lam part <= hi`` for every channel (base inside)."""
+    lam = 1.0
+    for k in range(4):
+        if part[k] > 0.0:
+            lam = min(lam, max(hi[k] - base[k], 0.0) / part[k])
+        elif part[k] < 0.0:
+            lam = min(lam, min(lo[k] - base[k], 0.0) / part[k])
+    return lam
+
+
+@nb.njit(cache=True, inline="always")
+def _allocate(alloc, wd, lo, hi, s_f, s_rp, s_y, out):
+    """Rotor allocation with the saturation rule of ``dynamics.actuators``.
+
+    ``out = alloc wd`` when that is within ``[lo, hi]``; otherwise thrust first (clipped so
+    that the collective share fits), then the roll/pitch torque scaled by the largest factor
+    that fits, then the yaw torque scaled into the room left. Finally clipped (rounding only).
+    """
+    f_lo, f_hi = -np.inf, np.inf
+    for k in range(4):
+        a0 = alloc[k, 0]
+        if a0 > 0.0:
+            f_lo = max(f_lo, lo[k] / a0)
+            f_hi = min(f_hi, hi[k] / a0)
+    f = min(max(wd[0], f_lo), f_hi)
+    for k in range(4):
+        s_f[k] = alloc[k, 0] * f
+        s_rp[k] = alloc[k, 1] * wd[1] + alloc[k, 2] * wd[2]
+        s_y[k] = alloc[k, 3] * wd[3]
+    lam = _scale_to_fit(s_f, s_rp, lo, hi)
+    for k in range(4):
+        s_f[k] += lam * s_rp[k]
+    lam = _scale_to_fit(s_f, s_y, lo, hi)
+    for k in range(4):
+        out[k] = min(max(s_f[k] + lam * s_y[k], lo[k]), hi[k])
+
+
+@nb.njit(cache=True)
+def integrate_actuated(
+    x,
+    cmd,
+    mode,
+    mass,
+    inertia,
+    inertia_inv,
+    dist,
+    t0,
+    sim_dt,
+    n_sub,
+    edges,
+    edge_d,
+    funnel,
+    limits,
+    min_pair_dist,
+    max_edge_len,
+    funnel_margin,
+    min_b3z,
+    status,
+    accumulate,
+    use_mixer,
+    alloc,
+    mix,
+    c_lo,
+    c_hi,
+    lag_half,
+    c_state,
+    ring,
+    ring_pos,
+    rate_kp,
+    j_nom,
+    tau_lim,
+    drag_k,
+    air,
+    ext_force,
+    wrench_out,
+):
+    """:func:`integrate` with actuator dynamics and wind (``dynamics.actuators``, ``dynamics.wind``).
+
+    Per physics step ``h`` and vehicle: the setpoint ``u`` (``cmd``, held over the call)
+    passes the latency ring; in ``MODE_CTBR`` the body-rate loop turns ``[f, Omega_des]`` into
+    ``[f, tau]`` from the state at the start of the step; the wrench is allocated to the four
+    actuator channels (``alloc`` with the thrust-first saturation rule of :func:`_allocate`,
+    or clipped to ``[c_lo, c_hi]`` component by component without ``use_mixer``;
+    ``MODE_ROTOR`` commands the channels directly, clipped); the channels lag exactly
+    (``lag_half = exp(-h / (2 T))``, 0 for no lag) and give the plant wrench ``mix c`` at the
+    RK4 stage times ``0, h/2, h``.
+
+    Args (beyond :func:`integrate`'s; every array has leading ``(B, N)`` unless stated):
+        cmd: ``(B, N, 4)`` setpoint in the units of ``mode``. mode: ``MODE_*``.
+        accumulate: As for :func:`integrate`.
+        use_mixer: Channels are rotors (``alloc``/``mix`` used) or the wrench itself.
+        alloc: ``(4, 4)`` nominal wrench -> channel map. mix: ``(4, 4)`` plant channel -> wrench.
+        c_lo, c_hi: ``(4,)`` channel limits. lag_half: lag factor per vehicle (``(B, N)``).
+        c_state: ``(4,)`` channel values (the lag states), updated.
+        ring: ``(B, N, L, 4)`` latency buffer (``L = 0``: no latency); ring_pos: ``(B,)`` int64.
+        rate_kp: ``(3,)`` rate-loop gains, 1/s. j_nom: ``(3, 3)`` nominal inertia.
+        tau_lim: ``(3,)`` torque limits of the rate loop, N m.
+        drag_k: ``1/2 rho C_d A``, kg/m. air: ``(3,)`` air velocity, m/s, world.
+        ext_force: ``(3,)`` constant world force, N.
+        wrench_out: ``(4,)`` out: the plant wrench at the end of the call.
+    """
+    nb_, n = x.shape[0], x.shape[1]
+    ne = edges.shape[0]
+    h = sim_dt
+    depth = ring.shape[2]
+    k1 = np.empty(STATE_SIZE)
+    k2 = np.empty(STATE_SIZE)
+    k3 = np.empty(STATE_SIZE)
+    k4 = np.empty(STATE_SIZE)
+    xs = np.empty(STATE_SIZE)
+    x_start = np.empty((n, STATE_SIZE))
+    u = np.empty(4)
+    wd = np.empty(4)
+    cc = np.empty(4)
+    sf = np.empty(4)
+    srp = np.empty(4)
+    sy = np.empty(4)
+    c0 = np.empty(4)
+    c1 = np.empty(4)
+    c2 = np.empty(4)
+    w0 = np.empty(4)
+    w1 = np.empty(4)
+    w2 = np.empty(4)
+    d0 = np.empty(6)
+    d1 = np.empty(6)
+    d2 = np.empty(6)
+    for b in range(nb_):
+        x_start[:, :] = x[b]
+        if not _begin(b, n, ne, accumulate, status, min_pair_dist, min_b3z, max_edge_len, funnel_margin):
+            continue
+        for s in range(n_sub):
             for i in range(n):
-                for j in range(i + 1, n):
-                    dx = x[b, i, 0] - x[b, j, 0]
-                    dy = x[b, i, 1] - x[b, j, 1]
-                    dz = x[b, i, 2] - x[b, j, 2]
-                    dd = np.sqrt(dx * dx + dy * dy + dz * dz)
-                    if dd < min_pair_dist[b, i]:
-                        min_pair_dist[b, i] = dd
-                    if dd < min_pair_dist[b, j]:
-                        min_pair_dist[b, j] = dd
-            lo, up = funnel_bounds(t0[b] + (s + 1) * h, funnel)
-            for e in range(ne):
-                i, j = edges[e, 0], edges[e, 1]
-                dx = x[b, i, 0] - x[b, j, 0]
-                dy = x[b, i, 1] - x[b, j, 1]
-                dz = x[b, i, 2] - x[b, j, 2]
-                dd = np.sqrt(dx * dx + dy * dy + dz * dz)
-                if dd > max_edge_len[b, e]:
-                    max_edge_len[b, e] = dd
-                d2 = edge_d[e] * edge_d[e]
-                mlo = dd - np.sqrt(max(d2 + lo, 0.0))
-                mup = np.sqrt(d2 + up) - dd
-                mm = min(mlo, mup)
-                if mm < funnel_margin[b, e]:
-                    funnel_margin[b, e] = mm
+                xi = x[b, i]
+                # Latency: the setpoint applied now is the one commanded `depth` steps ago.
+                if depth > 0:
+                    p = ring_pos[b]
+                    for k in range(4):
+                        u[k] = ring[b, i, p, k]
+                        ring[b, i, p, k] = cmd[b, i, k]
+                else:
+                    for k in range(4):
+                        u[k] = cmd[b, i, k]
+                # Desired wrench (or channels).
+                if mode == MODE_CTBR:
+                    jm = j_nom[b, i]
+                    wx, wy, wz = xi[10], xi[11], xi[12]
+                    e0 = rate_kp[0] * (u[1] - wx)
+                    e1 = rate_kp[1] * (u[2] - wy)
+                    e2 = rate_kp[2] * (u[3] - wz)
+                    jw0 = jm[0, 0] * wx + jm[0, 1] * wy + jm[0, 2] * wz
+                    jw1 = jm[1, 0] * wx + jm[1, 1] * wy + jm[1, 2] * wz
+                    jw2 = jm[2, 0] * wx + jm[2, 1] * wy + jm[2, 2] * wz
+                    t_0 = jm[0, 0] * e0 + jm[0, 1] * e1 + jm[0, 2] * e2 + (wy * jw2 - wz * jw1)
+                    t_1 = jm[1, 0] * e0 + jm[1, 1] * e1 + jm[1, 2] * e2 + (wz * jw0 - wx * jw2)
+                    t_2 = jm[2, 0] * e0 + jm[2, 1] * e1 + jm[2, 2] * e2 + (wx * jw1 - wy * jw0)
+                    wd[0] = u[0]
+                    wd[1] = min(max(t_0, -tau_lim[b, i, 0]), tau_lim[b, i, 0])
+                    wd[2] = min(max(t_1, -tau_lim[b, i, 1]), tau_lim[b, i, 1])
+                    wd[3] = min(max(t_2, -tau_lim[b, i, 2]), tau_lim[b, i, 2])
+                else:
+                    for k in range(4):
+                        wd[k] = u[k]
+                # Allocation and the channel limits.
+                if use_mixer and mode != MODE_ROTOR:
+                    _allocate(alloc[b, i], wd, c_lo[b, i], c_hi[b, i], sf, srp, sy, cc)
+                else:
+                    for k in range(4):
+                        cc[k] = min(max(wd[k], c_lo[b, i, k]), c_hi[b, i, k])
+                # Exact first-order lag at the stage times 0, h/2, h.
+                eh = lag_half[b, i]
+                for k in range(4):
+                    if eh > 0.0:
+                        c0[k] = c_state[b, i, k]
+                        c1[k] = cc[k] + (c0[k] - cc[k]) * eh
+                        c2[k] = cc[k] + (c0[k] - cc[k]) * (eh * eh)
+                    else:
+                        c0[k] = cc[k]
+                        c1[k] = cc[k]
+                        c2[k] = cc[k]
+                    c_state[b, i, k] = c2[k]
+                if use_mixer:
+                    _matvec4(mix[b, i], c0, w0)
+                    _matvec4(mix[b, i], c1, w1)
+                    _matvec4(mix[b, i], c2, w2)
+                else:
+                    for k in range(4):
+                        w0[k] = c0[k]
+                        w1[k] = c1[k]
+                        w2[k] = c2[k]
+                for k in range(6):
+                    f_ext = ext_force[b, i, k] if k < 3 else 0.0
+                    d0[k] = dist[b, 2 * s, i, k] + f_ext
+                    d1[k] = dist[b, 2 * s + 1, i, k] + f_ext
+                    d2[k] = dist[b, 2 * s + 2, i, k] + f_ext
+                # RK4 with the stage wrenches w0 (t), w1 (t + h/2), w2 (t + h); drag inside every stage
+                m = mass[b, i]
+                jm = inertia[b, i]
+                ji = inertia_inv[b, i]
+                kd = drag_k[b, i]
+                ai = air[b, i]
+                _deriv(xi, w0[0], w0[1:4], m, jm, ji, d0, kd, ai, k1)
+                for k in range(STATE_SIZE):
+                    xs[k] = xi[k] + 0.5 * h * k1[k]
+                _deriv(xs, w1[0], w1[1:4], m, jm, ji, d1, kd, ai, k2)
+                for k in range(STATE_SIZE):
+                    xs[k] = xi[k] + 0.5 * h * k2[k]
+                _deriv(xs, w1[0], w1[1:4], m, jm, ji, d1, kd, ai, k3)
+                for k in range(STATE_SIZE):
+                    xs[k] = xi[k] + h * k3[k]
+                _deriv(xs, w2[0], w2[1:4], m, jm, ji, d2, kd, ai, k4)
+                for k in range(STATE_SIZE):
+                    xi[k] += h / 6.0 * (k1[k] + 2.0 * k2[k] + 2.0 * k3[k] + k4[k])
+                qn = np.sqrt(xi[6] * xi[6] + xi[7] * xi[7] + xi[8] * xi[8] + xi[9] * xi[9])
+                for k in range(6, 10):
+                    xi[k] /= qn
+                for k in range(4):
+                    wrench_out[b, i, k] = w2[k]
+            if depth > 0:
+                ring_pos[b] = (ring_pos[b] + 1) % depth
+            if not _check_state(x, b, n, limits, min_b3z, status):
+                x[b] = x_start
+                break
+            _check_geometry(x, b, n, t0[b] + (s + 1) * h, edges, edge_d, funnel, min_pair_dist, max_edge_len,
+                            funnel_margin)

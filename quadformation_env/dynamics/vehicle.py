@@ -1,8 +1,44 @@
-"""Vehicle parameters: mass, inertia and actuator limits of one quadrotor.
+"""Vehicle parameters: mass, inertia, actuator limits and actuator models of one quadrotor.
 
 A swarm is a tuple of :class:`VehicleParams`, one per vehicle, so heterogeneous swarms need
 nothing special. :func:`stack_vehicles` turns such a tuple into the ``(N, ...)`` arrays the
-kernels read; the env broadcasts them to ``(B, N, ...)``.
+kernels read; the env broadcasts them to ``(B, N, ...)``. These are the *nominal* (declared)
+parameters: what the expert is given and what the action map uses. The simulated plant may
+differ from them per episode (``scenarios.Randomization``).
+
+Two parameter sets:
+
+* :data:`PAPER_VEHICLE`: the paper's 8.2 kg vehicle, ideal actuators (Assumption 5).
+* :data:`CRAZYFLIE`: a Bitcraze Crazyflie 2.0 (28 g) with its four rotors
+  (:data:`CRAZYFLIE_MOTOR`). Source of the numbers: J. Förster, *System Identification of the
+  Crazyflie 2.0 Nano Quadrocopter*, Bachelor thesis, IDSC, ETH Zurich, August 2015
+  (supervision M. Hamer, R. D'Andrea), https://www.research-collection.ethz.ch/handle/20.500.11850/214143
+  (also http://mikehamer.info/assets/papers/Crazyflie%20Modelling.pdf):
+
+  - inertia ``J = [[16.571710, 0.830806, 0.718277], [0.830806, 16.655602, 1.800197],
+    [0.718277, 1.800197, 29.261652]] 1e-6 kg m^2`` (Förster, ch. 2);
+  - per-rotor thrust against the 16-bit motor command ``c``:
+    ``T = 2.130295e-11 c^2 + 1.032633e-6 c + 5.484560e-4`` N, rotor speed
+    ``omega = 0.04076521 c + 380.8359`` rad/s, yaw torque ``Q = 0.005964552 T + 1.563383e-5``
+    N m (Förster, ch. 3-4). Our quadratic model ``T = k_f omega^2`` takes ``k_f`` as the
+    least-squares fit (in relative error) of these two maps over 20-100 % of the maximum
+    thrust: ``k_f = 1.853e-8 N/(rad/s)^2`` (within 10 % of Förster's map there);
+    ``k_m = 0.005964552 k_f = 1.105e-10 N m/(rad/s)^2`` (the small offset dropped);
+    ``omega_max = 3052 rad/s`` (``c = 65535``), ``omega_min = 0``;
+  - mass 28 g (the value of the models built on Förster's identification; a bare
+    Crazyflie 2.0 is 27 g);
+  - arm length 0.046 m, "x" layout (Bitcraze firmware ``ARM_LENGTH``; 92 mm between
+    diagonal motors);
+  - quadratic drag area ``C_d A = 0.0115 m^2``: chosen so that at 1 m/s air speed it gives
+    the rotor drag Förster identified at hover (``K_aero,xy = 9.1785e-7 kg/rad`` times the
+    sum of the hover rotor speeds, about 7 mN);
+  - motor time constant 30 ms: **an assumption, not Förster's value** (we could not read
+    his motor transfer function in the stored sources); it lies inside the 0-40 ms range the
+    mismatch scenarios randomise. Change it with
+    ``dataclasses.replace(CRAZYFLIE_MOTOR, time_constant=...)``.
+
+  With these numbers ``f_max = 4 k_f omega_max^2 = 0.69 N`` (thrust-to-weight 2.5) and the
+  rotors give at most ``|tau_x|, |tau_y| <= 11.2 mN m``, ``|tau_z| <= 2.1 mN m``.
 """
 
 from __future__ import annotations
@@ -10,6 +46,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+
+from .actuators import MotorModel
 
 GRAVITY = 9.8
 """Gravitational acceleration in m/s^2 (the paper's value). Gravity is ``-GRAVITY e3`` (ENU)."""
@@ -30,6 +68,20 @@ class VehicleParams:
         f_max: Upper collective-thrust limit in N; must exceed the hover thrust ``m g``.
         tau_max: Per-axis body-torque limits ``(tau_x, tau_y, tau_z)`` in N m, > 0.
         name: Label used in logs.
+        motor: A :class:`~quadformation_env.dynamics.actuators.MotorModel` (rotors, mixer,
+            speed limits, lag), or None for ideal actuators (the wrench is applied as
+            commanded). ``f_max`` and ``tau_max`` remain the action map's (declared) limits;
+            :meth:`with_motor` sets them to what the rotors can give.
+        wrench_lag: First-order lag time constant of each wrench component, s, for a vehicle
+            without a motor model (0: none). A vehicle with a motor model lags through
+            ``motor.time_constant`` instead.
+        drag_area: ``C_d A`` of the quadratic air drag ``-1/2 rho C_d A |v - w| (v - w)``,
+            m^2 (0: no drag; ``dynamics.wind``).
+
+    Thrust and torque saturation: without a motor model the env applies
+    ``0 <= f <= f_max`` and ``|tau_k| <= tau_max_k`` (the action map's range); with one, the
+    rotors' speed limits (``motor.max_collective_thrust``, ``motor.max_torque``) after the
+    allocation of ``dynamics.actuators``.
     """
 
     mass: float = 8.2
@@ -37,6 +89,9 @@ class VehicleParams:
     f_max: float = 2.0 * 8.2 * GRAVITY
     tau_max: tuple[float, float, float] = (500.0, 500.0, 500.0)
     name: str = "paper"
+    motor: MotorModel | None = None
+    wrench_lag: float = 0.0
+    drag_area: float = 0.0
 
     def __post_init__(self) -> None:
         if not np.isfinite(self.mass) or self.mass <= 0:
@@ -61,6 +116,23 @@ class VehicleParams:
         tau = np.asarray(self.tau_max, dtype=np.float64)
         if tau.shape != (3,) or not np.all(tau > 0) or not np.all(np.isfinite(tau)):
             raise ValueError(f"VehicleParams.tau_max must be three positive torques in N m, got {self.tau_max!r}")
+        if self.motor is not None:
+            if not isinstance(self.motor, MotorModel):
+                raise TypeError(f"VehicleParams.motor must be a MotorModel or None, got {type(self.motor).__name__}")
+            if not self.motor.max_collective_thrust > hover:
+                raise ValueError(
+                    f"VehicleParams.motor gives at most {self.motor.max_collective_thrust:.4g} N of thrust, not "
+                    f"above the hover thrust {hover:.4g} N of this {self.mass} kg vehicle; raise motor.omega_max or k_f"
+                )
+        if not (np.isfinite(self.wrench_lag) and self.wrench_lag >= 0):
+            raise ValueError(f"VehicleParams.wrench_lag must be a time constant >= 0 s, got {self.wrench_lag!r}")
+        if self.motor is not None and self.wrench_lag > 0:
+            raise ValueError(
+                "VehicleParams.wrench_lag is for vehicles without a motor model; with a motor model set "
+                "motor.time_constant instead"
+            )
+        if not (np.isfinite(self.drag_area) and self.drag_area >= 0):
+            raise ValueError(f"VehicleParams.drag_area must be C_d A >= 0 m^2, got {self.drag_area!r}")
 
     @classmethod
     def diagonal(cls, mass: float, inertia_diag: tuple[float, float, float], **kwargs) -> VehicleParams:
@@ -68,10 +140,25 @@ class VehicleParams:
         kwargs.setdefault("f_max", 2.0 * mass * GRAVITY)
         return cls(mass=mass, inertia=_diag3(inertia_diag), **kwargs)
 
+    @classmethod
+    def with_motor(cls, mass: float, inertia, motor: MotorModel, **kwargs) -> VehicleParams:
+        """A vehicle whose declared limits are its rotors': ``f_max = motor.max_collective_thrust``,
+        ``tau_max = motor.max_torque``. ``inertia`` is a 3x3 matrix or 3 principal moments."""
+        j = np.asarray(inertia, dtype=np.float64)
+        j = np.diag(j) if j.shape == (3,) else j
+        kwargs.setdefault("f_max", motor.max_collective_thrust)
+        kwargs.setdefault("tau_max", motor.max_torque)
+        return cls(mass=mass, inertia=tuple(tuple(float(x) for x in row) for row in j), motor=motor, **kwargs)
+
     @property
     def hover_thrust(self) -> float:
         """``m g`` in N."""
         return self.mass * GRAVITY
+
+    @property
+    def lag(self) -> float:
+        """The actuator time constant, s: ``motor.time_constant`` or ``wrench_lag``."""
+        return self.motor.time_constant if self.motor is not None else self.wrench_lag
 
 
 PAPER_VEHICLE = VehicleParams()
@@ -82,6 +169,24 @@ torque limit of 500 N m per axis is above the expert's measured peak (about 390 
 first milliseconds from the paper's 75-82 degree initial tilts, ``controller.md`` §12.1), so
 the paper's scenario runs unsaturated as in the paper.
 """
+
+
+CRAZYFLIE_MOTOR = MotorModel(
+    k_f=1.853e-8, k_m=0.005964552 * 1.853e-8, arm_length=0.046, omega_max=3052.0, omega_min=0.0,
+    time_constant=0.03, layout="x",
+)
+"""The Crazyflie 2.0's rotors (module docstring: Förster 2015; the 30 ms lag is assumed)."""
+
+CRAZYFLIE = VehicleParams.with_motor(
+    0.028,
+    ((16.571710e-6, 0.830806e-6, 0.718277e-6),
+     (0.830806e-6, 16.655602e-6, 1.800197e-6),
+     (0.718277e-6, 1.800197e-6, 29.261652e-6)),
+    CRAZYFLIE_MOTOR,
+    name="crazyflie2",
+    drag_area=0.0115,
+)
+"""A Bitcraze Crazyflie 2.0 (module docstring), f_max = 0.69 N, tau_max = (11.2, 11.2, 2.1) mN m."""
 
 
 def stack_vehicles(vehicles: tuple[VehicleParams, ...]) -> dict[str, np.ndarray]:

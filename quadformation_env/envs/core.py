@@ -4,17 +4,34 @@ Arrays are ``(B swarms, N vehicles, ...)`` throughout. The ParallelEnv is the ``
 of this class and the VectorEnv the ``B``-swarm view; neither copies its logic.
 
 One agent step (``step``) is ``M = agent_dt / control_dt`` control samples, each of
-``control_dt / sim_dt`` fused RK4 physics steps (:func:`dynamics.integrate`) with the wrench
-held. In ``wrench`` mode ``M = 1`` by default: the agent's action is the wrench. In
+``control_dt / sim_dt`` fused RK4 physics steps (:func:`dynamics.integrate`) with the
+command held. In ``wrench`` mode ``M = 1`` by default: the agent's action is the wrench. In
 ``residual`` mode the core hosts the expert (:mod:`quadformation_env.control`) and runs it
 at every control sample on the same observations an agent would see; the applied wrench is
 ``clip(a_expert + residual_scale * a, -1, 1)`` in action units, with the residual ``a`` held
 over the agent step.
 
-Action map (per agent, ``a`` in ``[-1, 1]^4``, finite values outside are clipped)::
+Action maps (per agent, ``a`` in ``[-1, 1]^4``, finite values outside are clipped; the
+limits are the vehicles' *nominal* (declared) ones, so a box means the same for every
+policy and every randomised plant)::
 
-    f = (a_0 + 1) / 2 * f_max          (N, collective thrust along +b3)
-    tau_k = a_k * tau_max_k            (N m, body axes), k = 1, 2, 3
+    wrench, residual:  f = (a_0 + 1) / 2 * f_max            (N, collective thrust along +b3)
+                       tau_k = a_k * tau_max_k              (N m, body axes), k = 1, 2, 3
+    ctbr:              f as above, Omega_des,k = a_k * max_rate_k   (rad/s, body axes; the
+                       onboard rate loop of dynamics.actuators.RateController makes the torque)
+    rotor:             omega_k^2 = (a_k + 1) / 2 * omega_max^2      (rotor k's thrust
+                       (a_k + 1) / 2 * k_f omega_max^2; needs a motor model on every vehicle)
+
+Parameters: ``params`` are the nominal vehicle parameters (what the expert is given and
+what the action maps use); ``plant`` are those of the simulated vehicles, per swarm, equal
+to ``params`` unless the scenario has a ``Randomization`` (rewritten at every reset).
+
+Realism options (all off in ``"paper"``; with all off the core runs the ideal-actuator
+kernel :func:`dynamics.integrate`, bitwise as before they existed): motor models, actuator
+lag and latency, the ``ctbr``/``rotor`` actions, wind and drag
+(:func:`dynamics.integrate_actuated`); model mismatch (``plant``); sensing delay and dropout
+(:func:`envs.sensors.degrade`). The constraint signals are the same for every action mode:
+evaluated on the true state after every physics step.
 """
 
 from __future__ import annotations
@@ -27,12 +44,16 @@ import numpy as np
 
 from .. import obs_layout as ol
 from ..dynamics import STATE_SIZE, action_to_wrench, integrate, rotation_to_quaternion, stack_vehicles
-from ..dynamics.rigid_body import STATUS_DIVERGED, STATUS_NONFINITE
+from ..dynamics.actuators import MODE_CTBR, MODE_ROTOR, MODE_WRENCH
+from ..dynamics.rigid_body import STATUS_DIVERGED, STATUS_NONFINITE, integrate_actuated
+from ..dynamics.vehicle import GRAVITY
+from ..dynamics.wind import AIR_DENSITY, advance_gusts
 from ..scenarios import CONSTRAINT_NAMES, Scenario
-from .sensors import observe
+from .sensors import MEASURED_END, degrade, observe
 from .signals import FORMATION_ERROR, N_TERMS, R_CONTROL, R_COST, R_FORMATION, R_TARGET, step_signals
 
-ACTION_MODES = ("wrench", "residual")
+ACTION_MODES = ("wrench", "residual", "ctbr", "rotor")
+_MODE_CODES = {"wrench": MODE_WRENCH, "residual": MODE_WRENCH, "ctbr": MODE_CTBR, "rotor": MODE_ROTOR}
 TERMINATION_REASONS = ("", "collision", "connectivity", "funnel", "overturn", "non_finite", "diverged")
 """Values of ``infos[agent]["termination_reason"]``; ``""`` while the episode runs or on truncation."""
 
@@ -58,12 +79,24 @@ class FormationSim:
     Args:
         scenario: The task (see :mod:`quadformation_env.scenarios`).
         num_swarms: ``B``.
-        action_mode: ``"wrench"`` or ``"residual"``.
+        action_mode: ``"wrench"``, ``"residual"``, ``"ctbr"`` or ``"rotor"`` (module docstring).
         agent_dt: Agent step in s; a whole multiple of ``scenario.control_dt``. Default:
-            ``control_dt`` in ``wrench`` mode, :data:`DEFAULT_RESIDUAL_AGENT_DT` in residual mode.
+            ``control_dt``, :data:`DEFAULT_RESIDUAL_AGENT_DT` in residual mode.
         max_steps: Agent steps before truncation; default ``round(duration / agent_dt)``.
         residual_scale: Residual gain in action units (residual modes only).
-        expert_gains: :class:`quadformation_env.control.ExpertGains` for the hosted expert.
+        expert_gains: :class:`quadformation_env.control.ExpertGains` for the hosted expert
+            (default: the scenario's ``expert_gains`` overrides).
+
+    Attributes (beyond the batch state ``x``, ``t``, ``obs``):
+        params: Nominal vehicle parameters ``(B, N, ...)``: ``mass``, ``inertia``,
+            ``inertia_inv``, ``f_max``, ``tau_max`` (the expert's and the action maps').
+        plant: The simulated vehicles' ``mass``, ``inertia``, ``inertia_inv`` (and, with
+            actuator or air models on, ``mix``, ``lag``, ``drag_k``), per swarm; rewritten at
+            reset under ``Scenario.randomization``.
+        actuated: True when the actuator/air kernel runs (any realism option that acts on
+            the plant is on).
+        produced_wrench: ``(B, N, 4)`` the wrench the actuators gave at the end of the last
+            control sample (``actuated`` only).
     """
 
     def __init__(
@@ -89,7 +122,7 @@ class FormationSim:
         self.action_mode = action_mode
         cdt = scenario.control_dt
         if agent_dt is None:
-            agent_dt = cdt if action_mode == "wrench" else max(cdt, DEFAULT_RESIDUAL_AGENT_DT)
+            agent_dt = max(cdt, DEFAULT_RESIDUAL_AGENT_DT) if action_mode == "residual" else cdt
         ratio = agent_dt / cdt
         if not (agent_dt > 0 and abs(ratio - round(ratio)) <= 1e-9 * ratio and round(ratio) >= 1):
             raise ValueError(
@@ -106,9 +139,18 @@ class FormationSim:
             raise ValueError(f"residual_scale must be a non-negative number, got {residual_scale!r}")
         self.residual_scale = float(residual_scale)
 
-        # Vehicle parameters, (B, N, ...): the plant's. The hosted expert gets the nominal ones.
+        # Vehicle parameters, (B, N, ...). params: nominal (the expert's and the action map's);
+        # plant: the simulated vehicles', rewritten at reset under a Randomization.
         veh = stack_vehicles(scenario.vehicles)
         self.params = {k: np.ascontiguousarray(np.broadcast_to(v, (b,) + v.shape)) for k, v in veh.items()}
+        self.nominal = self.params
+        self.plant = {k: self.params[k].copy() for k in ("mass", "inertia", "inertia_inv")}
+        if action_mode == "rotor" and not scenario.motors:
+            raise ValueError(
+                "action_mode='rotor' commands the four rotors and needs a motor model on every vehicle "
+                "(VehicleParams.motor, e.g. dynamics.CRAZYFLIE or the 'crazyflie' scenario); this scenario's "
+                "vehicles have ideal actuators: use 'wrench', 'residual' or 'ctbr'"
+            )
         # Formation graph and neighbour slots.
         g = scenario.graph
         self.edges = g.edge_array.astype(np.int64)
@@ -136,7 +178,7 @@ class FormationSim:
         sn = scenario.sensor_noise
         self.noise = np.array([sn.pos, sn.vel, sn.att, sn.rate, sn.target], dtype=np.float64)
 
-        self.obs_dim = ol.obs_dim(k, with_expert=action_mode != "wrench")
+        self.obs_dim = ol.obs_dim(k, with_expert=action_mode == "residual")
         self.state_dim = 18 * n + 6 + 1
 
         # Batch state.
@@ -160,11 +202,110 @@ class FormationSim:
         w = scenario.reward
         self._weights = np.array([w.formation, w.target, w.control, w.cost, w.alive])
 
+        self._setup_realism()
+
         self.expert = None
-        if action_mode != "wrench":
+        if action_mode == "residual":
             from ..control.hosted import HostedExpert
 
             self.expert = HostedExpert(self, expert_gains)
+
+    # ------------------------------------------------------------------ realism
+    def _setup_realism(self) -> None:
+        """Actuator, wind and sensing state; nothing when every option is off."""
+        sc, b, n = self.scenario, self.num_swarms, self.n
+        vs = sc.vehicles
+        rnd = sc.randomization
+        self.motors = sc.motors
+        lag_nom = np.array([v.lag for v in vs], dtype=np.float64)
+        drag = np.array([v.drag_area for v in vs], dtype=np.float64)
+        self.actuated = bool(
+            self.motors or lag_nom.any() or (rnd is not None and rnd.lag is not None) or sc.actuation.latency_steps > 0
+            or self.action_mode in ("ctbr", "rotor") or sc.wind is not None or drag.any()
+        )
+        self.wind = sc.wind
+        self._gusts = sc.wind is not None and sc.wind.has_gusts
+        self.sensing = sc.sensing
+        self._sensing_on = not sc.sensing.is_off
+        if self._sensing_on:
+            width = MEASURED_END + ol.SLOT_SIZE * self.max_degree
+            self._sense_ring = np.zeros((b, sc.sensing.delay_steps, n, width), dtype=np.float32)
+            self._sense_pos = np.zeros(b, dtype=np.int64)
+        if not self.actuated:
+            return
+
+        def bcast(a):
+            a = np.asarray(a, dtype=np.float64)
+            return np.ascontiguousarray(np.broadcast_to(a, (b,) + a.shape)).copy()
+
+        p = self.params
+        if self.motors:
+            alloc = np.stack([v.motor.allocation() for v in vs])
+            mix = np.stack([v.motor.mixer() for v in vs])
+            c_lo = np.stack([np.full(4, v.motor.omega_min**2) for v in vs])
+            c_hi = np.stack([np.full(4, v.motor.omega_max**2) for v in vs])
+        else:
+            alloc = mix = np.broadcast_to(np.eye(4), (n, 4, 4))
+            c_hi = np.concatenate([p["f_max"][0][:, None], p["tau_max"][0]], -1)
+            c_lo = np.concatenate([np.zeros((n, 1)), -p["tau_max"][0]], -1)
+        self._alloc, self._c_lo, self._c_hi = bcast(alloc), bcast(c_lo), bcast(c_hi)
+        self.plant["mix"] = bcast(mix)
+        self.plant["lag"] = bcast(lag_nom)
+        rho = sc.wind.air_density if sc.wind is not None else AIR_DENSITY
+        self.plant["drag_k"] = bcast(0.5 * rho * drag)
+        self._lag_half = np.zeros((b, n))
+        self._update_lag(np.ones(b, dtype=bool))
+        # Nominal hover: the actuators' state and the latency buffer before t = 0.
+        hover_w = np.zeros((n, 4))
+        hover_w[:, 0] = p["mass"][0] * GRAVITY
+        hover_c = np.einsum("nij,nj->ni", alloc, hover_w) if self.motors else hover_w
+        self._hover_c = np.clip(hover_c, c_lo, c_hi)
+        self._hover_u = self._hover_c if self.action_mode == "rotor" else hover_w
+        self._c_state = bcast(self._hover_c)
+        self._ring = np.zeros((b, n, sc.actuation.latency_steps, 4))
+        self._ring[:] = self._hover_u[None, :, None, :]
+        self._ring_pos = np.zeros(b, dtype=np.int64)
+        self._mode = _MODE_CODES[self.action_mode]
+        rl = sc.actuation.rate_loop
+        self._rate_kp = np.array(rl.kp, dtype=np.float64)
+        self._max_rate = np.array(rl.max_rate, dtype=np.float64)
+        self.produced_wrench = np.zeros((b, n, 4))
+        self._air = np.zeros((b, n, 3))
+        self._ext_force = np.zeros((b, n, 3))
+        if sc.wind is not None:
+            self._wind_mean = np.zeros((b, n, 3))
+            self._gust = np.zeros((b, n, 3))
+            self._wind_counters = np.zeros(b, dtype=np.uint64)
+            self._gust_a, self._gust_s = sc.wind.discretisation(sc.control_dt)
+
+    def _update_lag(self, mask: np.ndarray) -> None:
+        lag = self.plant["lag"][mask]
+        with np.errstate(divide="ignore", over="ignore"):
+            half = np.where(lag > 0, np.exp(-0.5 * self.scenario.sim_dt / np.where(lag > 0, lag, 1.0)), 0.0)
+        self._lag_half[mask] = half
+
+    def _reset_plant(self, bi: int, rng: np.random.Generator) -> None:
+        """Draw swarm ``bi``'s plant (model mismatch) and wind (after the base draws)."""
+        sc = self.scenario
+        rnd = sc.randomization
+        if rnd is not None:
+            d = rnd.draw(rng, self.n)
+            self.plant["mass"][bi] = self.params["mass"][bi] * d["mass"]
+            sq = np.sqrt(d["inertia"])
+            j = sq[:, :, None] * self.params["inertia"][bi] * sq[:, None, :]
+            self.plant["inertia"][bi] = j
+            self.plant["inertia_inv"][bi] = np.linalg.inv(j)
+            if self.actuated:
+                if self.motors:
+                    self.plant["mix"][bi] = np.stack([
+                        v.motor.mixer(v.motor.k_f * fk, v.motor.k_m * fm)
+                        for v, fk, fm in zip(sc.vehicles, d["k_f"], d["k_m"], strict=True)
+                    ])
+                if d["lag"] is not None:
+                    self.plant["lag"][bi] = d["lag"]
+        if sc.wind is not None:
+            mean, gust, force = sc.wind.draw(rng, self.n)
+            self._wind_mean[bi], self._gust[bi], self._ext_force[bi] = mean, gust, force
 
     # ------------------------------------------------------------------ reset
     def reset(self, rngs: list[np.random.Generator], mask: np.ndarray | None = None) -> np.ndarray:
@@ -197,6 +338,19 @@ class FormationSim:
                 self.scenario.disturbance_phase_range > 0
             ) else 0.0
             self.keys[bi] = np.uint64(rng.integers(0, 2**63 - 1, dtype=np.int64))
+            if self.actuated or self.scenario.randomization is not None:
+                self._reset_plant(bi, rng)
+        if self.actuated:
+            self._update_lag(mask)
+            self._c_state[mask] = self._hover_c
+            self._ring[mask] = self._hover_u[None, :, None, :]
+            self._ring_pos[mask] = 0
+            self.produced_wrench[mask] = 0.0
+            if self.wind is not None:
+                self._wind_counters[mask] = 0
+                self._air[mask] = self._wind_mean[mask] + self._gust[mask]
+        if self._sensing_on:
+            self._sense_pos[mask] = 0
         self.t[mask] = 0.0
         self.steps[mask] = 0
         self.counters[mask] = 0
@@ -235,16 +389,18 @@ class FormationSim:
         the views reset them. ``actions`` is validated first; nothing changes if it fails.
         """
         a = self.check_actions(actions)
-        p = self.params
         for k in range(self.samples_per_step):
             if self.expert is None:
                 applied = a
             else:
                 applied = np.clip(self.expert.last_action + self.residual_scale * a, -1.0, 1.0)
-            wrench = action_to_wrench(applied, p["f_max"], p["tau_max"])
+            cmd = self.command(applied)
             if self.expert is not None:
-                self.expert.applied = wrench
-            self._integrate(wrench, accumulate=k > 0)
+                self.expert.applied = cmd
+            self._integrate(cmd, accumulate=k > 0)
+            if self._gusts:
+                advance_gusts(self._gust, self._wind_mean, self._air, self.keys, self._wind_counters, self._gust_a,
+                              self._gust_s, not self.wind.per_vehicle)
             self.t += self.scenario.control_dt
             self._observe(None)
             if self.expert is not None:
@@ -252,45 +408,97 @@ class FormationSim:
         self.steps += 1
         return self._finish(a)
 
-    def _integrate(self, wrench: np.ndarray, accumulate: bool = False) -> None:
+    def command(self, applied: np.ndarray) -> np.ndarray:
+        """The setpoint ``(B, N, 4)`` of clipped actions ``applied`` in the action mode's units.
+
+        ``wrench``/``residual``: ``[f, tau]`` (N, N m); ``ctbr``: ``[f, Omega_des]`` (N, rad/s);
+        ``rotor``: squared rotor speeds (rad^2/s^2). The maps use the nominal limits.
+        """
+        p = self.params
+        if self.action_mode in ("wrench", "residual"):
+            return action_to_wrench(applied, p["f_max"], p["tau_max"])
+        if self.action_mode == "ctbr":
+            out = np.empty(applied.shape)
+            out[..., 0] = 0.5 * (applied[..., 0] + 1.0) * p["f_max"]
+            out[..., 1:] = applied[..., 1:] * self._max_rate
+            return out
+        return 0.5 * (applied + 1.0) * self._c_hi
+
+    def _integrate(self, cmd: np.ndarray, accumulate: bool = False) -> None:
         sc = self.scenario
         times = (self.t + self.phase)[:, None] + self._tstage[None, :]
         dist = np.ascontiguousarray(sc.disturbance(times, self.n))
-        p = self.params
-        integrate(
-            self.x,
-            np.ascontiguousarray(wrench),
-            p["mass"],
-            p["inertia"],
-            p["inertia_inv"],
-            dist,
-            self.t,
-            sc.sim_dt,
-            sc.substeps,
-            self.edges,
-            self.edge_d,
-            self.funnel,
-            self.limits,
-            self._min_pair,
-            self._max_edge,
-            self._funnel_m,
-            self._min_b3z,
-            self._status,
-            accumulate,
+        p = self.plant
+        if not self.actuated:
+            integrate(
+                self.x,
+                np.ascontiguousarray(cmd),
+                p["mass"],
+                p["inertia"],
+                p["inertia_inv"],
+                dist,
+                self.t,
+                sc.sim_dt,
+                sc.substeps,
+                self.edges,
+                self.edge_d,
+                self.funnel,
+                self.limits,
+                self._min_pair,
+                self._max_edge,
+                self._funnel_m,
+                self._min_b3z,
+                self._status,
+                accumulate,
+            )
+            return
+        nom = self.params
+        integrate_actuated(
+            self.x, np.ascontiguousarray(cmd, dtype=np.float64), self._mode, p["mass"], p["inertia"],
+            p["inertia_inv"], dist, self.t, sc.sim_dt, sc.substeps, self.edges, self.edge_d, self.funnel, self.limits,
+            self._min_pair, self._max_edge, self._funnel_m, self._min_b3z, self._status, accumulate, self.motors,
+            self._alloc, p["mix"], self._c_lo, self._c_hi, self._lag_half, self._c_state, self._ring, self._ring_pos,
+            self._rate_kp, nom["inertia"], nom["tau_max"], p["drag_k"], self._air, self._ext_force,
+            self.produced_wrench,
         )
+
+    def hover_action(self) -> np.ndarray:
+        """``(B, N, 4)`` actions that hold the *nominal* vehicles at hover in this action mode.
+
+        ``wrench``/``ctbr``: thrust ``m g``, no torque / zero body rates; ``rotor``: each rotor
+        a quarter of ``m g`` (with the nominal allocation); ``residual``: the zero residual.
+        """
+        p = self.params
+        a = np.zeros((self.num_swarms, self.n, 4))
+        if self.action_mode in ("wrench", "ctbr"):
+            a[..., 0] = 2.0 * p["mass"] * GRAVITY / p["f_max"] - 1.0
+        elif self.action_mode == "rotor":
+            a[:] = 2.0 * self._hover_c / self._c_hi - 1.0
+        return a
+
+    def rotor_speeds(self) -> np.ndarray:
+        """``(B, N, 4)`` rotor speeds, rad/s (the square roots of the actuator channels); motor models only."""
+        if not (self.actuated and self.motors):
+            raise ValueError("rotor_speeds() needs a motor model on the vehicles (VehicleParams.motor)")
+        return np.sqrt(np.maximum(self._c_state, 0.0))
 
     def _observe(self, mask: np.ndarray | None) -> None:
         tp = self._target_pos = self.scenario.target.position(self.t)
         if mask is None:
             observe(self.x, tp, self.t, self.keys, self.counters, self.noise, self.slot_nbr, self.slot_d,
                     self.scenario.leader, self.funnel, self.obs)
-            return
-        idx = np.flatnonzero(mask)
-        obs, counters = self.obs[idx], self.counters[idx]
-        observe(np.ascontiguousarray(self.x[idx]), np.ascontiguousarray(tp[idx]), self.t[idx], self.keys[idx],
-                counters, self.noise, self.slot_nbr, self.slot_d, self.scenario.leader, self.funnel, obs)
-        self.obs[idx] = obs
-        self.counters[idx] = counters
+        else:
+            idx = np.flatnonzero(mask)
+            obs, counters = self.obs[idx], self.counters[idx]
+            observe(np.ascontiguousarray(self.x[idx]), np.ascontiguousarray(tp[idx]), self.t[idx], self.keys[idx],
+                    counters, self.noise, self.slot_nbr, self.slot_d, self.scenario.leader, self.funnel, obs)
+            self.obs[idx] = obs
+            self.counters[idx] = counters
+        if self._sensing_on:
+            rows = np.ones(self.num_swarms, dtype=bool) if mask is None else mask
+            fill = np.zeros(self.num_swarms, dtype=bool) if mask is None else mask
+            degrade(self.obs, rows, fill, self._sense_ring, self._sense_pos, self.keys, self.counters,
+                    float(self.sensing.dropout), self.max_degree)
 
     def _finish(self, a: np.ndarray) -> StepResult:
         b, n = self.num_swarms, self.n

@@ -14,41 +14,12 @@ import numpy as np
 
 from .. import obs_layout as ol
 from ..dynamics.rigid_body import funnel_bounds
+from ..dynamics.rng import SALT_DROPOUT, gaussians, uniforms
 
-_GOLDEN = np.uint64(0x9E3779B97F4A7C15)
-_M1 = np.uint64(0xBF58476D1CE4E5B9)
-_M2 = np.uint64(0x94D049BB133111EB)
-_TWO53 = 1.0 / 9007199254740992.0  # 2**-53
+__all__ = ["NOISE_CHANNELS", "MEASURED_END", "degrade", "gaussians", "observe"]
 
 NOISE_CHANNELS = 5
 """Gaussian triples per vehicle per sample: position, velocity, attitude, rate, target."""
-
-
-@nb.njit(cache=True, inline="always")
-def _splitmix64(z):
-    z = z + _GOLDEN
-    z = (z ^ (z >> np.uint64(30))) * _M1
-    z = (z ^ (z >> np.uint64(27))) * _M2
-    return z ^ (z >> np.uint64(31))
-
-
-@nb.njit(cache=True)
-def gaussians(key, counter, out):
-    """Fill ``out`` (1-D float64) with independent N(0, 1) draws for ``(key, counter)``.
-
-    Box-Muller on 53-bit uniforms from a splitmix64 hash of ``(key, counter, index)``.
-    """
-    base = _splitmix64(key ^ _splitmix64(counter))
-    m = out.shape[0]
-    for k in range(0, m, 2):
-        h1 = _splitmix64(base + np.uint64(2 * k + 1))
-        h2 = _splitmix64(base + np.uint64(2 * k + 2))
-        u1 = (float(h1 >> np.uint64(11)) + 0.5) * _TWO53
-        u2 = float(h2 >> np.uint64(11)) * _TWO53
-        r = np.sqrt(-2.0 * np.log(u1))
-        out[k] = r * np.cos(2.0 * np.pi * u2)
-        if k + 1 < m:
-            out[k + 1] = r * np.sin(2.0 * np.pi * u2)
 
 
 @nb.njit(cache=True)
@@ -145,3 +116,66 @@ def observe(x, target_pos, t, keys, counters, noise, slot_nbr, slot_d, leader, f
                 for k in range(3):
                     row[base + 2 + k] = p[j, k] - p[i, k]
                     row[base + 5 + k] = v[j, k] - v[i, k]
+
+
+MEASURED_END = ol.TARGET.stop
+"""Columns ``[0, MEASURED_END)`` (own velocity, attitude, rates, target) and the neighbour
+slots are measurements, delayed by :func:`degrade`; time, funnel bounds and the leader flag
+are the agent's own clock and configuration and are never delayed."""
+
+
+@nb.njit(cache=True)
+def degrade(obs, rows, fill, ring, pos, keys, counters, dropout, n_slots):
+    """Measurement delay and neighbour dropout, applied in place to the observation rows.
+
+    Delay (``ring.shape[1] = D > 0`` control samples): the measured columns of sample ``k``
+    are those of sample ``k - D``. A ring buffer per swarm holds the last ``D`` measured
+    rows; a swarm with ``fill[b]`` (set at reset) has its ring filled with the current
+    measurement, so the first ``D`` samples of an episode repeat the measurement of
+    ``t = 0``.
+
+    Dropout (``dropout = p > 0``): every occupied neighbour slot of every agent is dropped
+    independently with probability ``p`` at every sample (after the delay): its mask and
+    its 7 numbers are set to 0, exactly like an empty slot. The Bernoulli draws come from
+    the swarm's counter-based stream (key xor ``SALT_DROPOUT``, the sample counter).
+
+    Args:
+        obs: ``(B, N, D_obs)`` float32 observations, modified in place.
+        rows: ``(B,)`` bool, the swarms to process. fill: ``(B,)`` bool, see above.
+        ring: ``(B, D, N, MEASURED_END + 8 K)`` float32 ring buffer. pos: ``(B,)`` int64
+            ring positions (advanced here).
+        keys, counters: ``(B,)`` uint64 noise keys and sample counters (read only).
+        dropout: probability in ``[0, 1)``. n_slots: ``K``.
+    """
+    nb_, n = obs.shape[0], obs.shape[1]
+    depth = ring.shape[1]
+    width = MEASURED_END + ol.SLOT_SIZE * n_slots
+    u = np.empty(n * n_slots)
+    tmp = np.empty(width, dtype=np.float32)
+    for b in range(nb_):
+        if not rows[b]:
+            continue
+        if depth > 0:
+            p = pos[b]
+            for i in range(n):
+                for c in range(MEASURED_END):
+                    tmp[c] = obs[b, i, c]
+                for c in range(ol.SLOT_SIZE * n_slots):
+                    tmp[MEASURED_END + c] = obs[b, i, ol.NEIGHBOURS_START + c]
+                if fill[b]:
+                    for k in range(depth):
+                        ring[b, k, i, :] = tmp
+                for c in range(MEASURED_END):
+                    obs[b, i, c] = ring[b, p, i, c]
+                for c in range(ol.SLOT_SIZE * n_slots):
+                    obs[b, i, ol.NEIGHBOURS_START + c] = ring[b, p, i, MEASURED_END + c]
+                ring[b, p, i, :] = tmp
+            pos[b] = (p + 1) % depth
+        if dropout > 0.0:
+            uniforms(keys[b] ^ SALT_DROPOUT, counters[b], u)
+            for i in range(n):
+                for s in range(n_slots):
+                    base = ol.NEIGHBOURS_START + ol.SLOT_SIZE * s
+                    if obs[b, i, base + ol.SLOT_MASK] > 0.5 and u[i * n_slots + s] < dropout:
+                        for c in range(ol.SLOT_SIZE):
+                            obs[b, i, base + c] = 0.0

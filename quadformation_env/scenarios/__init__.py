@@ -5,16 +5,32 @@ from .base import (
     Constraints,
     Funnel,
     InitialState,
+    Randomization,
     RewardWeights,
     Scenario,
+    Sensing,
     SensorNoise,
     clip_tilt,
 )
-from .registry import PAPER_POSITIONS, SCENARIOS, all_scenario_names, make_scenario, paper_euler
+from .registry import (
+    CRAZYFLIE_SCALE,
+    PAPER_POSITIONS,
+    SCENARIOS,
+    all_scenario_names,
+    length_scaled_gains,
+    make_scenario,
+    paper_euler,
+    paper_type_vehicle,
+)
 from .targets import TARGET_KINDS, Target
 
 __all__ = [
     "CONSTRAINT_NAMES",
+    "CRAZYFLIE_SCALE",
+    "Randomization",
+    "Sensing",
+    "length_scaled_gains",
+    "paper_type_vehicle",
     "PAPER_POSITIONS",
     "SCENARIOS",
     "TARGET_KINDS",

@@ -2,8 +2,10 @@
 
 A :class:`Scenario` fixes everything about a task: vehicles, formation graph, leader,
 initial-state distribution, target, disturbance, sensor noise, funnel, constraints, reward
-weights, time steps and episode length. Derive variants with :func:`dataclasses.replace`
-or by keyword through :func:`quadformation_env.scenarios.make_scenario`.
+weights, time steps and episode length, and the realism options (actuators, model
+mismatch, wind, sensing delay and dropout), every one off by default. Derive variants with
+:func:`dataclasses.replace` or by keyword through
+:func:`quadformation_env.scenarios.make_scenario`.
 """
 
 from __future__ import annotations
@@ -13,13 +15,28 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..dynamics.actuators import Actuation
 from ..dynamics.disturbances import NO_DISTURBANCE, Disturbance
 from ..dynamics.rotations import euler_zyx_to_rotation
-from ..dynamics.vehicle import PAPER_VEHICLE, VehicleParams
+from ..dynamics.vehicle import GRAVITY, VehicleParams
+from ..dynamics.wind import Wind
 from ..formation.graph import FormationGraph
 from .targets import Target
 
 CONSTRAINT_NAMES = ("collision", "connectivity", "funnel", "overturn")
+
+__all__ = [
+    "CONSTRAINT_NAMES",
+    "Constraints",
+    "Funnel",
+    "InitialState",
+    "Randomization",
+    "RewardWeights",
+    "Scenario",
+    "SensorNoise",
+    "Sensing",
+    "clip_tilt",
+]
 """Names of the constraint signals; ``infos[agent]["cost_<name>"]`` for each."""
 
 
@@ -219,6 +236,104 @@ class RewardWeights:
     alive: float = 0.0
 
 
+def _factor_range(name: str, value) -> tuple[float, float]:
+    try:
+        lo, hi = (float(x) for x in value)
+    except (TypeError, ValueError):
+        raise ValueError(f"Randomization.{name} must be a range (lo, hi) of factors, got {value!r}") from None
+    if not (math.isfinite(lo) and math.isfinite(hi) and 0.0 < lo <= hi):
+        raise ValueError(f"Randomization.{name} needs factors 0 < lo <= hi, got {value!r} (e.g. (0.7, 1.3) for +-30 %)")
+    return (lo, hi)
+
+
+@dataclass(frozen=True)
+class Randomization:
+    """Model mismatch: the plant's parameters drawn per vehicle per episode; the expert keeps the nominal ones.
+
+    At every reset each vehicle's plant gets, from the swarm's generator, uniform draws in
+    the ranges below (factors multiply the vehicle's nominal value). Draw order per swarm,
+    always all of them (so changing one range never shifts the others): mass ``(N,)``,
+    inertia ``(N, 3)``, ``k_f`` ``(N,)``, ``k_m`` ``(N,)``, lag ``(N,)``.
+
+    Attributes:
+        mass: Factor range on the mass, e.g. ``(0.7, 1.3)`` for +-30 %.
+        inertia: Factor range per principal body axis, drawn independently per axis:
+            ``J_plant = S J S`` with ``S = diag(sqrt(s_x), sqrt(s_y), sqrt(s_z))`` (a diagonal
+            ``J`` scales entry by entry; ``J_plant`` stays symmetric positive definite).
+        k_f: Factor range on the rotors' thrust coefficient (needs a motor model).
+        k_m: Factor range on the rotors' drag coefficient (needs a motor model).
+        lag: Absolute range ``(lo, hi)`` of the actuator time constant, s: the motor's
+            ``time_constant`` with a motor model, the wrench lag without; None keeps the
+            vehicle's nominal lag.
+    """
+
+    mass: tuple[float, float] = (1.0, 1.0)
+    inertia: tuple[float, float] = (1.0, 1.0)
+    k_f: tuple[float, float] = (1.0, 1.0)
+    k_m: tuple[float, float] = (1.0, 1.0)
+    lag: tuple[float, float] | None = None
+
+    def __post_init__(self) -> None:
+        for name in ("mass", "inertia", "k_f", "k_m"):
+            object.__setattr__(self, name, _factor_range(name, getattr(self, name)))
+        if self.lag is not None:
+            lo, hi = (float(x) for x in self.lag)
+            if not (math.isfinite(lo) and math.isfinite(hi) and 0.0 <= lo <= hi):
+                raise ValueError(f"Randomization.lag must be None or (lo, hi) s with 0 <= lo <= hi, got {self.lag!r}")
+            object.__setattr__(self, "lag", (lo, hi))
+
+    @property
+    def motor_constants(self) -> bool:
+        """True when ``k_f`` or ``k_m`` is randomised."""
+        return self.k_f != (1.0, 1.0) or self.k_m != (1.0, 1.0)
+
+    def draw(self, rng: np.random.Generator, n: int) -> dict[str, np.ndarray]:
+        """One swarm's draws (the order of the class docstring): factors and lags, each ``(n,)`` or ``(n, 3)``."""
+        out = {
+            "mass": rng.uniform(*self.mass, size=n),
+            "inertia": rng.uniform(*self.inertia, size=(n, 3)),
+            "k_f": rng.uniform(*self.k_f, size=n),
+            "k_m": rng.uniform(*self.k_m, size=n),
+        }
+        lag = rng.uniform(*(self.lag or (0.0, 0.0)), size=n)
+        out["lag"] = lag if self.lag is not None else None
+        return out
+
+
+@dataclass(frozen=True)
+class Sensing:
+    """Measurement delay and neighbour dropout (the noise levels are :class:`SensorNoise`).
+
+    Attributes:
+        delay_steps: Measurement delay in whole control samples (``control_dt`` each), >= 0:
+            an agent's measured quantities (own velocity, attitude, rates, target, neighbour
+            slots) at sample ``k`` are those of sample ``k - delay_steps``; its clock (time,
+            funnel bounds) is not delayed. The first samples of an episode repeat the
+            measurement of ``t = 0``.
+        dropout: Probability ``p`` in ``[0, 1)`` that a neighbour's relative measurement is
+            lost at a sample, independently per agent, slot and sample: the slot's mask and
+            numbers are set to 0 (as an empty slot). The expert skips a masked slot (it drops
+            that edge's term from its formation law for the sample).
+    """
+
+    delay_steps: int = 0
+    dropout: float = 0.0
+
+    def __post_init__(self) -> None:
+        if isinstance(self.delay_steps, bool) or not isinstance(self.delay_steps, (int, np.integer)) or (
+            self.delay_steps < 0
+        ):
+            raise ValueError(
+                f"Sensing.delay_steps must be a whole number of control samples >= 0, got {self.delay_steps!r}"
+            )
+        if not (np.isfinite(self.dropout) and 0.0 <= self.dropout < 1.0):
+            raise ValueError(f"Sensing.dropout must be a probability in [0, 1), got {self.dropout!r}")
+
+    @property
+    def is_off(self) -> bool:
+        return self.delay_steps == 0 and self.dropout == 0.0
+
+
 @dataclass(frozen=True)
 class Scenario:
     """One task: everything the simulator needs, validated on construction.
@@ -243,6 +358,20 @@ class Scenario:
         disturbance_phase_range: Each swarm's disturbance clock is offset at reset by a time
             drawn uniformly from ``[0, disturbance_phase_range)`` s (0: no randomisation; the
             paper's wind has period pi s).
+        actuation: Command latency and the body-rate loop of ``action_mode="ctbr"``
+            (per-vehicle rotors and lags are on ``VehicleParams``).
+        randomization: Model mismatch drawn per episode (None: the plant is the nominal
+            vehicle).
+        wind: Air velocity, gusts and constant wind force (None: still air).
+        sensing: Measurement delay and neighbour dropout.
+        expert_gains: ``ExpertGains`` field overrides recommended for this scenario, as
+            ``((name, value), ...)`` (plain data: scenarios do not import the controller).
+            ``ExpertPolicy`` and the hosted expert use ``ExpertGains(**dict(expert_gains))``
+            when no gains are passed.
+        expert_reference: The vehicle the expert's gains are tuned for (e.g.
+            ``PAPER_VEHICLE``), or None. When set, the expert controls the dynamically similar
+            vehicle of this mass and inertia scale and its wrench is scaled back
+            (``control.hosted``): how the paper's controller flies a 28 g vehicle.
     """
 
     name: str
@@ -260,6 +389,12 @@ class Scenario:
     control_dt: float = 2e-3
     duration: float = 60.0
     disturbance_phase_range: float = 0.0
+    actuation: Actuation = field(default_factory=Actuation)
+    randomization: Randomization | None = None
+    wind: Wind | None = None
+    sensing: Sensing = field(default_factory=Sensing)
+    expert_gains: tuple[tuple[str, object], ...] = ()
+    expert_reference: VehicleParams | None = None
 
     def __post_init__(self) -> None:
         n = self.graph.n
@@ -288,6 +423,53 @@ class Scenario:
                 "(the lower funnel wall sqrt(d^2 - L0) must be a positive distance)"
             )
         self.graph.validate()
+        self._validate_realism()
+
+    def _validate_realism(self) -> None:
+        for name, cls in (("actuation", Actuation), ("sensing", Sensing)):
+            if not isinstance(getattr(self, name), cls):
+                raise TypeError(f"Scenario.{name} must be a {cls.__name__}, got {type(getattr(self, name)).__name__}")
+        if self.randomization is not None and not isinstance(self.randomization, Randomization):
+            raise TypeError("Scenario.randomization must be a Randomization or None")
+        if self.wind is not None and not isinstance(self.wind, Wind):
+            raise TypeError("Scenario.wind must be a Wind or None")
+        motors = [v.motor is not None for v in self.vehicles]
+        if any(motors) and not all(motors):
+            raise ValueError(
+                f"Scenario {self.name!r}: vehicles {[i for i, m in enumerate(motors) if not m]} have no motor model "
+                "while others do; give every vehicle a MotorModel or none"
+            )
+        rnd = self.randomization
+        if rnd is not None:
+            if rnd.motor_constants and not all(motors):
+                raise ValueError(
+                    "Scenario.randomization randomises k_f / k_m, which needs a motor model on every vehicle "
+                    "(VehicleParams.motor); set k_f=k_m=(1.0, 1.0) or add motors"
+                )
+            for i, v in enumerate(self.vehicles):
+                capacity = v.motor.max_collective_thrust * rnd.k_f[0] if v.motor is not None else v.f_max
+                heaviest = v.mass * rnd.mass[1] * GRAVITY
+                if not heaviest < capacity:
+                    raise ValueError(
+                        f"Scenario.randomization.mass upper factor {rnd.mass[1]} makes vehicle {i} weigh "
+                        f"{heaviest:.4g} N, more than its thrust limit {capacity:.4g} N: it could not hover; lower it"
+                    )
+        if self.wind is not None and self.wind.has_air_velocity and not any(v.drag_area > 0 for v in self.vehicles):
+            raise ValueError(
+                "Scenario.wind sets an air velocity, but no vehicle has a drag area, so it would have no effect; "
+                "set VehicleParams.drag_area (C_d A, m^2) or use Wind.force_range for a velocity-independent force"
+            )
+        if not isinstance(self.expert_gains, tuple) or not all(
+            isinstance(p, tuple) and len(p) == 2 and isinstance(p[0], str) for p in self.expert_gains
+        ):
+            raise TypeError("Scenario.expert_gains must be a tuple of (field name, value) pairs")
+        if self.expert_reference is not None and not isinstance(self.expert_reference, VehicleParams):
+            raise TypeError("Scenario.expert_reference must be a VehicleParams or None")
+
+    @property
+    def motors(self) -> bool:
+        """True when the vehicles have motor models (then all of them do)."""
+        return self.vehicles[0].motor is not None
 
     @property
     def n(self) -> int:

@@ -1,0 +1,179 @@
+"""Compare policies on held-out seeds under the same constraints: table, CSV/JSON and figures.
+
+    python agents/evaluate.py --policies expert expert_retuned residual ppo hover random gradient \\
+        --episodes 50 --scenario paper --model runs/residual_paper_s0/best --ppo-model runs/ppo_paper_s0/best \\
+        --out results/paper
+    # three training seeds: one row each plus a pooled row, and their learning curves
+    python agents/evaluate.py --policies expert expert_retuned residual --model runs/res_s{0,1,2}/best \\
+        --learning-curves runs/res_s0 runs/res_s1 runs/res_s2 --out results/paper
+
+Policies (``--policies``): ``expert`` (the paper's expert, wrench mode, 2 ms), ``expert_retuned``
+(the expert with its interception gain ``k_T`` chosen by a grid search on the *selection* seeds,
+:func:`quadformation_env.rl_eval.retune_interception_gain`; ``--retuned-k-t`` skips the search),
+``residual`` (alias ``residual_ppo``: every ``--model`` folder), ``ppo`` (every ``--ppo-model``
+folder), ``hover``, ``random``, ``gradient`` (the classical baseline). A learned policy whose
+model folder is not given is skipped with a note.
+
+Episodes run on held-out seeds ``--seed-base, --seed-base + 1, ...`` (default 100000...),
+disjoint from the selection seeds the checkpoints and the re-tuned gain were chosen on. The
+logic is :mod:`quadformation_env.rl_eval`; outputs in ``--out``: ``results.md``,
+``results.csv``, ``episodes.csv``, ``results.json``, ``series.npz``, ``retune.json``,
+``bars.png``, ``trajectories.png`` and (``--learning-curves``) ``learning_curves.png``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from dataclasses import dataclass
+
+from quadformation_env import rl_eval
+from quadformation_env.benchmark_policies import (
+    expert_spec,
+    gradient_spec,
+    hover_spec,
+    random_spec,
+    read_run_config,
+    sb3_spec,
+)
+from quadformation_env.control.hosted import scenario_gains
+from quadformation_env.evaluation import write_json
+from quadformation_env.scenarios import make_scenario
+from quadformation_env.training import parse_dataclass_args
+
+ALL_POLICIES = ("expert", "expert_retuned", "residual", "ppo", "hover", "random", "gradient")
+MIN_REPORT_EPISODES = 32
+
+
+@dataclass
+class Args:
+    """Evaluate policies on held-out seeds of a scenario."""
+
+    policies: tuple[str, ...] = ALL_POLICIES
+    """policies to compare: expert expert_retuned residual (residual_ppo) ppo hover random gradient"""
+    episodes: int = 50
+    """held-out episodes (seeds) per policy; at least 32 for a reportable result"""
+    scenario: str = "paper"
+    """registered scenario name"""
+    duration: float | None = None
+    """episode length in s (None: the scenario's)"""
+    model: tuple[str, ...] = ()
+    """residual PPO model folders (a run, its best/ or a checkpoint); several: one row each plus a pooled row"""
+    ppo_model: tuple[str, ...] = ()
+    """pure PPO model folders"""
+    out: str = "results/eval"
+    """output folder"""
+    seed_base: int = rl_eval.HELD_OUT_BASE
+    """first held-out seed"""
+    retuned_k_t: float | None = None
+    """use this k_T for expert_retuned instead of the grid search on the selection seeds"""
+    retune_grid: tuple[float, ...] = rl_eval.RETUNE_GRID
+    """k_T values of the grid search (1/s)"""
+    learning_curves: tuple[str, ...] = ()
+    """training run folders whose progress.csv to plot (mean +- std over them)"""
+    figures: bool = True
+    """write the figures (needs matplotlib)"""
+    torch_threads: int | None = 1
+    """torch.set_num_threads for the learned policies' inference (None: torch's default)"""
+
+
+def _run_label(path: str) -> str:
+    parts = [p for p in os.path.normpath(path).split(os.sep) if p]
+    tail = [p for p in parts if p not in ("best",) and not p.startswith("step_") and p != "checkpoints"]
+    return tail[-1] if tail else parts[-1]
+
+
+def _check_mode(path: str, residual: bool) -> None:
+    mode = read_run_config(path).get("action_mode", "")
+    if mode.startswith("residual") != residual:
+        flag = "--model" if residual else "--ppo-model"
+        raise SystemExit(f"{flag} {path}: that run was trained in action_mode={mode!r}; --model takes residual runs, "
+                         "--ppo-model pure PPO (wrench) runs")
+
+
+def build_specs(args: Args, notes: list[str]) -> dict:
+    specs: dict = {}
+    sc = make_scenario(args.scenario)
+    residual_labels = []
+    for name in args.policies:
+        if name == "expert":
+            specs["expert"] = expert_spec()
+        elif name == "expert_retuned":
+            base = scenario_gains(sc)
+            if args.retuned_k_t is not None:
+                k = float(args.retuned_k_t)
+                notes.append(f"expert_retuned: k_T = {k:g} given on the command line (default {base.k_T:g})")
+            else:
+                rt = rl_eval.retune_interception_gain(args.scenario, rl_eval.SELECTION_SEEDS, args.duration,
+                                                      grid=args.retune_grid)
+                write_json(rt.to_dict(), os.path.join(args.out, "retune.json"))
+                k = rt.k_T
+                grid = "; ".join(f"k_T {r['k_T']:g}: {r['failed']} failed, interception {r['interception_ss_m']:.3g} m"
+                                 for r in rt.table)
+                notes.append(f"expert_retuned: k_T = {k:g} (default {rt.default_k_T:g}) by the grid search on the "
+                             f"selection seeds {rl_eval.SELECTION_SEEDS[0]}..{rl_eval.SELECTION_SEEDS[-1]} ({grid})")
+            specs["expert_retuned"] = expert_spec(dataclasses.replace(base, k_T=k), label="expert_retuned")
+        elif name in ("residual", "residual_ppo"):
+            if not args.model:
+                notes.append("residual: skipped (no --model folder given)")
+            for path in args.model:
+                _check_mode(path, residual=True)
+                label = "residual_ppo" if len(args.model) == 1 else f"residual_ppo[{_run_label(path)}]"
+                specs[label] = sb3_spec(path, label=label)
+                residual_labels.append(label)
+        elif name == "ppo":
+            if not args.ppo_model:
+                notes.append("ppo: skipped (no --ppo-model folder given)")
+            for path in args.ppo_model:
+                _check_mode(path, residual=False)
+                label = "ppo" if len(args.ppo_model) == 1 else f"ppo[{_run_label(path)}]"
+                specs[label] = sb3_spec(path, label=label)
+        elif name == "hover":
+            specs["hover"] = hover_spec()
+        elif name == "random":
+            specs["random"] = random_spec()
+        elif name == "gradient":
+            specs["gradient"] = gradient_spec()
+        else:
+            raise SystemExit(f"unknown policy {name!r}; choose from {ALL_POLICIES} (or residual_ppo)")
+    return specs
+
+
+def main(args: Args) -> rl_eval.EvalResult:
+    os.makedirs(args.out, exist_ok=True)
+    seeds = rl_eval.held_out_seeds(args.episodes, args.seed_base)
+    overlap = set(seeds) & set(rl_eval.SELECTION_SEEDS)
+    if overlap:
+        raise SystemExit(f"held-out seeds overlap the selection seeds {sorted(overlap)}; choose another --seed-base")
+    notes: list[str] = []
+    if args.episodes < MIN_REPORT_EPISODES:
+        notes.append(f"only {args.episodes} held-out episodes (< {MIN_REPORT_EPISODES}): a smoke run, not a result")
+    specs = build_specs(args, notes)
+    if args.torch_threads is not None and any(s.kind == "sb3" for s in specs.values()):
+        import torch
+
+        torch.set_num_threads(int(args.torch_threads))  # one small batch per step: more threads only contend
+
+    def progress(name, pe):
+        print(f"  {name}: {pe.episodes} episodes in {pe.wall_time:.1f} s")
+
+    result = rl_eval.evaluate(specs, args.scenario, seeds, args.duration, progress=progress)
+    residual = [k for k in specs if k.startswith("residual_ppo[")]
+    if len(residual) > 1:
+        pooled = f"residual_ppo (pooled {len(residual)} seeds)"
+        result.policies[pooled] = result.pooled(residual, pooled)
+    result.settings["notes"] = notes
+    paths = result.save(args.out, figures=args.figures)
+    if args.learning_curves and args.figures:
+        groups: dict[str, list[str]] = {}
+        for run in args.learning_curves:
+            mode = read_run_config(run).get("action_mode", "?")
+            groups.setdefault("ppo (wrench)" if mode == "wrench" else f"residual_ppo ({mode})", []).append(run)
+        paths["learning_curves"] = rl_eval.plot_learning_curves(groups, os.path.join(args.out, "learning_curves.png"))
+    print(result.markdown())
+    print("wrote " + ", ".join(sorted(paths.values())))
+    return result
+
+
+if __name__ == "__main__":
+    main(parse_dataclass_args(Args))

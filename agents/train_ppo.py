@@ -1,0 +1,106 @@
+"""Pure PPO (stable-baselines3) in wrench mode: thrust and body torques, no expert. CleanRL style.
+
+    python agents/train_ppo.py --scenario paper --timesteps 2e6 --num-envs 32 --seed 0 --out runs/ppo_paper_s0
+    python agents/train_ppo.py --out runs/ppo_paper_s0 --timesteps 3e6 --resume
+
+The observation is the same as the residual agent's minus the expert's command (wrench mode
+has no hosted expert). The agent step is the scenario's ``control_dt``, 2 ms in ``"paper"``
+(the attitude dynamics need >= 200 Hz, ``controller.md`` §9), so a 60 s episode is 30 000
+agent steps and ``--gamma 0.99`` looks only 0.2 s ahead; ``--agent-dt 0.02`` trades control
+bandwidth for horizon. The initial mean action is about 0 (SB3's 0.01-gain action layer):
+half ``f_max`` (the paper vehicle's hover thrust) and zero torque.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from quadformation_env.training import TrainConfig, TrainResult, parse_dataclass_args, resume_config, train
+
+D = TrainConfig
+
+
+@dataclass
+class Args:
+    """Train a pure PPO policy (wrench actions) on the formation task."""
+
+    scenario: str = "paper"
+    """registered scenario name (quadformation_env.SCENARIOS)"""
+    timesteps: int = D.timesteps
+    """total agent-steps (rows x vector steps); accepts 2e6"""
+    num_envs: int = D.num_envs
+    """parallel swarms (SB3 rows = num_envs x N agents)"""
+    seed: int = D.seed
+    """seed of torch, SB3 and the training swarms"""
+    agent_dt: float | None = None
+    """agent step in s (None: the scenario's control_dt, 2 ms)"""
+    duration: float | None = D.duration
+    """training episode length in s (None: the scenario's)"""
+    out: str = "runs/ppo"
+    """run folder (model, normaliser statistics, config, logs, best/, checkpoints/)"""
+    resume: bool = False
+    """continue the run in --out from its newest checkpoint"""
+    n_steps: int = D.n_steps
+    """PPO rollout length per row"""
+    batch_size: int = D.batch_size
+    """PPO minibatch size"""
+    learning_rate: float = D.learning_rate
+    """Adam learning rate"""
+    gamma: float = D.gamma
+    """discount per agent step"""
+    gae_lambda: float = D.gae_lambda
+    """GAE lambda"""
+    ent_coef: float = D.ent_coef
+    """entropy coefficient"""
+    clip_range: float = D.clip_range
+    """PPO clip range"""
+    n_epochs: int = D.n_epochs
+    """epochs per rollout"""
+    net_arch: tuple[int, ...] = D.net_arch
+    """hidden layers of the policy and value MLPs"""
+    log_std_init: float = -1.0
+    """initial log std of the Gaussian policy, action units"""
+    eval_every: int = D.eval_every
+    """timesteps between evaluations on the selection seeds (0: start and end only)"""
+    eval_seeds: tuple[int, ...] = D.eval_seeds
+    """fixed selection seeds (the best/ model is chosen on these)"""
+    eval_duration: float | None = D.eval_duration
+    """selection episode length in s (None: --duration, else the scenario's)"""
+    checkpoint_every: int = D.checkpoint_every
+    """timesteps between checkpoints (0: at the end only)"""
+    torch_threads: int | None = D.torch_threads
+    """torch.set_num_threads (None: torch's default)"""
+    progress_bar: bool = D.progress_bar
+    """progress bar (SB3's with tqdm+rich installed, else a plain line every 10 s)"""
+    verbose: int = D.verbose
+    """1: SB3's table after every rollout; 0: quiet"""
+
+
+def config_from_args(args: Args) -> TrainConfig:
+    if args.resume:
+        return resume_config(args, args.out)
+    return TrainConfig(
+        scenario=args.scenario, timesteps=args.timesteps, num_envs=args.num_envs, seed=args.seed,
+        action_mode="wrench", residual_scale=None, agent_dt=args.agent_dt, duration=args.duration,
+        n_steps=args.n_steps, batch_size=args.batch_size, learning_rate=args.learning_rate, gamma=args.gamma,
+        gae_lambda=args.gae_lambda, ent_coef=args.ent_coef, clip_range=args.clip_range, n_epochs=args.n_epochs,
+        net_arch=args.net_arch, log_std_init=args.log_std_init, zero_init_action=False,
+        eval_every=args.eval_every, eval_seeds=args.eval_seeds, eval_duration=args.eval_duration,
+        checkpoint_every=args.checkpoint_every, out_dir=args.out, torch_threads=args.torch_threads,
+        progress_bar=args.progress_bar, verbose=args.verbose,
+    )
+
+
+def main(args: Args) -> TrainResult:
+    result = train(config_from_args(args), resume=args.resume)
+    t = result.timing
+    rate = "no new steps"
+    if t["steps_per_s"]:
+        rate = f"{t['steps_per_s']:.0f} steps/s, env share {100 * t['env_share']:.0f}%"
+    print(f"done: {result.num_timesteps:,} timesteps in {result.out_dir} ({rate}); "
+          f"best selection key {result.best_key}")
+    return result
+
+
+if __name__ == "__main__":
+    main(parse_dataclass_args(Args))

@@ -1,0 +1,64 @@
+"""The expert on every named scenario: settle time, formation and interception errors, violations.
+
+Runs :func:`quadformation_env.scenario_report.scenario_table` (``--runs`` swarms per scenario,
+batched, swarm ``b`` seeded with ``seed + b``), prints the markdown table and writes it with
+the per-scenario summaries as JSON::
+
+    python baselines/scenario_table.py                        # registry + stress rows, 4 runs each
+    python baselines/scenario_table.py --scenarios paper mismatch --runs 8
+    python baselines/scenario_table.py --no-stress --out outputs/scenario_table
+
+Episode lengths are each scenario's own (60 s; ``combined_mismatch`` 15 s) except
+``swarm9`` (40 s) and the stress rows (30 s); ``--duration`` sets one length for all.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+
+from quadformation_env.evaluation import write_json
+from quadformation_env.scenario_report import STRESS_VARIANTS, format_markdown, scenario_table
+from quadformation_env.scenarios import SCENARIOS
+
+
+def parse_args(argv=None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--scenarios", nargs="+", default=None, choices=[*SCENARIOS, *STRESS_VARIANTS],
+                   help="scenarios to run (default: all registered, then the stress rows)")
+    p.add_argument("--no-stress", action="store_true", help="skip the stress rows beyond the registry")
+    p.add_argument("--runs", type=int, default=4, help="swarms per scenario (batched)")
+    p.add_argument("--seed", type=int, default=0, help="base seed")
+    p.add_argument("--duration", type=float, default=None, help="one episode length for all, s")
+    p.add_argument("--out", default=os.path.join("outputs", "scenario_table"), help="output folder")
+    return p.parse_args(argv)
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    names = args.scenarios or [*SCENARIOS, *([] if args.no_stress else STRESS_VARIANTS)]
+    durations = None if args.duration is None else {n: args.duration for n in names}
+    t0 = time.perf_counter()
+
+    def progress(res):
+        print(f"  {res.name}: {res.wall_s:.1f} s", file=sys.stderr, flush=True)
+
+    results = scenario_table(names, runs=args.runs, seed=args.seed, durations=durations, progress=progress)
+    md = format_markdown(results)
+    total = time.perf_counter() - t0
+    print(f"## the expert across the scenarios ({args.runs} runs each, seeds {args.seed}..{args.seed + args.runs - 1}, "
+          f"{total:.0f} s wall)\n")
+    print(md)
+    os.makedirs(args.out, exist_ok=True)
+    with open(os.path.join(args.out, "scenario_table.md"), "w") as f:
+        f.write(md + "\n")
+    path = write_json({"runs": args.runs, "seed": args.seed, "wall_s": total,
+                       "scenarios": [r.summary() for r in results]}, os.path.join(args.out, "scenario_table.json"))
+    print(f"\nwrote {os.path.join(args.out, 'scenario_table.md')} and {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,348 @@
+"""The policies the evaluation harness compares, as data: :class:`PolicySpec` and a registry.
+
+A :class:`PolicySpec` says *what* flies (``kind``) and *through which action interface*
+(``action_mode``, ``agent_dt``, ``residual_scale``, extra core keywords); :func:`build_actor`
+turns it into a batched actor ``act(obs (B, N, D) float32) -> (B, N, 4)`` for one
+:class:`~quadformation_env.envs.core.FormationSim`. The harness
+(:mod:`quadformation_env.rl_eval`) builds one env per spec, so specs in different action modes
+are compared on the same seeds (and therefore the same noise draws).
+
+==================  ===============  ==========================================================
+kind                action mode      what
+==================  ===============  ==========================================================
+``expert``          wrench, 2 ms     :class:`~quadformation_env.ExpertPolicy` (``gains``:
+                                     :class:`~quadformation_env.ExpertGains`, default the
+                                     scenario's); in a residual mode it is the zero residual
+``gradient``        wrench, 2 ms     :class:`~quadformation_env.control.classical.GradientFormationPolicy`
+``hover``           wrench           each vehicle's nominal hover wrench, zero torque
+``random``          any              uniform actions in ``[-1, 1]^4``, one generator per swarm
+                                     seeded by ``(spec.seed, swarm seed)``
+``sb3``             the model's      a trained stable-baselines3 model: observations normalised
+                                     with its saved ``VecNormalize`` statistics, deterministic
+                                     (mean) actions, run in the mode it was trained in
+==================  ===============  ==========================================================
+
+Named constructors for the evaluation script: :func:`expert_spec`, :func:`gradient_spec`,
+:func:`hover_spec`, :func:`random_spec`, :func:`sb3_spec` (from a run folder written by
+:func:`quadformation_env.training.train`). Only the ``sb3`` kind imports stable-baselines3.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import pickle
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from gymnasium.utils import seeding
+
+from .control.classical import GradientFormationPolicy, GradientGains
+from .control.gains import ExpertGains
+from .control.policy import ExpertPolicy
+from .dynamics.vehicle import GRAVITY, wrench_to_action
+
+__all__ = [
+    "POLICY_KINDS",
+    "ObsNormalizer",
+    "PolicySpec",
+    "build_actor",
+    "expert_spec",
+    "gradient_spec",
+    "hover_spec",
+    "random_spec",
+    "sb3_spec",
+]
+
+MODEL_FILE = "model.zip"
+"""File name of the SB3 model inside a run / checkpoint folder."""
+VECNORM_FILE = "vecnormalize.pkl"
+"""File name of the pickled ``VecNormalize`` (observation and reward statistics)."""
+CONFIG_FILE = "config.json"
+"""File name of the training configuration (``TrainConfig`` as JSON)."""
+
+
+@dataclass(frozen=True, eq=False)
+class PolicySpec:
+    """One policy to evaluate (see the module docstring for the kinds).
+
+    Attributes:
+        kind: ``"expert"``, ``"gradient"``, ``"hover"``, ``"random"`` or ``"sb3"``.
+        label: Name in tables and figures (default: ``kind``).
+        action_mode: The core's action mode the policy acts through.
+        agent_dt: Agent step, s (``None``: the core's default for the mode: ``control_dt`` =
+            2 ms in wrench mode, 20 ms in residual modes).
+        residual_scale: Residual gain of the residual modes (``None``: the core's default).
+        gains: ``ExpertGains`` (``expert``; also the hosted expert's gains in residual modes)
+            or ``GradientGains`` (``gradient``); ``None``: defaults.
+        model_dir: Folder with ``model.zip`` and ``vecnormalize.pkl`` (``sb3``).
+        model: An in-memory ``(sb3_model, ObsNormalizer | None)`` pair instead of
+            ``model_dir`` (the training callback uses this).
+        seed: Seed of the ``random`` kind (combined with each swarm's seed).
+        env_kwargs: More ``FormationSim`` keywords or scenario overrides for this policy's env
+            (e.g. a safety-layer switch once the core has one).
+    """
+
+    kind: str
+    label: str = ""
+    action_mode: str = "wrench"
+    agent_dt: float | None = None
+    residual_scale: float | None = None
+    gains: Any = None
+    model_dir: str | None = None
+    model: Any = None
+    seed: int = 0
+    env_kwargs: Mapping[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.kind not in POLICY_KINDS:
+            raise ValueError(f"unknown policy kind {self.kind!r}; kinds are {sorted(POLICY_KINDS)}")
+        if not self.label:
+            object.__setattr__(self, "label", self.kind)
+        if self.kind == "sb3" and self.model is None and self.model_dir is None:
+            raise ValueError("a PolicySpec of kind 'sb3' needs model_dir= (a run folder) or model=(model, normalizer)")
+        object.__setattr__(self, "env_kwargs", dict(self.env_kwargs))
+
+    def core_kwargs(self) -> dict[str, Any]:
+        """Keywords of the policy's env: action mode, agent step, residual scale, hosted gains, extras."""
+        kw: dict[str, Any] = {"action_mode": self.action_mode}
+        if self.agent_dt is not None:
+            kw["agent_dt"] = float(self.agent_dt)
+        if self.action_mode.startswith("residual"):
+            if self.residual_scale is not None:
+                kw["residual_scale"] = float(self.residual_scale)
+            if isinstance(self.gains, ExpertGains):
+                kw["expert_gains"] = self.gains
+        kw.update(self.env_kwargs)
+        return kw
+
+    def describe(self) -> dict[str, Any]:
+        """A JSON-friendly description (gains as their non-default fields)."""
+        gains = None
+        if self.gains is not None:
+            base = type(self.gains)()
+            gains = {f.name: getattr(self.gains, f.name) for f in dataclasses.fields(self.gains)
+                     if getattr(self.gains, f.name) != getattr(base, f.name)}
+        return {"kind": self.kind, "label": self.label, "action_mode": self.action_mode, "agent_dt": self.agent_dt,
+                "residual_scale": self.residual_scale, "gains": gains, "model_dir": self.model_dir,
+                "seed": self.seed, "env_kwargs": {k: repr(v) if not isinstance(v, (int, float, str, bool)) else v
+                                                  for k, v in self.env_kwargs.items()}}
+
+
+# ---------------------------------------------------------------------------------------------
+# Actors
+# ---------------------------------------------------------------------------------------------
+class CoreView:
+    """The minimal env facade (``.core``) the expert and classical policies are built on."""
+
+    def __init__(self, core) -> None:
+        self.core = core
+
+
+class _Constant:
+    def __init__(self, action: np.ndarray) -> None:
+        self.action = np.asarray(action, dtype=np.float32)
+
+    def reset(self) -> None:
+        pass
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        return np.broadcast_to(self.action, obs.shape[:2] + (4,)).copy()
+
+
+class _Random:
+    """Uniform actions; swarm ``b``'s generator is seeded by ``(seed, swarm_seeds[b])``."""
+
+    def __init__(self, seed: int, swarm_seeds) -> None:
+        self.seed = int(seed)
+        self.swarm_seeds = [int(s) for s in swarm_seeds]
+        self.reset()
+
+    def reset(self) -> None:
+        self.rngs = [np.random.default_rng([self.seed, s]) for s in self.swarm_seeds]
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        n = obs.shape[1]
+        return np.stack([g.uniform(-1.0, 1.0, (n, 4)) for g in self.rngs]).astype(np.float32)
+
+
+class _Wrapped:
+    """``ExpertPolicy`` / ``GradientFormationPolicy`` behind the actor interface."""
+
+    def __init__(self, policy) -> None:
+        self.policy = policy
+
+    def reset(self) -> None:
+        self.policy.reset()
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        return self.policy.act(obs)
+
+
+@dataclass(frozen=True)
+class ObsNormalizer:
+    """The observation half of a ``VecNormalize``: ``clip((obs - mean) / sqrt(var + eps), +-clip)``.
+
+    The same formula, in the same precision, as ``VecNormalize.normalize_obs`` (float64, then
+    float32), so a model sees exactly what it saw in training.
+    """
+
+    mean: np.ndarray
+    var: np.ndarray
+    clip_obs: float
+    epsilon: float
+
+    @classmethod
+    def from_vecnormalize(cls, vn) -> ObsNormalizer | None:
+        """A copy of ``vn``'s observation statistics (``None`` if it does not normalise observations)."""
+        if not getattr(vn, "norm_obs", False):
+            return None
+        return cls(np.array(vn.obs_rms.mean, dtype=np.float64), np.array(vn.obs_rms.var, dtype=np.float64),
+                   float(vn.clip_obs), float(vn.epsilon))
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> ObsNormalizer | None:
+        """From a ``vecnormalize.pkl`` written by ``VecNormalize.save`` (needs stable-baselines3)."""
+        with open(path, "rb") as fh:
+            vn = pickle.load(fh)  # noqa: S301 - our own training output
+        return cls.from_vecnormalize(vn)
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        return np.clip((obs - self.mean) / np.sqrt(self.var + self.epsilon), -self.clip_obs,
+                       self.clip_obs).astype(np.float32)
+
+
+class SB3Actor:
+    """A stable-baselines3 model flying every agent (parameter sharing: rows ``b N + i``)."""
+
+    def __init__(self, model, normalizer: ObsNormalizer | None, obs_dim: int) -> None:
+        space = model.observation_space
+        if tuple(space.shape) != (obs_dim,):
+            raise ValueError(
+                f"the model observes {tuple(space.shape)} but this env's observation is ({obs_dim},): it was "
+                "trained in another action mode or scenario (residual modes add the expert's 4 numbers)"
+            )
+        self.model = model
+        self.normalizer = normalizer
+
+    def reset(self) -> None:
+        pass
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        b, n, d = obs.shape
+        rows = obs.reshape(b * n, d)
+        if self.normalizer is not None:
+            rows = self.normalizer(rows)
+        act, _ = self.model.predict(rows, deterministic=True)
+        return np.asarray(act, dtype=np.float32).reshape(b, n, 4)
+
+
+def _expert(spec: PolicySpec, core, seeds) -> _Wrapped:
+    gains = spec.gains
+    if gains is not None and not isinstance(gains, ExpertGains):
+        raise TypeError(f"expert gains must be ExpertGains, got {type(gains).__name__}")
+    return _Wrapped(ExpertPolicy(CoreView(core), gains=gains))
+
+
+def _gradient(spec: PolicySpec, core, seeds) -> _Wrapped:
+    gains = spec.gains
+    if gains is not None and not isinstance(gains, GradientGains):
+        raise TypeError(f"gradient gains must be GradientGains, got {type(gains).__name__}")
+    return _Wrapped(GradientFormationPolicy(CoreView(core), gains=gains))
+
+
+def _hover(spec: PolicySpec, core, seeds) -> _Constant:
+    if core.action_mode != "wrench":
+        raise ValueError("the hover policy acts in action_mode='wrench'")
+    p = core.params
+    w = np.zeros((core.n, 4))
+    w[:, 0] = p["mass"][0] * GRAVITY
+    return _Constant(np.clip(wrench_to_action(w, p["f_max"][0], p["tau_max"][0]), -1.0, 1.0))
+
+
+def _random(spec: PolicySpec, core, seeds) -> _Random:
+    return _Random(spec.seed, seeds)
+
+
+def _sb3(spec: PolicySpec, core, seeds) -> SB3Actor:
+    if spec.model is not None:
+        model, normalizer = spec.model
+    else:
+        from .training import load_model  # SB3 is imported there, inside functions
+
+        model, normalizer, _ = load_model(spec.model_dir)
+    return SB3Actor(model, normalizer, core.obs_dim)
+
+
+POLICY_KINDS: dict[str, Callable] = {
+    "expert": _expert,
+    "gradient": _gradient,
+    "hover": _hover,
+    "random": _random,
+    "sb3": _sb3,
+}
+"""kind -> builder ``(spec, core, swarm_seeds) -> actor`` (``actor.reset()``, ``actor.act(obs)``)."""
+
+
+def build_actor(spec: PolicySpec, core, seeds) -> Any:
+    """The batched actor of ``spec`` for ``core`` (whose swarm ``b`` was seeded with ``seeds[b]``)."""
+    return POLICY_KINDS[spec.kind](spec, core, seeds)
+
+
+# ---------------------------------------------------------------------------------------------
+# Named specs
+# ---------------------------------------------------------------------------------------------
+def expert_spec(gains: ExpertGains | None = None, label: str = "expert", **kw) -> PolicySpec:
+    """The expert through the wrench action at the scenario's ``control_dt`` (2 ms in ``paper``)."""
+    return PolicySpec("expert", label=label, action_mode="wrench", gains=gains, **kw)
+
+
+def gradient_spec(gains: GradientGains | None = None, label: str = "gradient", **kw) -> PolicySpec:
+    """The classical gradient-formation baseline (wrench mode, no barrier)."""
+    return PolicySpec("gradient", label=label, action_mode="wrench", gains=gains, **kw)
+
+
+def hover_spec(label: str = "hover", **kw) -> PolicySpec:
+    """Constant hover wrench (wrench mode)."""
+    return PolicySpec("hover", label=label, action_mode="wrench", **kw)
+
+
+def random_spec(label: str = "random", seed: int = 0, action_mode: str = "wrench", **kw) -> PolicySpec:
+    """Uniform random actions (wrench mode by default)."""
+    return PolicySpec("random", label=label, seed=seed, action_mode=action_mode, **kw)
+
+
+def read_run_config(model_dir: str | os.PathLike) -> dict[str, Any]:
+    """The ``config.json`` of a run, best or checkpoint folder (searched there and one level up)."""
+    model_dir = os.fspath(model_dir)
+    for cand in (model_dir, os.path.dirname(os.path.abspath(model_dir)),
+                 os.path.dirname(os.path.dirname(os.path.abspath(model_dir)))):
+        path = os.path.join(cand, CONFIG_FILE)
+        if os.path.isfile(path):
+            with open(path) as fh:
+                return json.load(fh)
+    raise FileNotFoundError(f"no {CONFIG_FILE} in {model_dir!r} or its parent folders: not a training run folder")
+
+
+def sb3_spec(model_dir: str | os.PathLike, label: str | None = None, **kw) -> PolicySpec:
+    """A trained model from a run folder (``runs/x``, ``runs/x/best`` or a checkpoint folder).
+
+    The action mode, agent step and residual scale come from the run's ``config.json``, so
+    the model flies the interface it was trained on.
+    """
+    model_dir = os.fspath(model_dir)
+    cfg = read_run_config(model_dir)
+    mode = cfg.get("action_mode", "residual")
+    return PolicySpec(
+        "sb3", label=label or ("residual_ppo" if mode.startswith("residual") else "ppo"), action_mode=mode,
+        agent_dt=cfg.get("agent_dt"), residual_scale=cfg.get("residual_scale") if mode.startswith("residual") else None,
+        model_dir=model_dir, **kw,
+    )
+
+
+def seeded_generators(seeds) -> list[np.random.Generator]:
+    """One Gymnasium generator per swarm seed, as ``parallel_env().reset(seed=s)`` draws them."""
+    return [seeding.np_random(int(s))[0] for s in seeds]

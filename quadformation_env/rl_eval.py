@@ -1,0 +1,851 @@
+"""Evaluation harness: learned and analytic policies on the same seeds, under the same constraints.
+
+>>> from quadformation_env import rl_eval
+>>> from quadformation_env.benchmark_policies import expert_spec, hover_spec
+>>> res = rl_eval.evaluate({"expert": expert_spec(), "hover": hover_spec()}, "paper",
+...                        seeds=rl_eval.held_out_seeds(32), duration=20.0)   # doctest: +SKIP
+>>> print(res.markdown())                                                     # doctest: +SKIP
+>>> res.save("results/paper")       # results.md / .csv / .json, episodes.csv, figures  # doctest: +SKIP
+
+How a policy is run
+===================
+
+Each policy (:class:`~quadformation_env.benchmark_policies.PolicySpec`) gets its own batched
+core of ``S = len(seeds)`` swarms in its own action mode; swarm ``b`` is reset from
+``gymnasium.utils.seeding.np_random(seeds[b])``, exactly as ``parallel_env().reset(seed=s)``.
+The sensor noise is counter-based per swarm (keyed at reset, advanced once per control
+sample), so every policy sees the same initial state, plant draws, wind and noise
+realisation on a given seed, whatever its action mode, agent step or batch. Every swarm runs
+until its first termination or the time limit ``duration``; a swarm that has ended is held
+at zero action and ignored. Nothing but the seeds is random, so the result is bitwise
+reproducible (:meth:`EvalResult.to_dict` without timing is identical across runs).
+
+Metrics (per episode; :data:`METRICS`)
+======================================
+
+Time series are sampled on one grid for every policy, ``t_k = k * metric_dt`` (default
+:data:`METRIC_DT` = 20 ms, a multiple of every agent step), so a 2 ms wrench-mode policy and a
+20 ms residual one are measured at the same instants; with a zero residual the residual mode
+flies the expert's trajectory bitwise, and so the metrics are bitwise the expert's.
+``e_ij = |p_i - p_j| - d_ij`` over the formation edges, from the true state.
+
+* ``formation_rms_m``: RMS of ``e_ij`` over the edges and the grid samples of the episode.
+* ``formation_ss_m``: mean over the last ``steady_window`` (10 s) of the per-sample edge RMS.
+* ``interception_ss_m`` / ``interception_mean_m``: ``|p_leader - p_T|`` averaged over the last
+  10 s / the whole episode.
+* ``settle_time_s``: :func:`quadformation_env.evaluation.settle_time` of ``max |e_ij|`` on the grid.
+* ``control_effort``: mean over control samples and agents of ``|a|^2``, ``a`` the *applied*
+  action in action units (after the residual is added and clipped; the thrust channel is 0 at
+  half ``f_max``, the paper vehicle's hover). The harness wraps the core's ``command`` (the
+  one call every applied setpoint passes through) to see every control sample.
+* ``torque_peak_Nm`` / ``torque_peak_after_1s_Nm``: largest commanded ``|tau_k|``.
+* ``min_distance_m``, ``min_b3z``: minimum pair distance (all pairs) and ``cos(phi) cos(theta)``
+  over every physics step (the env's margins, worst over each agent step) and the initial state.
+* ``violated_<kind>`` for collision, connectivity, funnel, overturn: the episode flagged that
+  constraint at least once; ``violated_any``; ``failed``: a violation or a termination that
+  is not the time limit.
+* ``episode_return`` (sum of the swarm-mean reward over the policy's own agent steps) and
+  ``reward_integral`` (the same weighted by ``agent_dt``, comparable across agent steps; the
+  control term still rewards each policy's own action).
+* Safety-layer interventions: for every info key that starts with ``safety`` (when the core
+  reports one), ``<key>_rate`` (fraction of live agent-steps where it is non-zero) and
+  ``<key>_mean``.
+
+Steady-state and settle values are defined only for episodes that reach the time limit (NaN
+otherwise; the summaries give ``n``). Summaries: mean, std, 95 % t-interval of the mean,
+median, min, max of each metric; for the booleans the rate with its 95 % Wilson interval.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import inspect
+import io
+import json
+import math
+import os
+import tempfile
+import time
+import warnings
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from .benchmark_policies import PolicySpec, build_actor, expert_spec, seeded_generators
+from .envs.core import FormationSim
+from .evaluation import settle_time, to_jsonable, write_json
+from .scenarios import CONSTRAINT_NAMES, make_scenario
+
+__all__ = [
+    "BOOL_METRICS",
+    "FLOAT_METRICS",
+    "METRIC_DT",
+    "SELECTION_SEEDS",
+    "STEADY_WINDOW",
+    "EvalResult",
+    "PolicyEval",
+    "evaluate",
+    "held_out_seeds",
+    "plot_bars",
+    "plot_learning_curves",
+    "plot_trajectories",
+    "retune_interception_gain",
+    "selection_key",
+    "t_interval",
+    "wilson_interval",
+]
+
+METRIC_DT = 0.02
+"""Default sampling period (s) of the metric time series: the residual modes' agent step."""
+STEADY_WINDOW = 10.0
+"""Length (s) of the final window of the steady-state metrics."""
+SELECTION_SEEDS: tuple[int, ...] = tuple(range(1000, 1008))
+"""Seeds on which checkpoints are selected and gains re-tuned (never reported on)."""
+HELD_OUT_BASE = 100_000
+"""First held-out seed: :func:`held_out_seeds` draws ``HELD_OUT_BASE, HELD_OUT_BASE + 1, ...``."""
+RETUNE_GRID: tuple[float, ...] = (0.5, 0.6, 0.75, 1.0, 1.5, 2.0)
+"""``k_T`` values (1/s) searched by :func:`retune_interception_gain` (the default is 0.5). The
+steps below 1 are there because the constraint usually binds early: in ``combined_mismatch``
+``k_T = 0.75`` already leaves the funnel on 3 of the 8 selection seeds and ``k_T = 1`` on all 8."""
+_EPS_T = 1e-9
+
+FLOAT_METRICS = (
+    "formation_rms_m", "formation_ss_m", "interception_ss_m", "interception_mean_m", "settle_time_s",
+    "control_effort", "torque_peak_Nm", "torque_peak_after_1s_Nm", "min_distance_m", "min_b3z",
+    "episode_return", "reward_integral", "end_time_s",
+)
+"""Per-episode real-valued metrics (module docstring)."""
+BOOL_METRICS = tuple(f"violated_{k}" for k in CONSTRAINT_NAMES) + ("violated_any", "failed", "settled")
+"""Per-episode boolean metrics; summarised as rates with Wilson intervals."""
+
+
+def held_out_seeds(n: int, base: int = HELD_OUT_BASE) -> tuple[int, ...]:
+    """``n`` reporting seeds, disjoint from :data:`SELECTION_SEEDS` and from training swarms' seeds."""
+    if n < 1:
+        raise ValueError(f"need at least one held-out seed, got {n}")
+    return tuple(range(base, base + int(n)))
+
+
+# ---------------------------------------------------------------------------------------------
+# Intervals
+# ---------------------------------------------------------------------------------------------
+_T975 = (12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179, 2.160, 2.145,
+         2.131, 2.120, 2.110, 2.101, 2.093, 2.086, 2.080, 2.074, 2.069, 2.064, 2.060, 2.056, 2.052, 2.048,
+         2.045, 2.042)
+_Z975 = 1.959963984540054
+
+
+def _t975(df: int) -> float:
+    """Two-sided 95 % quantile of Student's t (table to 30 df, Cornish-Fisher beyond: error < 1e-4)."""
+    if df <= 30:
+        return _T975[df - 1]
+    z = _Z975
+    return z + (z**3 + z) / (4 * df) + (5 * z**5 + 16 * z**3 + 3 * z) / (96 * df**2)
+
+
+def t_interval(x) -> tuple[float, float]:
+    """95 % t-interval of the mean of the finite values of ``x`` (NaNs if fewer than 2)."""
+    x = np.asarray(x, dtype=np.float64)
+    x = x[np.isfinite(x)]
+    if len(x) < 2:
+        m = float(x[0]) if len(x) else math.nan
+        return (m, m) if len(x) else (math.nan, math.nan)
+    m, s = float(x.mean()), float(x.std(ddof=1))
+    h = _t975(len(x) - 1) * s / math.sqrt(len(x))
+    return m - h, m + h
+
+
+def wilson_interval(k: int, n: int, z: float = _Z975) -> tuple[float, float]:
+    """Wilson score interval for ``k`` successes in ``n`` trials (95 % by default)."""
+    if n <= 0:
+        return math.nan, math.nan
+    p = k / n
+    den = 1.0 + z * z / n
+    centre = (p + z * z / (2 * n)) / den
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
+# ---------------------------------------------------------------------------------------------
+# One policy
+# ---------------------------------------------------------------------------------------------
+@dataclass
+class PolicyEval:
+    """Per-episode results of one policy (arrays of length ``S``, seed order).
+
+    ``series`` holds the grid time ``t (T,)`` and ``(T, S)`` arrays ``formation_rms`` and
+    ``interception`` (NaN after an episode ended); ``example`` the first seed's positions
+    ``(T, N, 3)`` and the target's ``(T, 3)`` (``None`` unless requested).
+    """
+
+    label: str
+    spec: dict
+    seeds: tuple[int, ...]
+    metrics: dict[str, np.ndarray]
+    termination: list[str]
+    extra: dict[str, np.ndarray] = field(default_factory=dict)  # safety-layer metrics, when present
+    series: dict[str, np.ndarray] = field(default_factory=dict)
+    example: dict[str, np.ndarray] | None = None
+    wall_time: float = 0.0
+
+    @property
+    def episodes(self) -> int:
+        return len(self.seeds)
+
+    def summary(self) -> dict[str, Any]:
+        """Aggregates: ``{metric: {mean, std, ci95, median, min, max, n}}``, rates with Wilson intervals."""
+        out: dict[str, Any] = {"episodes": self.episodes}
+        for name in FLOAT_METRICS + tuple(sorted(self.extra)):
+            x = np.asarray(self.metrics.get(name, self.extra.get(name)), dtype=np.float64)
+            fin = x[np.isfinite(x)]
+            if len(fin) == 0:
+                out[name] = {"n": 0}
+                continue
+            lo, hi = t_interval(fin)
+            out[name] = {"mean": float(fin.mean()), "std": float(fin.std(ddof=1)) if len(fin) > 1 else 0.0,
+                         "ci95": [lo, hi], "median": float(np.median(fin)), "min": float(fin.min()),
+                         "max": float(fin.max()), "n": len(fin)}
+        for name in BOOL_METRICS:
+            x = np.asarray(self.metrics[name], dtype=bool)
+            k, n = int(x.sum()), len(x)
+            out[name] = {"rate": k / n if n else math.nan, "count": k, "n": n, "ci95": list(wilson_interval(k, n))}
+        reasons, counts = np.unique(np.asarray(self.termination, dtype=str), return_counts=True)
+        out["termination"] = {str(r): int(c) for r, c in zip(reasons, counts, strict=True)}
+        return out
+
+    def per_episode(self) -> list[dict[str, Any]]:
+        """One dict per episode (seed, termination and every metric)."""
+        rows = []
+        for b, s in enumerate(self.seeds):
+            row: dict[str, Any] = {"policy": self.label, "seed": int(s), "termination": self.termination[b]}
+            for name, arr in {**self.metrics, **self.extra}.items():
+                v = arr[b]
+                row[name] = bool(v) if arr.dtype == bool else float(v)
+            rows.append(row)
+        return rows
+
+
+def _core_keywords() -> frozenset[str]:
+    params = inspect.signature(FormationSim.__init__).parameters
+    return frozenset(k for k, p in params.items() if p.kind is p.KEYWORD_ONLY)
+
+
+def _build_core(spec: PolicySpec, scenario, num: int, duration: float | None, overrides: Mapping) -> FormationSim:
+    """``FormationSim`` for ``spec``: core keywords to the core, the rest to ``make_scenario``."""
+    core_kw = _core_keywords()
+    kw = spec.core_kwargs()
+    sim_kw = {k: v for k, v in kw.items() if k in core_kw}
+    sc_over = {**overrides, **{k: v for k, v in kw.items() if k not in core_kw}}
+    if duration is not None:
+        sc_over["duration"] = float(duration)
+    return FormationSim(make_scenario(scenario, **sc_over), num, **sim_kw)
+
+
+class _CommandRecorder:
+    """Wraps ``core.command`` to accumulate effort and torque peaks at every control sample."""
+
+    def __init__(self, core: FormationSim, alive: np.ndarray) -> None:
+        self.core, self.alive = core, alive
+        self.inner = core.command
+        b = core.num_swarms
+        self.sq, self.count = np.zeros(b), np.zeros(b)
+        self.tau_peak, self.tau_peak1 = np.zeros(b), np.zeros(b)
+        self.count1 = np.zeros(b)
+        self.wrench = core.action_mode == "wrench" or core.action_mode.startswith("residual")
+        if not self.wrench:
+            self.tau_peak[:] = self.tau_peak1[:] = np.nan
+        core.command = self
+
+    def __call__(self, applied: np.ndarray) -> np.ndarray:
+        cmd = self.inner(applied)
+        live = self.alive
+        self.sq += np.where(live, (applied * applied).sum(-1).mean(-1), 0.0)
+        self.count += live
+        if self.wrench:
+            tau = np.abs(cmd[..., 1:]).max(axis=(-1, -2))
+            self.tau_peak = np.where(live, np.maximum(self.tau_peak, tau), self.tau_peak)
+            late = live & (self.core.t > 1.0 + _EPS_T)
+            self.count1 += late
+            self.tau_peak1 = np.where(late, np.maximum(self.tau_peak1, tau), self.tau_peak1)
+        return cmd
+
+    def detach(self) -> None:
+        if self.core.__dict__.get("command") is self:
+            del self.core.command
+
+
+def _edge_stats(core: FormationSim) -> tuple[np.ndarray, np.ndarray]:
+    pos = core.x[..., 0:3]
+    e = np.linalg.norm(pos[:, core.edges[:, 0]] - pos[:, core.edges[:, 1]], axis=-1) - core.edge_d
+    return np.sqrt((e * e).mean(-1)), np.abs(e).max(-1)
+
+
+def run_policy(spec: PolicySpec, scenario="paper", seeds: Sequence[int] = SELECTION_SEEDS,
+               duration: float | None = None, *, metric_dt: float = METRIC_DT,
+               steady_window: float = STEADY_WINDOW, keep_example: bool = False, label: str | None = None,
+               **scenario_overrides) -> PolicyEval:
+    """Run one policy on ``seeds`` (one batched core) and measure every episode (module docstring)."""
+    seeds = tuple(int(s) for s in seeds)
+    if len(set(seeds)) != len(seeds):
+        raise ValueError("seeds must be distinct")
+    t_wall = time.perf_counter()
+    core = _build_core(spec, scenario, len(seeds), duration, scenario_overrides)
+    b, n = core.num_swarms, core.n
+    ratio = metric_dt / core.agent_dt
+    stride = round(ratio)
+    if stride < 1 or abs(ratio - stride) > 1e-9 * ratio:
+        raise ValueError(f"metric_dt = {metric_dt} s must be a whole multiple of {spec.label}'s agent step "
+                         f"{core.agent_dt} s; pass evaluate(..., metric_dt=) a common multiple")
+    if core.max_steps % stride:
+        raise ValueError(f"the episode ({core.max_steps} agent steps of {core.agent_dt} s) is not a whole number of "
+                         f"metric samples of {metric_dt} s; choose a duration that is a multiple of metric_dt")
+    n_samples = core.max_steps // stride + 1
+    t_end = core.max_steps * core.agent_dt
+    sc = core.scenario
+    d_c, cos_lim = sc.constraints.collision_distance, core.cos_tilt_limit
+    leader = sc.leader
+
+    obs = core.reset(seeded_generators(seeds))
+    actor = build_actor(spec, core, seeds)
+    actor.reset()
+    alive = np.ones(b, dtype=bool)
+    rec = _CommandRecorder(core, alive)
+
+    t_grid = np.arange(n_samples) * (stride * core.agent_dt)
+    f_rms = np.full((n_samples, b), np.nan)
+    e_max = np.full((n_samples, b), np.nan)
+    icpt = np.full((n_samples, b), np.nan)
+    ex_pos = np.full((n_samples, n, 3), np.nan) if keep_example else None
+    ex_tgt = np.full((n_samples, 3), np.nan) if keep_example else None
+
+    def sample(k: int, rows: np.ndarray) -> None:
+        rms, emax = _edge_stats(core)
+        tp = sc.target.position(core.t)
+        ic = np.linalg.norm(core.x[:, leader, 0:3] - tp, axis=-1)
+        f_rms[k, rows], e_max[k, rows], icpt[k, rows] = rms[rows], emax[rows], ic[rows]
+        if keep_example and rows[0]:
+            ex_pos[k], ex_tgt[k] = core.x[0, :, 0:3], tp[0]
+
+    sample(0, alive)
+    pos0 = core.x[..., 0:3]
+    iu, ju = np.triu_indices(n, 1)
+    min_dist = np.linalg.norm(pos0[:, iu] - pos0[:, ju], axis=-1).min(-1) if n > 1 else np.full(b, np.inf)
+    min_b3z = (1.0 - 2.0 * (core.x[..., 7] ** 2 + core.x[..., 8] ** 2)).min(-1)
+    violated = {k: np.zeros(b, dtype=bool) for k in CONSTRAINT_NAMES}
+    ret, live_steps = np.zeros(b), np.zeros(b)
+    safety: dict[str, list[np.ndarray]] = {}
+    reason = np.full(b, "", dtype=object)
+    end_time = np.full(b, np.nan)
+    try:
+        for step in range(core.max_steps):
+            with np.errstate(all="ignore"):
+                act = np.asarray(actor.act(obs), dtype=np.float32)
+            if not alive.all():
+                act = np.where(alive[:, None, None], act, np.float32(0.0))
+            live = alive.copy()
+            res = core.step(act)
+            info = res.info
+            min_dist = np.where(live, np.minimum(min_dist, info["margin_collision"].min(-1) + d_c), min_dist)
+            min_b3z = np.where(live, np.minimum(min_b3z, info["margin_overturn"].min(-1) + cos_lim), min_b3z)
+            for k in CONSTRAINT_NAMES:
+                violated[k] |= live & (info[f"cost_{k}"] > 0).any(-1)
+            ret += np.where(live, res.reward.mean(-1), 0.0)
+            live_steps += live
+            for key, val in info.items():
+                if key.startswith("safety") and np.asarray(val).dtype.kind in "biuf":
+                    v = np.asarray(val, dtype=np.float64).reshape(b, -1)
+                    acc = safety.setdefault(key, [np.zeros(b), np.zeros(b), np.zeros(b)])
+                    acc[0] += np.where(live, (v != 0).sum(-1), 0.0)
+                    acc[1] += np.where(live, v.sum(-1), 0.0)
+                    acc[2] += np.where(live, v.shape[1], 0)
+            if (step + 1) % stride == 0:
+                sample((step + 1) // stride, live)
+            done = live & (res.terminated | res.truncated)
+            if done.any():
+                idx = np.flatnonzero(done)
+                reason[idx] = [r if r else "truncated" for r in info["termination_reason"][idx]]
+                end_time[idx] = info["time"][idx]
+                alive &= ~done
+            if not alive.any():
+                break
+            obs = res.obs
+    finally:
+        rec.detach()
+    if alive.any():  # cannot happen with max_steps steps; guards against a core that never truncates
+        reason[alive] = "truncated"
+        end_time[alive] = core.t[alive]
+
+    truncated = reason == "truncated"
+    window = t_grid >= t_end - steady_window - _EPS_T
+    metrics: dict[str, np.ndarray] = {}
+    # Reductions over time episode by episode on 1-D rows, so a seed's numbers do not depend on the
+    # batch it ran in (numpy's summation order over an axis of a 2-D array depends on its shape).
+    def per_episode(series: np.ndarray, red, cols=slice(None)) -> np.ndarray:
+        with np.errstate(invalid="ignore"), warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN rows give NaN
+            return np.array([red(np.ascontiguousarray(series[cols, j])) for j in range(b)], dtype=np.float64)
+
+    metrics["formation_rms_m"] = np.sqrt(per_episode(f_rms**2, np.nanmean))
+    metrics["formation_ss_m"] = np.where(truncated, per_episode(f_rms, np.nanmean, window), np.nan)
+    metrics["interception_ss_m"] = np.where(truncated, per_episode(icpt, np.nanmean, window), np.nan)
+    metrics["interception_mean_m"] = per_episode(icpt, np.nanmean)
+    settle = np.full(b, np.nan)
+    for j in np.flatnonzero(truncated):
+        st = settle_time(t_grid, e_max[:, j])
+        settle[j] = np.nan if st is None else st
+    metrics["settle_time_s"] = settle
+    with np.errstate(invalid="ignore", divide="ignore"):
+        metrics["control_effort"] = np.where(rec.count > 0, rec.sq / np.maximum(rec.count, 1), np.nan)
+    metrics["torque_peak_Nm"] = rec.tau_peak
+    metrics["torque_peak_after_1s_Nm"] = np.where(rec.count1 > 0, rec.tau_peak1, np.nan)
+    metrics["min_distance_m"] = min_dist
+    metrics["min_b3z"] = min_b3z
+    metrics["episode_return"] = ret
+    metrics["reward_integral"] = ret * core.agent_dt
+    metrics["end_time_s"] = end_time
+    any_v = np.zeros(b, dtype=bool)
+    for k in CONSTRAINT_NAMES:
+        metrics[f"violated_{k}"] = violated[k]
+        any_v |= violated[k]
+    metrics["violated_any"] = any_v
+    metrics["failed"] = any_v | ~truncated
+    metrics["settled"] = np.isfinite(settle)
+    extra = {}
+    for key, (nz, tot, cnt) in sorted(safety.items()):
+        with np.errstate(invalid="ignore", divide="ignore"):
+            extra[f"{key}_rate"] = nz / np.maximum(cnt, 1)
+            extra[f"{key}_mean"] = tot / np.maximum(cnt, 1)
+    example = None
+    if keep_example:
+        example = {"t": t_grid, "positions": ex_pos, "target": ex_tgt, "leader": np.array(leader)}
+    return PolicyEval(
+        label=label or spec.label, spec=spec.describe(), seeds=seeds, metrics=metrics,
+        termination=[str(r) for r in reason], extra=extra,
+        series={"t": t_grid, "formation_rms": f_rms, "interception": icpt}, example=example,
+        wall_time=time.perf_counter() - t_wall,
+    )
+
+
+# ---------------------------------------------------------------------------------------------
+# Several policies
+# ---------------------------------------------------------------------------------------------
+@dataclass
+class EvalResult:
+    """Results of :func:`evaluate`: one :class:`PolicyEval` per policy, in the order given."""
+
+    scenario: str
+    seeds: tuple[int, ...]
+    duration: float
+    metric_dt: float
+    steady_window: float
+    policies: dict[str, PolicyEval]
+    settings: dict = field(default_factory=dict)
+
+    def __getitem__(self, name: str) -> PolicyEval:
+        return self.policies[name]
+
+    def summary(self) -> dict[str, dict]:
+        return {name: pe.summary() for name, pe in self.policies.items()}
+
+    def pooled(self, names: Sequence[str], label: str) -> PolicyEval:
+        """The episodes of several policies (e.g. one per training seed) as one policy."""
+        parts = [self.policies[n] for n in names]
+        cat = {k: np.concatenate([p.metrics[k] for p in parts]) for k in parts[0].metrics}
+        extra = {k: np.concatenate([p.extra[k] for p in parts]) for k in parts[0].extra
+                 if all(k in p.extra for p in parts)}
+        return PolicyEval(label=label, spec={"pooled": list(names)}, seeds=sum((p.seeds for p in parts), ()),
+                          metrics=cat, termination=sum((p.termination for p in parts), []), extra=extra,
+                          wall_time=sum(p.wall_time for p in parts))
+
+    def to_dict(self, timing: bool = True, episodes: bool = True) -> dict:
+        """Settings, per-policy spec and summary (and per-episode rows); JSON-friendly."""
+        out = {
+            "scenario": self.scenario, "seeds": list(self.seeds), "duration_s": self.duration,
+            "metric_dt_s": self.metric_dt, "steady_window_s": self.steady_window, "settings": self.settings,
+            "policies": {name: {"spec": pe.spec, "summary": pe.summary(),
+                                **({"episodes": pe.per_episode()} if episodes else {})}
+                         for name, pe in self.policies.items()},
+        }
+        if timing:
+            out["wall_time_s"] = {name: pe.wall_time for name, pe in self.policies.items()}
+        return to_jsonable(out)
+
+    def markdown(self) -> str:
+        """A markdown table: means with 95 % intervals, rates with Wilson intervals."""
+        text = markdown_table(self.summary(), self.steady_window)
+        head = (f"Scenario `{self.scenario}`, {len(self.seeds)} seeds ({self.seeds[0]}..{self.seeds[-1]}), "
+                f"{self.duration:g} s episodes, metrics sampled every {self.metric_dt * 1e3:g} ms.\n\n")
+        notes = "".join(f"\n- {n}" for n in self.settings.get("notes", ()))
+        return head + text + ("\n\nNotes:" + notes if notes else "")
+
+    def csv_rows(self) -> list[dict[str, Any]]:
+        """One flat row per policy (``<metric>_mean``, ``_ci_lo``, ``_ci_hi``, ``_n``; rates likewise)."""
+        rows = []
+        for name, s in self.summary().items():
+            row: dict[str, Any] = {"policy": name, "episodes": s["episodes"]}
+            for key, v in s.items():
+                if not isinstance(v, dict) or key == "termination":
+                    continue
+                if "rate" in v:
+                    row.update({f"{key}_rate": v["rate"], f"{key}_ci_lo": v["ci95"][0], f"{key}_ci_hi": v["ci95"][1]})
+                elif v.get("n", 0):
+                    row.update({f"{key}_mean": v["mean"], f"{key}_ci_lo": v["ci95"][0], f"{key}_ci_hi": v["ci95"][1],
+                                f"{key}_n": v["n"]})
+            row["termination"] = "; ".join(f"{k}={c}" for k, c in s["termination"].items())
+            rows.append(row)
+        return rows
+
+    def save(self, out_dir: str | os.PathLike, *, figures: bool = True, dpi: int = 120) -> dict[str, str]:
+        """Write ``results.md``, ``results.csv``, ``episodes.csv``, ``results.json``, ``series.npz`` and
+        (``figures``) ``bars.png`` and ``trajectories.png``, each atomically. Returns name -> path."""
+        out_dir = os.fspath(out_dir)
+        os.makedirs(out_dir, exist_ok=True)
+        paths = {
+            "markdown": _write_text(os.path.join(out_dir, "results.md"), self.markdown() + "\n"),
+            "csv": _write_csv(os.path.join(out_dir, "results.csv"), self.csv_rows()),
+            "episodes": _write_csv(os.path.join(out_dir, "episodes.csv"),
+                                   [r for pe in self.policies.values() for r in pe.per_episode()]),
+            "json": _readable(write_json(self.to_dict(), os.path.join(out_dir, "results.json"))),
+        }
+        arrays = {}
+        for name, pe in self.policies.items():
+            for k, v in pe.series.items():
+                arrays[f"{name}/{k}"] = v
+            for k, v in (pe.example or {}).items():
+                arrays[f"{name}/example_{k}"] = v
+        if arrays:
+            paths["series"] = _atomic(os.path.join(out_dir, "series.npz"), lambda fh: np.savez_compressed(fh, **arrays),
+                                      binary=True)
+        if figures:
+            paths["bars"] = plot_bars(self, os.path.join(out_dir, "bars.png"), dpi=dpi)
+            if any(pe.example is not None for pe in self.policies.values()):
+                paths["trajectories"] = plot_trajectories(self, os.path.join(out_dir, "trajectories.png"), dpi=dpi)
+        return paths
+
+
+def evaluate(policies: Mapping[str, PolicySpec] | Sequence[PolicySpec], scenario="paper",
+             seeds: Sequence[int] = SELECTION_SEEDS, duration: float | None = None, *, metric_dt: float = METRIC_DT,
+             steady_window: float = STEADY_WINDOW, keep_example: bool = True,
+             progress: Callable[[str, PolicyEval], None] | None = None, **scenario_overrides) -> EvalResult:
+    """Run every policy on the same ``seeds`` and measure it (module docstring).
+
+    Args:
+        policies: ``{name: PolicySpec}`` (or a sequence; names are the specs' labels).
+        scenario: Registered name or ``Scenario``. seeds: One episode per seed.
+        duration: Episode length, s (default: the scenario's).
+        metric_dt: Grid of the time-series metrics, s; a multiple of every policy's agent step.
+        steady_window: Final window of the steady-state metrics, s.
+        keep_example: Keep the first seed's trajectory (for :func:`plot_trajectories`).
+        progress: Called as ``progress(name, policy_eval)`` after each policy.
+        **scenario_overrides: Scenario fields for every policy's env.
+    """
+    if not isinstance(policies, Mapping):
+        specs = list(policies)
+        policies = {s.label: s for s in specs}
+        if len(policies) != len(specs):
+            raise ValueError("policy labels must be distinct; pass a dict name -> spec")
+    if not policies:
+        raise ValueError("no policies to evaluate")
+    seeds = tuple(int(s) for s in seeds)
+    sc = make_scenario(scenario, **({"duration": float(duration)} if duration is not None else {}),
+                       **scenario_overrides)
+    out = {}
+    for name, spec in policies.items():
+        pe = run_policy(spec, scenario, seeds, duration, metric_dt=metric_dt, steady_window=steady_window,
+                        keep_example=keep_example, label=name, **scenario_overrides)
+        out[name] = pe
+        if progress is not None:
+            progress(name, pe)
+    settings = {"scenario_overrides": {k: repr(v) for k, v in scenario_overrides.items()}}
+    return EvalResult(scenario=sc.name, seeds=seeds, duration=float(sc.duration), metric_dt=float(metric_dt),
+                      steady_window=float(steady_window), policies=out, settings=settings)
+
+
+def selection_key(pe: PolicyEval) -> tuple[int, float, float]:
+    """Checkpoint selection, lexicographic (smaller is better): failed episodes (any violation
+    or an early termination), then mean ``interception_ss_m``, then mean ``formation_ss_m``
+    (NaN, from a failed episode, counts as infinite)."""
+
+    def mean_or_inf(x):
+        x = np.asarray(x, dtype=np.float64)
+        return float(x.mean()) if np.all(np.isfinite(x)) else math.inf
+
+    return (int(np.sum(pe.metrics["failed"])), mean_or_inf(pe.metrics["interception_ss_m"]),
+            mean_or_inf(pe.metrics["formation_ss_m"]))
+
+
+@dataclass
+class RetuneResult:
+    """Outcome of :func:`retune_interception_gain`."""
+
+    k_T: float
+    gains: Any
+    default_k_T: float
+    table: list[dict]
+
+    def to_dict(self) -> dict:
+        return to_jsonable({"k_T": self.k_T, "default_k_T": self.default_k_T, "table": self.table,
+                            "rule": "min mean interception_ss_m over the selection seeds subject to failed episodes "
+                                    "<= the default gains'; ties to the smaller k_T"})
+
+
+def retune_interception_gain(scenario="paper", seeds: Sequence[int] = SELECTION_SEEDS,
+                             duration: float | None = None, grid: Sequence[float] = RETUNE_GRID, base_gains=None,
+                             **scenario_overrides) -> RetuneResult:
+    """Grid search of the expert's leader interception gain ``k_T`` on the selection seeds.
+
+    Every ``k_T`` in ``grid`` (and the default's) flies the seeds; the choice minimises the
+    mean ``interception_ss_m`` among the values with no more failed episodes (any violation
+    or early termination) than the default gains. Other gains stay the scenario's.
+    """
+    from .control.hosted import scenario_gains
+
+    base = scenario_gains(make_scenario(scenario)) if base_gains is None else base_gains
+    values = sorted({float(k) for k in grid} | {float(base.k_T)})
+    specs = {f"k_T={k:g}": expert_spec(dataclasses.replace(base, k_T=k)) for k in values}
+    res = evaluate(specs, scenario, seeds, duration, keep_example=False, **scenario_overrides)
+    keys = {k: selection_key(res[f"k_T={k:g}"]) for k in values}
+    allowed = [k for k in values if keys[k][0] <= keys[float(base.k_T)][0]]
+    best = min(allowed, key=lambda k: (keys[k][1], k))
+    table = [{"k_T": k, "failed": keys[k][0], "interception_ss_m": keys[k][1], "formation_ss_m": keys[k][2],
+              "chosen": k == best} for k in values]
+    return RetuneResult(k_T=best, gains=dataclasses.replace(base, k_T=best), default_k_T=float(base.k_T), table=table)
+
+
+# ---------------------------------------------------------------------------------------------
+# Output helpers
+# ---------------------------------------------------------------------------------------------
+_TABLE_COLUMNS = (
+    ("formation_rms_m", "formation RMS (m)"),
+    ("formation_ss_m", "formation ss (m)"),
+    ("interception_ss_m", "interception ss (m)"),
+    ("settle_time_s", "settle (s)"),
+    ("control_effort", "effort |a|^2"),
+    ("torque_peak_after_1s_Nm", "torque peak >1 s (N m)"),
+    ("min_distance_m", "min dist (m)"),
+    ("min_b3z", "min cos phi cos theta"),
+    ("violated_any", "any violation"),
+    ("violated_collision", "collision"),
+    ("violated_connectivity", "connectivity"),
+    ("violated_funnel", "funnel"),
+    ("violated_overturn", "overturn"),
+    ("episode_return", "return"),
+)
+
+
+def _g(x: float) -> str:
+    return "-" if x is None or not math.isfinite(x) else f"{x:.3g}"
+
+
+def _cell(key: str, v: dict) -> str:
+    if "rate" in v:
+        return f"{v['count']}/{v['n']} [{_g(v['ci95'][0])}, {_g(v['ci95'][1])}]"
+    if not v.get("n"):
+        return "-"
+    if key in ("min_distance_m", "min_b3z"):
+        return f"{_g(v['min'])} (mean {_g(v['mean'])})"
+    cell = f"{_g(v['mean'])} [{_g(v['ci95'][0])}, {_g(v['ci95'][1])}]"
+    return cell + (f" n={v['n']}" if key in ("formation_ss_m", "interception_ss_m", "settle_time_s") else "")
+
+
+def markdown_table(summary: Mapping[str, dict], steady_window: float = STEADY_WINDOW) -> str:
+    """The table of :meth:`EvalResult.markdown` from a ``summary()`` dict."""
+    cols = [c for c in _TABLE_COLUMNS if any(c[0] in s for s in summary.values())]
+    extra = sorted({k for s in summary.values() for k in s if k.startswith("safety") and k.endswith("_rate")})
+    head = "| policy | episodes | " + " | ".join(t for _, t in cols) + "".join(f" | {k}" for k in extra) + \
+           " | terminations |"
+    lines = [head, "|" + "---|" * (len(cols) + len(extra) + 3)]
+    for name, s in summary.items():
+        cells = [_cell(k, s[k]) if k in s else "-" for k, _ in cols]
+        cells += [_cell(k, s[k]) if k in s else "-" for k in extra]
+        term = ", ".join(f"{k} {c}" for k, c in s["termination"].items())
+        lines.append(f"| {name} | {s['episodes']} | " + " | ".join(cells) + f" | {term} |")
+    lines.append("")
+    lines.append(f"Means with 95 % t-intervals [lo, hi]; `ss` = mean over the last {steady_window:g} s (n = episodes "
+                 "that reached the time limit); min dist and min cos phi cos theta: worst episode (mean); rates: "
+                 "episodes / total [95 % Wilson interval]. Return: sum of rewards over the policy's own agent steps "
+                 "(not comparable across agent steps).")
+    return "\n".join(lines)
+
+
+def _readable(path: str) -> str:
+    """Give a file written through ``mkstemp`` (mode 0600) the permissions of an ordinary file."""
+    mask = os.umask(0)
+    os.umask(mask)
+    os.chmod(path, 0o666 & ~mask)
+    return path
+
+
+def _atomic(path: str, write: Callable, binary: bool = False) -> str:
+    folder = os.path.dirname(os.path.abspath(path))
+    os.makedirs(folder, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=".tmp_", suffix=os.path.splitext(path)[1], dir=folder)
+    try:
+        with os.fdopen(fd, "wb" if binary else "w", **({} if binary else {"newline": ""})) as fh:
+            write(fh)
+        _readable(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return path
+
+
+def _write_text(path: str, text: str) -> str:
+    return _atomic(path, lambda fh: fh.write(text))
+
+
+def _write_csv(path: str, rows: list[dict]) -> str:
+    keys: list[str] = []
+    for r in rows:
+        keys.extend(k for k in r if k not in keys)
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=keys, lineterminator="\n")
+    w.writeheader()
+    for r in rows:
+        w.writerow({k: ("" if isinstance(v, float) and not math.isfinite(v) else v) for k, v in r.items()})
+    return _write_text(path, buf.getvalue())
+
+
+# ---------------------------------------------------------------------------------------------
+# Figures (matplotlib, imported lazily)
+# ---------------------------------------------------------------------------------------------
+def _figure(figsize):
+    from .plotting import _figure as fig
+
+    return fig(figsize)
+
+
+def _save(fig, path: str, dpi: int) -> str:
+    return _atomic(path, lambda fh: fig.savefig(fh, dpi=dpi, format="png"), binary=True)
+
+
+BAR_METRICS = ("interception_ss_m", "formation_ss_m", "formation_rms_m", "violated_any")
+
+
+def plot_bars(result: EvalResult, path: str, metrics: Sequence[str] = BAR_METRICS, dpi: int = 120) -> str:
+    """One panel per metric, one bar per policy with its 95 % interval (t or Wilson)."""
+    summ = result.summary()
+    names = list(summ)
+    fig = _figure((3.2 * len(metrics), 3.4))
+    for j, key in enumerate(metrics):
+        ax = fig.add_subplot(1, len(metrics), j + 1)
+        vals, lo, hi = [], [], []
+        for nme in names:
+            v = summ[nme].get(key, {})
+            m = v.get("rate", v.get("mean", math.nan))
+            ci = v.get("ci95", [math.nan, math.nan])
+            vals.append(m)
+            lo.append(m - ci[0] if math.isfinite(m) else 0.0)
+            hi.append(ci[1] - m if math.isfinite(m) else 0.0)
+        x = np.arange(len(names))
+        ax.bar(x, np.nan_to_num(vals), yerr=[lo, hi], capsize=3, color=[f"C{k % 10}" for k in range(len(names))])
+        ax.set_xticks(x, names, rotation=45, ha="right", fontsize=8)
+        ax.set_title(key, fontsize=9)
+        ax.set_ylim(bottom=0.0)
+    fig.suptitle(f"{result.scenario}: {len(result.seeds)} seeds, 95 % intervals", fontsize=10)
+    return _save(fig, path, dpi)
+
+
+def plot_trajectories(result: EvalResult, path: str, dpi: int = 120) -> str:
+    """First seed per policy: interception and formation error over time, and the leader's path (x-y)."""
+    fig = _figure((13.0, 3.8))
+    ax1, ax2, ax3 = (fig.add_subplot(1, 3, k + 1) for k in range(3))
+    for j, (name, pe) in enumerate(result.policies.items()):
+        if pe.example is None:
+            continue
+        col = f"C{j % 10}"
+        t = pe.series["t"]
+        ax1.plot(t, pe.series["interception"][:, 0], color=col, lw=1.0, label=name)
+        ax2.plot(t, pe.series["formation_rms"][:, 0], color=col, lw=1.0, label=name)
+        p = pe.example["positions"][:, int(pe.example["leader"])]
+        ax3.plot(p[:, 0], p[:, 1], color=col, lw=1.0, label=name)
+        if j == 0:
+            tg = pe.example["target"]
+            ax3.plot(tg[:, 0], tg[:, 1], color="k", ls="--", lw=1.0, label="target")
+    ax1.set(xlabel="t (s)", ylabel="|p_leader - p_T| (m)", yscale="log", title=f"seed {result.seeds[0]}: interception")
+    ax2.set(xlabel="t (s)", ylabel="edge RMS |e_ij| (m)", yscale="log", title="formation error")
+    ax3.set(xlabel="x (m)", ylabel="y (m)", title="leader path")
+    ax3.legend(fontsize=7)
+    return _save(fig, path, dpi)
+
+
+def _read_progress(run_dir: str) -> dict[str, np.ndarray]:
+    path = os.path.join(run_dir, "progress.csv")
+    with open(path, newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    cols: dict[str, np.ndarray] = {}
+    for key in rows[0] if rows else []:
+        vals = []
+        for r in rows:
+            try:
+                vals.append(float(r[key]))
+            except (TypeError, ValueError):
+                vals.append(math.nan)
+        cols[key] = np.array(vals)
+    return cols
+
+
+def _read_evaluations(run_dir: str) -> dict[str, np.ndarray] | None:
+    """``evaluations.json`` of a run as columns ``time/total_timesteps`` and ``eval/<metric>``."""
+    path = os.path.join(run_dir, "evaluations.json")
+    if not os.path.isfile(path):
+        return None
+    with open(path) as fh:
+        rows = json.load(fh)
+    cols = {"time/total_timesteps": np.array([float(r["timesteps"]) for r in rows])}
+    for key in rows[0] if rows else []:
+        if key not in ("timesteps", "selection_key"):
+            cols[f"eval/{key}"] = np.array([math.nan if r.get(key) is None else float(r[key]) for r in rows])
+    return cols
+
+
+LEARNING_KEYS = ("rollout/ep_rew_mean", "eval/interception_ss_m", "eval/failed_episodes")
+
+
+def plot_learning_curves(run_dirs: Mapping[str, Sequence[str]] | Sequence[str], path: str,
+                         keys: Sequence[str] = LEARNING_KEYS, dpi: int = 120, points: int = 100) -> str:
+    """Learning curves of several training runs: mean +- std over the runs of each group
+    (``{label: [run_dir, ...]}``; a list is one group), on a common ``time/total_timesteps`` grid
+    (linear interpolation, within the range all runs cover). Keys from ``progress.csv``; the
+    ``eval/`` keys from ``evaluations.json`` when the runs have one (exact evaluation steps)."""
+    if isinstance(run_dirs, Mapping):
+        groups = {k: list(v) for k, v in run_dirs.items()}
+    else:
+        groups = {"runs": list(run_dirs)}
+    fig = _figure((4.2 * len(keys), 3.4))
+    axes = [fig.add_subplot(1, len(keys), j + 1) for j in range(len(keys))]
+    for g, (label, dirs) in enumerate(groups.items()):
+        data = [_read_progress(d) for d in dirs]
+        evals = [_read_evaluations(d) for d in dirs]
+        for ax, key in zip(axes, keys, strict=True):
+            curves = []
+            # eval/ keys from evaluations.json: the exact step of each evaluation (progress.csv logs it
+            # with the next rollout's row), including the final one.
+            for d in ([e for e in evals if e is not None] if key.startswith("eval/") and any(evals) else data):
+                if key not in d or "time/total_timesteps" not in d:
+                    continue
+                x, y = d["time/total_timesteps"], d[key]
+                ok = np.isfinite(x) & np.isfinite(y)
+                if ok.sum() >= 1:
+                    curves.append((x[ok], y[ok]))
+            if not curves:
+                continue
+            lo = max(c[0][0] for c in curves)
+            hi = min(c[0][-1] for c in curves)
+            grid = np.linspace(lo, hi, points) if hi > lo else np.array([lo])
+            ys = np.stack([np.interp(grid, cx, cy) for cx, cy in curves])
+            m, s = ys.mean(0), ys.std(0)
+            col = f"C{g % 10}"
+            ax.plot(grid, m, color=col, label=f"{label} (n={len(curves)})")
+            ax.fill_between(grid, m - s, m + s, color=col, alpha=0.25)
+    for ax, key in zip(axes, keys, strict=True):
+        ax.set(xlabel="timesteps (agent steps)", title=key)
+        ax.ticklabel_format(axis="x", style="sci", scilimits=(0, 0))
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=7)
+    return _save(fig, path, dpi)

@@ -1,0 +1,959 @@
+"""PPO training (stable-baselines3) of residual and pure policies on the batched core.
+
+>>> from quadformation_env.training import TrainConfig, train
+>>> result = train(TrainConfig(scenario="paper", timesteps=200_000, num_envs=32, out_dir="runs/res0"))  # doctest: +SKIP
+>>> # continue from the last checkpoint, up to 400k timesteps:
+>>> result = train(TrainConfig(..., timesteps=400_000), resume=True)  # doctest: +SKIP
+
+stable-baselines3 and torch (the ``rl`` extra) are imported inside the functions; importing
+this module does not need them.
+
+The setup
+=========
+
+* Env: :class:`~quadformation_env.wrappers.sb3.SB3VecEnv` of ``num_envs`` swarms, every agent a
+  row (parameter sharing), wrapped ``VecNormalize(VecMonitor(EnvTimer(SB3VecEnv)))``:
+  observations and rewards normalised (observations clipped at ``clip_obs``), episode
+  statistics per agent row, and the time spent inside the env measured (:class:`EnvTimer`).
+  One SB3 timestep is one agent step of one row, so ``timesteps`` counts agent-steps.
+* Residual modes (``action_mode="residual"``, or ``"residual_velocity"`` where the core has it)
+  start at the expert: the action layer's weights and bias are zeroed (SB3's own init has
+  gain 0.01, not 0) and ``log_std_init`` is negative (-2: a standard deviation of 0.14 in
+  action units, times ``residual_scale``), so the deterministic policy is exactly the zero
+  residual and the exploration noise small.
+* Pure PPO (``action_mode="wrench"``) flies thrust and torques directly at the scenario's
+  ``control_dt`` (2 ms in ``"paper"``: 30 000 agent steps per 60 s episode).
+
+What a run folder holds
+=======================
+
+================================  ==========================================================
+``config.json``                   the full :class:`TrainConfig` (written first)
+``model.zip``, ``vecnormalize.pkl`` the final model and its normaliser statistics
+``progress.csv``                  SB3's logger (``rollout/``, ``train/``, ``time/``, ``eval/``,
+                                  ``perf/`` keys); TensorBoard event files beside it when
+                                  ``tensorboard`` is importable
+``evaluations.json``              every selection evaluation (step, metrics, selection key)
+``best/``                         the best model by :func:`~quadformation_env.rl_eval.selection_key`
+                                  on the fixed ``eval_seeds``: model, statistics, config,
+                                  ``selection.json``
+``checkpoints/step_<n>/``         ``model.zip``, ``vecnormalize.pkl``, ``state.json``
+                                  (``num_timesteps``, the files' sizes and SHA-256)
+``timing.json``                   wall time, env time and its share, steps/s
+================================  ==========================================================
+
+Checkpoints are written into a temporary folder and renamed into place (``os.replace``),
+so a ``step_<n>`` folder is always complete; :func:`load_checkpoint` still verifies every
+file's size and hash and refuses (``CheckpointError``) a truncated or altered one rather than
+loading part of it. ``train(config, resume=True)`` continues from the newest checkpoint with
+its step count (``reset_num_timesteps=False``) and normaliser statistics; ``progress.csv``
+and ``evaluations.json`` are cut back to that step.
+
+Evaluations and checkpoints happen between rollouts (after a gradient update, before the
+next rollout), at the first rollout boundary at or after each multiple of ``eval_every`` /
+``checkpoint_every``, and once more at the end.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ast
+import csv
+import dataclasses
+import functools
+import hashlib
+import importlib.util
+import inspect
+import json
+import math
+import os
+import shutil
+import sys
+import tempfile
+import textwrap
+import time
+import zipfile
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any, get_type_hints
+
+import numpy as np
+
+from .benchmark_policies import CONFIG_FILE, MODEL_FILE, VECNORM_FILE, ObsNormalizer, PolicySpec
+from .envs import ACTION_MODES
+from .evaluation import write_json
+from .rl_eval import SELECTION_SEEDS, run_policy, selection_key
+
+__all__ = [
+    "CheckpointError",
+    "EnvTimer",
+    "TrainConfig",
+    "TrainResult",
+    "latest_checkpoint",
+    "load_checkpoint",
+    "load_model",
+    "given_fields",
+    "parse_dataclass_args",
+    "resume_config",
+    "residual_modes",
+    "saved_config",
+    "train",
+]
+
+RL_EXTRA_HINT = 'training needs stable-baselines3 and torch, the "rl" extra: pip install "quadformation_env[rl]"'
+STATE_FILE = "state.json"
+CHECKPOINT_FORMAT = 1
+_CHECKPOINT_FILES = (MODEL_FILE, VECNORM_FILE)
+
+
+def _require_sb3():
+    try:
+        import stable_baselines3  # noqa: F401
+        import torch  # noqa: F401
+    except ImportError as exc:
+        raise ImportError(RL_EXTRA_HINT) from exc
+
+
+def residual_modes() -> tuple[str, ...]:
+    """The core's residual action modes (``"residual"``, and ``"residual_velocity"`` once it exists)."""
+    return tuple(m for m in ACTION_MODES if m.startswith("residual"))
+
+
+# ---------------------------------------------------------------------------------------------
+# Configuration
+# ---------------------------------------------------------------------------------------------
+@dataclass(frozen=True, kw_only=True)
+class TrainConfig:
+    """Everything a training run depends on (saved as ``config.json``)."""
+
+    scenario: str = "paper"
+    """Registered scenario name."""
+    duration: float | None = None
+    """Training episode length, s (``None``: the scenario's)."""
+    timesteps: int = 2_000_000
+    """Total agent-steps (SB3 timesteps: rows x vector steps)."""
+    num_envs: int = 32
+    """Parallel swarms; SB3 sees ``num_envs * N`` rows."""
+    seed: int = 0
+    """Seed of torch, SB3 and the training swarms (swarm b: seed + b)."""
+    action_mode: str = "residual"
+    """``"residual"`` (wrench residual on the hosted expert), ``"residual_velocity"`` when the core
+    offers it, or ``"wrench"`` (pure PPO)."""
+    residual_scale: float | None = 0.05
+    """Residual gain in action units (residual modes; ``None``: the core's default)."""
+    agent_dt: float | None = None
+    """Agent step, s (``None``: 20 ms in residual modes, ``control_dt`` in wrench mode)."""
+    n_steps: int = 128
+    """PPO rollout length per row (a rollout is ``n_steps * num_envs * N`` samples)."""
+    batch_size: int = 2048
+    """PPO minibatch size, samples."""
+    learning_rate: float = 3e-4
+    """Adam learning rate (constant)."""
+    gamma: float = 0.99
+    """Discount per agent step (also the reward normaliser's)."""
+    gae_lambda: float = 0.95
+    """GAE lambda."""
+    ent_coef: float = 0.0
+    """Entropy bonus coefficient."""
+    clip_range: float = 0.2
+    """PPO clip range."""
+    n_epochs: int = 5
+    """Passes over each rollout."""
+    vf_coef: float = 0.5
+    """Value-loss coefficient."""
+    max_grad_norm: float = 0.5
+    """Gradient clipping norm."""
+    net_arch: tuple[int, ...] = (64, 64)
+    """Hidden layers of the (separate) policy and value MLPs."""
+    log_std_init: float = -2.0
+    """Initial log standard deviation of the Gaussian policy (action units)."""
+    zero_init_action: bool | None = None
+    """Zero the action layer so the initial mean action is exactly 0 (``None``: in residual modes)."""
+    clip_obs: float = 10.0
+    """Clip of the normalised observations."""
+    norm_reward: bool = True
+    """Normalise rewards by a running estimate of the discounted return's std."""
+    eval_every: int = 100_000
+    """Timesteps between selection evaluations (0: only at the start and the end)."""
+    eval_seeds: tuple[int, ...] = SELECTION_SEEDS
+    """Fixed selection seeds (disjoint from the held-out reporting seeds)."""
+    eval_duration: float | None = None
+    """Selection episode length, s (``None``: ``duration``, else the scenario's)."""
+    checkpoint_every: int = 100_000
+    """Timesteps between checkpoints (0: only at the end)."""
+    keep_checkpoints: int = 3
+    """Newest checkpoints kept (older ones are deleted)."""
+    out_dir: str = "runs/residual_ppo"
+    """Run folder."""
+    torch_threads: int | None = None
+    """``torch.set_num_threads`` (``None``: torch's default)."""
+    device: str = "cpu"
+    """Torch device."""
+    progress_bar: bool = True
+    """SB3's progress bar when tqdm and rich are installed, else a plain progress line."""
+    verbose: int = 1
+    """1: SB3's table on stdout after each rollout; 0: quiet (CSV only)."""
+
+    def __post_init__(self) -> None:
+        allowed = residual_modes() + ("wrench",)
+        if self.action_mode not in allowed:
+            raise ValueError(f"action_mode must be one of {allowed} (the core's ACTION_MODES {ACTION_MODES} "
+                             f"that PPO can drive here), got {self.action_mode!r}")
+        for name in ("timesteps", "num_envs", "n_steps", "batch_size", "n_epochs", "keep_checkpoints"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
+                raise ValueError(f"TrainConfig.{name} must be a positive integer, got {v!r}")
+        for name in ("eval_every", "checkpoint_every"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 0:
+                raise ValueError(f"TrainConfig.{name} must be an integer >= 0, got {v!r}")
+        if self.residual_scale is not None and not (math.isfinite(self.residual_scale) and self.residual_scale >= 0):
+            raise ValueError(f"residual_scale must be >= 0, got {self.residual_scale!r}")
+        object.__setattr__(self, "net_arch", tuple(int(h) for h in self.net_arch))
+        object.__setattr__(self, "eval_seeds", tuple(int(s) for s in self.eval_seeds))
+        if not self.eval_seeds:
+            raise ValueError("eval_seeds must not be empty")
+
+    @property
+    def residual(self) -> bool:
+        return self.action_mode.startswith("residual")
+
+    @property
+    def zero_init(self) -> bool:
+        return self.residual if self.zero_init_action is None else bool(self.zero_init_action)
+
+    def env_kwargs(self) -> dict[str, Any]:
+        """Core keywords and scenario overrides of the training env."""
+        kw: dict[str, Any] = {"action_mode": self.action_mode}
+        if self.agent_dt is not None:
+            kw["agent_dt"] = float(self.agent_dt)
+        if self.residual and self.residual_scale is not None:
+            kw["residual_scale"] = float(self.residual_scale)
+        if self.duration is not None:
+            kw["duration"] = float(self.duration)
+        return kw
+
+    def policy_spec(self, model=None, model_dir: str | None = None, label: str = "policy") -> PolicySpec:
+        """The evaluation spec of a model trained with this config."""
+        return PolicySpec("sb3", label=label, action_mode=self.action_mode, agent_dt=self.agent_dt,
+                          residual_scale=self.residual_scale if self.residual else None, model=model,
+                          model_dir=model_dir)
+
+    def to_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        d["net_arch"], d["eval_seeds"] = list(self.net_arch), list(self.eval_seeds)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> TrainConfig:
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(d) - names)
+        if unknown:
+            raise TypeError(f"unknown TrainConfig field(s) {unknown}")
+        return cls(**d)
+
+
+def saved_config(out_dir: str, **changes) -> TrainConfig:
+    """The ``config.json`` of a run with :data:`RESUMABLE_FIELDS` replaced (what ``--resume`` uses)."""
+    path = os.path.join(out_dir, CONFIG_FILE)
+    if not os.path.isfile(path):
+        raise FileNotFoundError(f"nothing to resume in {out_dir!r}: no {CONFIG_FILE}")
+    bad = sorted(set(changes) - RESUMABLE_FIELDS)
+    if bad:
+        raise ValueError(f"a resumed run may change only {sorted(RESUMABLE_FIELDS)}, not {bad}")
+    with open(path) as fh:
+        d = json.load(fh)
+    return TrainConfig.from_dict({**d, **changes, "out_dir": out_dir})
+
+
+RESUMABLE_FIELDS = frozenset({"timesteps", "eval_every", "checkpoint_every", "keep_checkpoints", "out_dir",
+                              "torch_threads", "progress_bar", "verbose", "device"})
+"""Fields a resumed run may change; any other difference from the saved config is refused."""
+
+
+# ---------------------------------------------------------------------------------------------
+# Env pieces
+# ---------------------------------------------------------------------------------------------
+@functools.cache
+def _env_timer_class():
+    from stable_baselines3.common.vec_env import VecEnvWrapper
+
+    class _EnvTimer(VecEnvWrapper):
+        """Pass-through that adds up the time spent in the wrapped env's ``reset``, ``step_async`` and
+        ``step_wait``: wall time (``env_time``) and the calling thread's CPU time (``env_cpu``, which
+        other processes on the machine do not inflate)."""
+
+        def __init__(self, venv) -> None:
+            super().__init__(venv)
+            self.env_time = 0.0
+            self.env_cpu = 0.0
+            self.calls = 0
+
+        def _timed(self, fn, *args):
+            t, c = time.perf_counter(), time.thread_time()
+            out = fn(*args)
+            self.env_cpu += time.thread_time() - c
+            self.env_time += time.perf_counter() - t
+            return out
+
+        def reset(self):
+            return self._timed(self.venv.reset)
+
+        def step_async(self, actions) -> None:
+            self._timed(self.venv.step_async, actions)
+
+        def step_wait(self):
+            self.calls += 1
+            return self._timed(self.venv.step_wait)
+
+    return _EnvTimer
+
+
+def EnvTimer(venv):  # noqa: N802 - a class factory (SB3 is imported lazily)
+    """``VecEnvWrapper`` that measures the time spent inside ``venv`` (``.env_time`` s, ``.calls``)."""
+    return _env_timer_class()(venv)
+
+
+def _make_env(config: TrainConfig, seed: int):
+    from stable_baselines3.common.vec_env import VecMonitor
+
+    from .wrappers.sb3 import SB3VecEnv
+
+    raw = SB3VecEnv(config.num_envs, config.scenario, seed=seed, info_keys=("cost", "termination_reason"),
+                    **config.env_kwargs())
+    timer = EnvTimer(raw)
+    return VecMonitor(timer), timer
+
+
+def _new_normalizer(venv, config: TrainConfig):
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    return VecNormalize(venv, norm_obs=True, norm_reward=config.norm_reward, clip_obs=config.clip_obs,
+                        gamma=config.gamma)
+
+
+def zero_action_net(model) -> None:
+    """Zero the weights and bias of the policy's action layer (mean action exactly 0)."""
+    import torch
+
+    with torch.no_grad():
+        model.policy.action_net.weight.zero_()
+        model.policy.action_net.bias.zero_()
+
+
+def make_model(config: TrainConfig, venv):
+    """A fresh ``PPO`` for ``venv`` with ``config``'s hyper-parameters (action layer zeroed if asked)."""
+    from stable_baselines3 import PPO
+
+    arch = list(config.net_arch)
+    model = PPO(
+        "MlpPolicy", venv, learning_rate=config.learning_rate, n_steps=config.n_steps, batch_size=config.batch_size,
+        n_epochs=config.n_epochs, gamma=config.gamma, gae_lambda=config.gae_lambda, clip_range=config.clip_range,
+        ent_coef=config.ent_coef, vf_coef=config.vf_coef, max_grad_norm=config.max_grad_norm,
+        policy_kwargs={"net_arch": {"pi": arch, "vf": arch}, "log_std_init": config.log_std_init},
+        seed=config.seed, device=config.device, verbose=0,
+    )
+    if config.zero_init:
+        zero_action_net(model)
+    return model
+
+
+# ---------------------------------------------------------------------------------------------
+# Files: atomic writes, checkpoints
+# ---------------------------------------------------------------------------------------------
+class CheckpointError(RuntimeError):
+    """A checkpoint is missing, truncated or altered; nothing was loaded from it."""
+
+
+def _sha256(path: str) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for chunk in iter(lambda: fh.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def _fsync_dir(path: str) -> None:
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:  # pragma: no cover - platform dependent
+        return
+    try:
+        os.fsync(fd)
+    except OSError:  # pragma: no cover
+        pass
+    finally:
+        os.close(fd)
+
+
+def _save_model_files(model, vn, folder: str) -> dict[str, dict[str, Any]]:
+    """Write model.zip and vecnormalize.pkl into ``folder``; return their sizes and hashes."""
+    model.save(os.path.join(folder, MODEL_FILE))
+    vn.save(os.path.join(folder, VECNORM_FILE))
+    files = {}
+    for name in _CHECKPOINT_FILES:
+        p = os.path.join(folder, name)
+        with open(p, "rb") as fh:
+            os.fsync(fh.fileno())
+        files[name] = {"size": os.path.getsize(p), "sha256": _sha256(p)}
+    return files
+
+
+def _write_json(obj, path: str) -> str:
+    """:func:`quadformation_env.evaluation.write_json` (atomic), readable like an ordinary file."""
+    write_json(obj, path)
+    os.chmod(path, 0o666 & ~_umask())
+    return path
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+def _mkdtemp(prefix: str, folder: str) -> str:
+    """``tempfile.mkdtemp`` with the permissions of an ordinary folder (mkdtemp makes it 0700)."""
+    tmp = tempfile.mkdtemp(prefix=prefix, dir=folder)
+    os.chmod(tmp, 0o777 & ~_umask())
+    return tmp
+
+
+def _replace_dir(tmp: str, final: str) -> None:
+    """Move the complete folder ``tmp`` to ``final`` (an existing ``final`` is swapped out first)."""
+    if os.path.exists(final):
+        old = tempfile.mkdtemp(prefix=".old_", dir=os.path.dirname(final))
+        os.replace(final, os.path.join(old, "x"))
+        os.replace(tmp, final)
+        shutil.rmtree(old, ignore_errors=True)
+    else:
+        os.replace(tmp, final)
+    _fsync_dir(os.path.dirname(final))
+
+
+def _checkpoint_dirs(root: str) -> list[tuple[int, str]]:
+    if not os.path.isdir(root):
+        return []
+    out = []
+    for name in os.listdir(root):
+        if name.startswith("step_") and name[5:].isdigit():
+            out.append((int(name[5:]), os.path.join(root, name)))
+    return sorted(out)
+
+
+def latest_checkpoint(out_dir: str) -> str | None:
+    """The newest ``checkpoints/step_<n>`` folder of a run (``None`` if there is none)."""
+    dirs = _checkpoint_dirs(os.path.join(out_dir, "checkpoints"))
+    return dirs[-1][1] if dirs else None
+
+
+def verify_checkpoint(path: str) -> dict[str, Any]:
+    """``state.json`` of a checkpoint after checking every file's size and SHA-256.
+
+    Raises:
+        CheckpointError: missing or unreadable ``state.json``, a missing file, a size or hash
+            mismatch, or a ``model.zip`` that is not a zip archive.
+    """
+    state_path = os.path.join(path, STATE_FILE)
+    try:
+        with open(state_path) as fh:
+            state = json.load(fh)
+        files = state["files"]
+        steps = int(state["num_timesteps"])
+    except FileNotFoundError:
+        raise CheckpointError(f"checkpoint {path!r} has no {STATE_FILE}: incomplete, refusing to load it") from None
+    except (json.JSONDecodeError, KeyError, TypeError, ValueError) as exc:
+        raise CheckpointError(f"checkpoint {path!r}: {STATE_FILE} is corrupt ({exc}); refusing to load it") from None
+    for name in _CHECKPOINT_FILES:
+        p = os.path.join(path, name)
+        want = files.get(name)
+        if want is None or not os.path.isfile(p):
+            raise CheckpointError(f"checkpoint {path!r} lacks {name}; refusing to load it")
+        size = os.path.getsize(p)
+        if size != want["size"]:
+            raise CheckpointError(f"checkpoint {path!r}: {name} has {size} bytes, {STATE_FILE} says {want['size']} "
+                                  "(truncated?); refusing to load it. Delete the folder to resume from the one before")
+        if _sha256(p) != want["sha256"]:
+            raise CheckpointError(f"checkpoint {path!r}: {name} does not match its SHA-256 in {STATE_FILE} "
+                                  "(corrupt); refusing to load it. Delete the folder to resume from the one before")
+    if not zipfile.is_zipfile(os.path.join(path, MODEL_FILE)):
+        raise CheckpointError(f"checkpoint {path!r}: {MODEL_FILE} is not a zip archive; refusing to load it")
+    state["num_timesteps"] = steps
+    return state
+
+
+def load_checkpoint(path: str, venv, device: str = "cpu"):
+    """``(model, vecnormalize, state)`` from a verified checkpoint, ``venv`` wrapped by the saved statistics."""
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    state = verify_checkpoint(path)
+    vn = VecNormalize.load(os.path.join(path, VECNORM_FILE), venv)
+    model = PPO.load(os.path.join(path, MODEL_FILE), env=vn, device=device)
+    if int(model.num_timesteps) != state["num_timesteps"]:
+        raise CheckpointError(f"checkpoint {path!r}: the model has {model.num_timesteps} timesteps, {STATE_FILE} says "
+                              f"{state['num_timesteps']}; refusing to use it")
+    return model, vn, state
+
+
+def load_model(model_dir: str | os.PathLike, device: str = "cpu"):
+    """``(model, ObsNormalizer | None, config dict)`` of a run, ``best/`` or checkpoint folder (for evaluation).
+
+    A checkpoint folder (with ``state.json``) is verified first (:func:`verify_checkpoint`).
+    """
+    _require_sb3()
+    from stable_baselines3 import PPO
+
+    from .benchmark_policies import read_run_config
+
+    model_dir = os.fspath(model_dir)
+    if os.path.isfile(os.path.join(model_dir, STATE_FILE)):
+        verify_checkpoint(model_dir)
+    path = os.path.join(model_dir, MODEL_FILE)
+    if not os.path.isfile(path):
+        raise FileNotFoundError(f"no {MODEL_FILE} in {model_dir!r}")
+    model = PPO.load(path, device=device)
+    vpath = os.path.join(model_dir, VECNORM_FILE)
+    normalizer = ObsNormalizer.load(vpath) if os.path.isfile(vpath) else None
+    return model, normalizer, read_run_config(model_dir)
+
+
+# ---------------------------------------------------------------------------------------------
+# Logging
+# ---------------------------------------------------------------------------------------------
+def _read_csv(path: str) -> tuple[list[str], list[dict[str, str]]]:
+    if not os.path.isfile(path):
+        return [], []
+    with open(path, newline="") as fh:
+        reader = csv.DictReader(fh)
+        return list(reader.fieldnames or []), list(reader)
+
+
+def _make_logger(config: TrainConfig, keep_until: int | None):
+    """SB3 logger (csv, stdout if verbose, tensorboard if importable); on resume the old rows up to
+    ``keep_until`` timesteps are carried into the new ``progress.csv``."""
+    from stable_baselines3.common.logger import CSVOutputFormat, configure
+
+    path = os.path.join(config.out_dir, "progress.csv")
+    header, rows = _read_csv(path) if keep_until is not None else ([], [])
+    formats = ["csv"] + (["stdout"] if config.verbose >= 1 else [])
+    if importlib.util.find_spec("tensorboard") is not None:
+        formats.append("tensorboard")
+    logger = configure(config.out_dir, formats)
+    if header:
+        keep = []
+        for r in rows:
+            try:
+                if float(r.get("time/total_timesteps") or "nan") <= keep_until:
+                    keep.append(r)
+            except ValueError:
+                continue
+        for fmt in logger.output_formats:
+            if isinstance(fmt, CSVOutputFormat):
+                fmt.keys = list(header)
+                w = csv.DictWriter(fmt.file, fieldnames=header, lineterminator="\n")
+                w.writeheader()
+                w.writerows(keep)
+                fmt.file.flush()
+    return logger
+
+
+def _human(seconds: float) -> str:
+    seconds = max(0.0, seconds)
+    m, s = divmod(int(seconds + 0.5), 60)
+    h, m = divmod(m, 60)
+    return f"{h}h{m:02d}m{s:02d}s" if h else f"{m}m{s:02d}s"
+
+
+# ---------------------------------------------------------------------------------------------
+# Training
+# ---------------------------------------------------------------------------------------------
+@dataclass
+class TrainResult:
+    """What :func:`train` returns."""
+
+    out_dir: str
+    num_timesteps: int
+    best_key: tuple | None
+    timing: dict[str, Any] = field(default_factory=dict)
+    evaluations: list[dict] = field(default_factory=list)
+
+
+@functools.cache
+def _callback_class():
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class _RunCallback(BaseCallback):
+        """Selection evaluations, best model, checkpoints and the fallback progress line."""
+
+        def __init__(self, trainer: _Trainer) -> None:
+            super().__init__(verbose=0)
+            self.trainer = trainer
+
+        def _on_rollout_start(self) -> None:
+            self.trainer.between_rollouts(self.model)
+
+        def _on_step(self) -> bool:
+            self.trainer.progress(self.model.num_timesteps)
+            return True
+
+    return _RunCallback
+
+
+class _Trainer:
+    """The state of one :func:`train` call (evaluation / checkpoint schedule, timers, best key)."""
+
+    def __init__(self, config: TrainConfig, vn, timer, start_steps: int, best_key, evaluations, line: bool) -> None:
+        self.config, self.vn, self.timer = config, vn, timer
+        self.start_steps = start_steps
+        self.best_key = tuple(best_key) if best_key is not None else None
+        self.evaluations = evaluations
+        self.eval_time = self.ckpt_time = 0.0
+        self.eval_cpu = self.ckpt_cpu = 0.0
+        self.line = line
+        self.t0 = time.perf_counter()
+        self._last_line = self.t0
+        c = config
+        self.next_eval = start_steps if start_steps == 0 else (
+            _next_multiple(start_steps, c.eval_every) if c.eval_every else math.inf)
+        self.next_ckpt = _next_multiple(start_steps, c.checkpoint_every) if c.checkpoint_every else math.inf
+        self.last_eval_step = int(evaluations[-1]["timesteps"]) if evaluations else -1
+        self.last_ckpt_step = start_steps if start_steps > 0 else -1
+
+    # -- schedule ----------------------------------------------------------------------------
+    def between_rollouts(self, model) -> None:
+        steps = int(model.num_timesteps)
+        if steps >= self.next_eval:
+            self.evaluate(model)
+            self.next_eval = _next_multiple(steps, self.config.eval_every) if self.config.eval_every else math.inf
+        if steps >= self.next_ckpt:
+            self.checkpoint(model)
+            self.next_ckpt = _next_multiple(steps, self.config.checkpoint_every) if (
+                self.config.checkpoint_every) else math.inf
+
+    # -- evaluation --------------------------------------------------------------------------
+    def evaluate(self, model) -> dict:
+        c = self.config
+        steps = int(model.num_timesteps)
+        t, tc = time.perf_counter(), time.thread_time()
+        spec = c.policy_spec(model=(model, ObsNormalizer.from_vecnormalize(self.vn)), label="selection")
+        duration = c.eval_duration if c.eval_duration is not None else c.duration
+        pe = run_policy(spec, c.scenario, c.eval_seeds, duration)
+        key = selection_key(pe)
+        s = pe.summary()
+        row = {"timesteps": steps, "selection_key": list(key), "failed_episodes": key[0],
+               "episodes": pe.episodes}
+        for name in ("interception_ss_m", "formation_ss_m", "formation_rms_m", "episode_return", "min_distance_m"):
+            row[name] = s[name].get("mean", math.nan)
+        row["violation_rate"] = s["violated_any"]["rate"]
+        self.evaluations.append(row)
+        lg = model.logger
+        lg.record("eval/timesteps", steps)  # dumped with the next rollout's row: the step it was taken at
+        for name in ("interception_ss_m", "formation_ss_m", "formation_rms_m", "failed_episodes", "violation_rate",
+                     "episode_return"):
+            lg.record(f"eval/{name}", row[name])
+        improved = self.best_key is None or key < self.best_key
+        if improved:
+            self.best_key = key
+            self._save_best(model, row)
+        _write_json(self.evaluations, os.path.join(c.out_dir, "evaluations.json"))
+        self.last_eval_step = steps
+        self.eval_time += time.perf_counter() - t
+        self.eval_cpu += time.thread_time() - tc
+        return row
+
+    def _save_best(self, model, row) -> None:
+        out = self.config.out_dir
+        tmp = _mkdtemp(".tmp_best_", out)
+        try:
+            files = _save_model_files(model, self.vn, tmp)
+            _write_json(self.config.to_dict(), os.path.join(tmp, CONFIG_FILE))
+            _write_json({**row, "files": files}, os.path.join(tmp, "selection.json"))
+            _replace_dir(tmp, os.path.join(out, "best"))
+        except BaseException:
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise
+
+    # -- checkpoints -------------------------------------------------------------------------
+    def checkpoint(self, model) -> str:
+        steps = int(model.num_timesteps)
+        root = os.path.join(self.config.out_dir, "checkpoints")
+        final = os.path.join(root, f"step_{steps}")
+        if steps == self.last_ckpt_step and os.path.isdir(final):
+            return final
+        t, tc = time.perf_counter(), time.thread_time()
+        os.makedirs(root, exist_ok=True)
+        tmp = _mkdtemp(f".tmp_step_{steps}_", root)
+        try:
+            files = _save_model_files(model, self.vn, tmp)
+            state = {"format": CHECKPOINT_FORMAT, "num_timesteps": steps, "files": files,
+                     "best_key": list(self.best_key) if self.best_key is not None else None,
+                     "evaluations": len(self.evaluations), "config": self.config.to_dict(),
+                     "written_at": time.time()}
+            _write_json(state, os.path.join(tmp, STATE_FILE))
+            _replace_dir(tmp, final)
+        except BaseException:
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise
+        for _, old in _checkpoint_dirs(root)[: -self.config.keep_checkpoints]:
+            shutil.rmtree(old, ignore_errors=True)
+        self.last_ckpt_step = steps
+        self.ckpt_time += time.perf_counter() - t
+        self.ckpt_cpu += time.thread_time() - tc
+        return final
+
+    # -- progress ----------------------------------------------------------------------------
+    def progress(self, steps: int, force: bool = False) -> None:
+        if not self.line:
+            return
+        now = time.perf_counter()
+        if not force and now - self._last_line < 10.0:
+            return
+        self._last_line = now
+        total = self.config.timesteps
+        done = steps - self.start_steps
+        el = now - self.t0
+        rate = done / el if el > 0 else 0.0
+        eta = (total - steps) / rate if rate > 0 else math.nan
+        sys.stdout.write(f"[train] {steps:,}/{total:,} steps ({100.0 * steps / total:.1f}%), {rate:,.0f} steps/s, "
+                         f"elapsed {_human(el)}, eta {_human(eta) if math.isfinite(eta) else '?'}\n")
+        sys.stdout.flush()
+
+
+def _next_multiple(steps: int, every: int) -> int:
+    return (steps // every + 1) * every
+
+
+def _check_resume_config(saved: dict, config: TrainConfig) -> None:
+    new = config.to_dict()
+    diff = sorted(k for k in set(saved) | set(new) if k not in RESUMABLE_FIELDS and saved.get(k) != new.get(k))
+    if diff:
+        detail = ", ".join(f"{k}: saved {saved.get(k)!r} vs now {new.get(k)!r}" for k in diff)
+        raise ValueError(f"cannot resume {config.out_dir!r} with a different configuration ({detail}); only "
+                         f"{sorted(RESUMABLE_FIELDS)} may change")
+
+
+def _resume_seed(seed: int, steps: int) -> int:
+    """A fresh, reproducible seed for the env and torch after a resume at ``steps``."""
+    return int(np.random.SeedSequence([int(seed), int(steps)]).generate_state(1, np.uint32)[0])
+
+
+def _set_threads(config: TrainConfig) -> None:
+    if config.torch_threads is not None:
+        import torch
+
+        torch.set_num_threads(int(config.torch_threads))
+
+
+def train(config: TrainConfig, resume: bool = False) -> TrainResult:
+    """Train (or, ``resume=True``, continue training) a PPO policy; see the module docstring.
+
+    Raises:
+        FileExistsError: ``resume=False`` and ``config.out_dir`` already holds a run.
+        FileNotFoundError: ``resume=True`` and the run has no checkpoint.
+        CheckpointError: The newest checkpoint is truncated or corrupt (nothing is loaded).
+        ValueError: ``resume=True`` with a configuration that differs in more than
+            :data:`RESUMABLE_FIELDS`.
+    """
+    _require_sb3()
+    import torch
+
+    c = config
+    os.makedirs(c.out_dir, exist_ok=True)
+    cfg_path = os.path.join(c.out_dir, CONFIG_FILE)
+    t_start = time.perf_counter()
+
+    if resume:
+        if not os.path.isfile(cfg_path):
+            raise FileNotFoundError(f"nothing to resume in {c.out_dir!r}: no {CONFIG_FILE}")
+        with open(cfg_path) as fh:
+            _check_resume_config(json.load(fh), c)
+        ckpt = latest_checkpoint(c.out_dir)
+        if ckpt is None:
+            raise FileNotFoundError(f"nothing to resume in {c.out_dir!r}: no checkpoints/step_<n>")
+        start_steps = verify_checkpoint(ckpt)["num_timesteps"]  # before building or writing anything
+        _write_json(c.to_dict(), cfg_path)  # the resumable fields as now run (e.g. a longer timesteps)
+        seed = _resume_seed(c.seed, start_steps)
+        _set_threads(c)
+        venv, timer = _make_env(c, seed)
+        model, vn, state = load_checkpoint(ckpt, venv, c.device)
+        vn.training, vn.norm_reward = True, c.norm_reward
+        model.set_random_seed(seed)
+        model._last_obs = None  # saved with the model; force a reset of the freshly built env
+        best_key = state.get("best_key")
+        sel_path = os.path.join(c.out_dir, "best", "selection.json")
+        if os.path.isfile(sel_path):
+            with open(sel_path) as fh:
+                bk = json.load(fh).get("selection_key")
+            if bk is not None and (best_key is None or tuple(bk) < tuple(best_key)):
+                best_key = bk
+        evaluations = []
+        ev_path = os.path.join(c.out_dir, "evaluations.json")
+        if os.path.isfile(ev_path):
+            with open(ev_path) as fh:
+                evaluations = [e for e in json.load(fh) if e["timesteps"] <= start_steps]
+        logger = _make_logger(c, keep_until=start_steps)
+    else:
+        if os.path.exists(cfg_path) or latest_checkpoint(c.out_dir) is not None:
+            raise FileExistsError(f"{c.out_dir!r} already holds a run; pass resume=True (--resume) to continue it "
+                                  "or choose another out_dir")
+        _write_json(c.to_dict(), cfg_path)
+        start_steps = 0
+        _set_threads(c)
+        venv, timer = _make_env(c, c.seed)
+        vn = _new_normalizer(venv, c)
+        model = make_model(c, vn)
+        best_key, evaluations = None, []
+        logger = _make_logger(c, keep_until=None)
+    model.set_logger(logger)
+
+    use_bar = c.progress_bar and all(importlib.util.find_spec(m) is not None for m in ("tqdm", "rich"))
+    trainer = _Trainer(c, vn, timer, start_steps, best_key, evaluations, line=c.progress_bar and not use_bar)
+    callback = _callback_class()(trainer)
+    remaining = max(0, c.timesteps - start_steps)
+    env_time0, env_cpu0 = timer.env_time, timer.env_cpu
+    t_learn, c_learn, p_learn = time.perf_counter(), time.thread_time(), time.process_time()
+    if remaining > 0:
+        model.learn(total_timesteps=remaining, callback=callback, reset_num_timesteps=False,
+                    progress_bar=use_bar)
+    learn_wall = time.perf_counter() - t_learn
+    learn_cpu_main, learn_cpu = time.thread_time() - c_learn, time.process_time() - p_learn
+    eval_cpu, ckpt_cpu = trainer.eval_cpu, trainer.ckpt_cpu
+    steps = int(model.num_timesteps)
+    in_learn_overhead = trainer.eval_time + trainer.ckpt_time
+    if trainer.last_eval_step != steps:
+        trainer.evaluate(model)
+    trainer.checkpoint(model)
+    trainer.progress(steps, force=True)
+
+    # Final model at the top of the run folder (atomic replace of each file).
+    tmp = _mkdtemp(".tmp_final_", c.out_dir)
+    try:
+        _save_model_files(model, vn, tmp)
+        for name in _CHECKPOINT_FILES:
+            os.replace(os.path.join(tmp, name), os.path.join(c.out_dir, name))
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+    ppo_wall = learn_wall - in_learn_overhead
+    env_time = timer.env_time - env_time0
+    env_cpu = timer.env_cpu - env_cpu0
+    main_cpu = learn_cpu_main - eval_cpu - ckpt_cpu
+    new_steps = steps - start_steps
+    timing = {
+        "start_timesteps": start_steps, "end_timesteps": steps, "new_timesteps": new_steps,
+        "rows": int(vn.num_envs), "num_swarms": c.num_envs, "torch_threads": torch.get_num_threads(),
+        "wall_s": time.perf_counter() - t_start, "learn_wall_s": learn_wall,
+        "train_wall_s": ppo_wall, "env_s": env_time,
+        "env_share": env_time / ppo_wall if ppo_wall > 0 else None,
+        "eval_s": trainer.eval_time, "checkpoint_s": trainer.ckpt_time,
+        "steps_per_s": new_steps / ppo_wall if ppo_wall > 0 else None,
+        "steps_per_s_with_eval": new_steps / learn_wall if learn_wall > 0 else None,
+        "env_steps_per_s": new_steps / env_time if env_time > 0 else None,
+        "main_thread_cpu_s": main_cpu, "env_cpu_s": env_cpu, "process_cpu_s": learn_cpu,
+        "env_share_cpu": env_cpu / main_cpu if main_cpu > 0 else None,
+        "steps_per_main_cpu_s": new_steps / main_cpu if main_cpu > 0 else None,
+        "notes": "train_wall_s = learn() wall time minus in-training evaluations and checkpoints; env_share = "
+                 "time inside SB3VecEnv.step_async/step_wait/reset over train_wall_s; *_cpu: CPU time of the "
+                 "main thread (evaluations and checkpoints excluded), not inflated by other processes; "
+                 "process_cpu_s includes torch's worker threads",
+    }
+    _write_json(timing, os.path.join(c.out_dir, "timing.json"))
+    venv.close()
+    return TrainResult(out_dir=c.out_dir, num_timesteps=steps, best_key=trainer.best_key, timing=timing,
+                       evaluations=trainer.evaluations)
+
+
+# ---------------------------------------------------------------------------------------------
+# A dataclass CLI (CleanRL style, argparse; field docstrings are the help)
+# ---------------------------------------------------------------------------------------------
+def _field_docs(cls) -> dict[str, str]:
+    """The string literal under each field of a dataclass (attribute docstrings, read from the source)."""
+    try:
+        src = textwrap.dedent(inspect.getsource(cls))
+    except (OSError, TypeError):
+        return {}
+    docs: dict[str, str] = {}
+    body = ast.parse(src).body[0].body
+    for prev, node in zip(body, body[1:], strict=False):
+        if (isinstance(prev, ast.AnnAssign) and isinstance(prev.target, ast.Name) and isinstance(node, ast.Expr)
+                and isinstance(node.value, ast.Constant) and isinstance(node.value.value, str)):
+            docs[prev.target.id] = " ".join(node.value.value.split())
+    return docs
+
+
+def _int_like(text: str) -> int:
+    """An integer that may be written as a float: ``2e6``, ``1_000_000``."""
+    v = float(text.replace("_", ""))
+    if not v.is_integer():
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number")
+    return int(v)
+
+
+def _optional(conv):
+    def parse(text: str):
+        return None if text.lower() in ("none", "null", "") else conv(text)
+
+    parse.__name__ = getattr(conv, "__name__", "value")
+    return parse
+
+
+def parse_dataclass_args(cls, argv: Sequence[str] | None = None, description: str | None = None):
+    """Parse ``argv`` into ``cls`` (a dataclass): ``--field-name VALUE`` per field, the field's
+    docstring as help; bools as ``--flag/--no-flag``, tuples as ``nargs="+"``, ``None`` accepted
+    for optional fields, integers also as ``2e6``."""
+    hints = get_type_hints(cls)
+    docs = _field_docs(cls)
+    parser = argparse.ArgumentParser(description=description or (cls.__doc__ or "").strip(),
+                                     formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    for f in dataclasses.fields(cls):
+        tp = hints[f.name]
+        flag = "--" + f.name.replace("_", "-")
+        default = f.default if f.default is not dataclasses.MISSING else f.default_factory()  # type: ignore[misc]
+        text = str(tp)
+        optional = "None" in text or "Optional" in text
+        kw: dict[str, Any] = {"default": default, "help": docs.get(f.name, ""), "dest": f.name}
+        if tp is bool:
+            kw["action"] = argparse.BooleanOptionalAction
+        elif "tuple" in text or "list" in text:
+            base = _int_like if "int" in text else (float if "float" in text else str)
+            kw.update(nargs="+", type=base)
+        else:
+            base = _int_like if "int" in text and "float" not in text else (
+                float if "float" in text else str)
+            kw["type"] = _optional(base) if optional else base
+        parser.add_argument(flag, **kw)
+    ns = parser.parse_args(argv)
+    values = vars(ns)
+    for f in dataclasses.fields(cls):
+        if isinstance(values[f.name], list):
+            values[f.name] = tuple(values[f.name])
+    obj = cls(**values)
+    # Which fields the command line set (a second pass without defaults): --resume uses only those.
+    for action in parser._actions:
+        if action.dest != "help":
+            action.default = argparse.SUPPRESS
+    given, _ = parser.parse_known_args(argv)
+    object.__setattr__(obj, "_given", frozenset(vars(given)))
+    return obj
+
+
+def given_fields(args) -> frozenset[str]:
+    """Fields of a parsed ``Args`` set on the command line (programmatic ``Args``: those that differ
+    from the class default)."""
+    given = getattr(args, "_given", None)
+    if given is not None:
+        return given
+    out = set()
+    for f in dataclasses.fields(args):
+        default = f.default if f.default is not dataclasses.MISSING else f.default_factory()  # type: ignore[misc]
+        if getattr(args, f.name) != default:
+            out.add(f.name)
+    return frozenset(out)
+
+
+def resume_config(args, out_dir: str) -> TrainConfig:
+    """The saved config of ``out_dir`` with the resumable fields the user set in ``args`` (script ``--resume``)."""
+    given = given_fields(args)
+    changes = {k: getattr(args, k) for k in RESUMABLE_FIELDS - {"out_dir"} if k in given and hasattr(args, k)}
+    return saved_config(out_dir, **changes)

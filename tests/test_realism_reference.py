@@ -1,0 +1,56 @@
+"""With every realism feature off, trajectories are bitwise those of the code before the features.
+
+``tests/data/reference_rollouts.npz`` was recorded from the commit before the realism issue
+(``tests/data/reference_rollouts.py`` says how): 1 s of the expert on "paper" and
+"tetrahedron" through ``ExpertPolicy``, random-action rollouts in wrench and residual mode,
+with and without noise and disturbance, and a 3-swarm vector env with randomised initial
+states. States, observations, rewards and info arrays must match exactly.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+
+import numpy as np
+import pytest
+
+import quadformation_env as qf
+
+sys.path.insert(0, os.path.join(os.path.dirname(__file__), "data"))
+import reference_rollouts as rr  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def reference():
+    return np.load(rr.FIXTURE)
+
+
+@pytest.fixture(scope="module")
+def current():
+    return rr.flatten(rr.rollouts())
+
+
+def test_fixture_covers_every_rollout(reference, current):
+    assert set(reference.files) == set(current)
+    assert len(reference.files) > 40
+
+
+@pytest.mark.parametrize("rollout", ["expert_paper", "expert_tetrahedron", "random_paper", "random_octahedron",
+                                     "residual_paper", "random_paper_clean", "vector_paper"])
+def test_features_off_is_bitwise_unchanged(reference, current, rollout):
+    keys = [k for k in reference.files if k.startswith(rollout + "/")]
+    assert keys
+    for k in keys:
+        np.testing.assert_array_equal(current[k], reference[k], err_msg=k)
+
+
+def test_default_scenarios_take_the_ideal_actuator_kernel():
+    """No feature on means the pre-existing kernel runs (so the features cost nothing when unused)."""
+    for name in ("paper", "tetrahedron", "k5", "octahedron", "swarm9", "aggressive_target", "heterogeneous"):
+        core = qf.vector_env(1, name).core
+        assert not core.actuated, name
+        assert not core._sensing_on, name
+    for name in ("gusty_wind", "mismatch", "combined_mismatch", "crazyflie"):
+        assert qf.vector_env(1, name).core.actuated, name
+    assert qf.vector_env(1, "degraded_sensing").core._sensing_on

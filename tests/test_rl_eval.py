@@ -1,0 +1,198 @@
+"""The evaluation harness (``quadformation_env.rl_eval``) and its policy registry."""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import math
+import os
+
+import numpy as np
+import pytest
+
+from quadformation_env import rl_eval
+from quadformation_env.benchmark_policies import (
+    ObsNormalizer,
+    PolicySpec,
+    expert_spec,
+    gradient_spec,
+    hover_spec,
+    random_spec,
+)
+from quadformation_env.control.gains import ExpertGains
+from quadformation_env.envs import ACTION_MODES
+
+SEEDS = (11, 12)
+DURATION = 2.0
+PHYSICAL = tuple(m for m in rl_eval.FLOAT_METRICS if m not in ("episode_return", "reward_integral")) + \
+    rl_eval.BOOL_METRICS
+"""Metrics of the flown trajectory; the returns also reward each policy's own action (mode dependent)."""
+
+
+@pytest.fixture(scope="module")
+def basic():
+    return rl_eval.evaluate({"expert": expert_spec(), "hover": hover_spec(), "random": random_spec()}, "paper",
+                            SEEDS, DURATION)
+
+
+def test_harness_reports_every_metric(basic):
+    assert list(basic.policies) == ["expert", "hover", "random"]
+    for name, pe in basic.policies.items():
+        assert pe.seeds == SEEDS and len(pe.termination) == 2
+        for m in rl_eval.FLOAT_METRICS + rl_eval.BOOL_METRICS:
+            assert pe.metrics[m].shape == (2,), (name, m)
+        s = pe.summary()
+        for m in rl_eval.FLOAT_METRICS:
+            assert m in s
+        for m in rl_eval.BOOL_METRICS:
+            lo, hi = s[m]["ci95"]
+            assert 0.0 <= lo <= s[m]["rate"] <= hi <= 1.0
+        assert sum(s["termination"].values()) == 2
+    ex = basic["expert"].summary()
+    # The expert flies the whole 2 s without a violation; the paper's start is far from the formation.
+    assert ex["termination"] == {"truncated": 2} and ex["violated_any"]["count"] == 0
+    for m in ("formation_rms_m", "formation_ss_m", "interception_ss_m", "control_effort", "torque_peak_Nm",
+              "torque_peak_after_1s_Nm", "min_distance_m", "min_b3z"):
+        assert ex[m]["n"] == 2 and math.isfinite(ex[m]["mean"]), m
+    assert ex["min_distance_m"]["min"] > 0.3 and 0.0 < ex["min_b3z"]["min"] <= 1.0
+    assert ex["torque_peak_Nm"]["min"] > ex["torque_peak_after_1s_Nm"]["max"] > 0  # the initial transient
+    # Hover cannot hold the paper's tilted start: it overturns (a termination, so no steady state).
+    hv = basic["hover"].summary()
+    assert hv["termination"] == {"overturn": 2} and hv["violated_overturn"]["count"] == 2
+    assert hv["formation_ss_m"] == {"n": 0} and hv["failed"]["rate"] == 1.0
+    assert hv["control_effort"]["mean"] == pytest.approx(0.0, abs=1e-12)  # hover = 0 in action units (f_max = 2mg)
+    assert basic["random"].summary()["control_effort"]["mean"] > 0.2
+
+
+def test_markdown_csv_json_and_figures(basic, tmp_path):
+    pytest.importorskip("matplotlib")
+    paths = basic.save(tmp_path)
+    for key in ("markdown", "csv", "episodes", "json", "series", "bars", "trajectories"):
+        assert os.path.getsize(paths[key]) > 0, key
+    md = open(paths["markdown"]).read()
+    for name in basic.policies:
+        assert f"| {name} |" in md
+    with open(paths["json"]) as fh:
+        data = json.load(fh)  # strict JSON: NaN written as null
+    assert set(data["policies"]) == {"expert", "hover", "random"}
+    assert len(data["policies"]["expert"]["episodes"]) == 2
+    with open(paths["csv"], newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    assert [r["policy"] for r in rows] == ["expert", "hover", "random"]
+    assert float(rows[0]["interception_ss_m_mean"]) == pytest.approx(
+        basic["expert"].summary()["interception_ss_m"]["mean"])
+    assert not any(f.startswith(".tmp_") for f in os.listdir(tmp_path))
+
+
+def test_bitwise_reproducible():
+    specs = {"expert": expert_spec(), "random": random_spec(seed=3), "gradient": gradient_spec()}
+    a = rl_eval.evaluate(specs, "paper", SEEDS, 1.0)
+    b = rl_eval.evaluate(specs, "paper", SEEDS, 1.0)
+    assert json.dumps(a.to_dict(timing=False)) == json.dumps(b.to_dict(timing=False))
+    for name in specs:
+        for k, v in a[name].series.items():
+            np.testing.assert_array_equal(v, b[name].series[k])
+
+
+def test_same_seed_same_episode_whatever_the_batch():
+    """Swarm rows are independent: a seed's episode does not depend on the other seeds run beside it."""
+    both = rl_eval.evaluate({"expert": expert_spec(), "random": random_spec()}, "paper", (5, 6), 1.0)
+    one = rl_eval.evaluate({"expert": expert_spec(), "random": random_spec()}, "paper", (6,), 1.0)
+    for name in ("expert", "random"):
+        for m in rl_eval.FLOAT_METRICS + rl_eval.BOOL_METRICS:
+            np.testing.assert_array_equal(both[name].metrics[m][1:], one[name].metrics[m], err_msg=f"{name} {m}")
+
+
+RESIDUAL_MODES = [m for m in ACTION_MODES if m.startswith("residual")]
+
+
+@pytest.mark.parametrize("mode", RESIDUAL_MODES)
+def test_zero_residual_model_evaluates_as_the_expert(mode):
+    """A fresh residual PPO (zeroed action layer, deterministic) flies the expert's trajectory bitwise."""
+    pytest.importorskip("stable_baselines3")
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    from quadformation_env.training import TrainConfig, make_model
+    from quadformation_env.wrappers.sb3 import SB3VecEnv
+
+    cfg = TrainConfig(action_mode=mode, num_envs=1, n_steps=8, batch_size=8, seed=None or 0, out_dir="unused")
+    vn = VecNormalize(SB3VecEnv(1, "paper", seed=0, **cfg.env_kwargs()), clip_obs=cfg.clip_obs)
+    vn.reset()
+    for _ in range(5):  # non-trivial normaliser statistics
+        vn.step(np.zeros((vn.num_envs, 4), np.float32))
+    model = make_model(dataclasses.replace(cfg, seed=0), vn)
+    w = model.policy.action_net
+    assert not w.weight.detach().numpy().any() and not w.bias.detach().numpy().any()
+    res = rl_eval.evaluate({"expert": expert_spec(),
+                            "zero": cfg.policy_spec(model=(model, ObsNormalizer.from_vecnormalize(vn)))},
+                           "paper", SEEDS, DURATION)
+    for m in PHYSICAL:
+        np.testing.assert_array_equal(res["zero"].metrics[m], res["expert"].metrics[m], err_msg=m)
+    for k in ("formation_rms", "interception"):
+        np.testing.assert_array_equal(res["zero"].series[k], res["expert"].series[k])
+
+
+def test_hosted_expert_gains_follow_the_spec():
+    """A residual-mode expert spec with gains hosts those gains (the zero residual is that expert)."""
+    g = ExpertGains(k_T=1.5)
+    res = rl_eval.evaluate({"wrench": expert_spec(g), "hosted": PolicySpec("expert", action_mode="residual", gains=g)},
+                           "paper", SEEDS, 1.0)
+    for m in PHYSICAL:
+        np.testing.assert_array_equal(res["hosted"].metrics[m], res["wrench"].metrics[m], err_msg=m)
+
+
+def test_retune_interception_gain_picks_the_lowest_feasible():
+    rt = rl_eval.retune_interception_gain("paper", SEEDS, DURATION, grid=(0.5, 1.0))
+    assert [r["k_T"] for r in rt.table] == [0.5, 1.0] and rt.default_k_T == 0.5
+    feasible = [r for r in rt.table if r["failed"] <= rt.table[0]["failed"]]
+    best = min(feasible, key=lambda r: r["interception_ss_m"])
+    assert rt.k_T == best["k_T"] and rt.gains.k_T == rt.k_T
+    assert sum(r["chosen"] for r in rt.table) == 1
+
+
+def test_intervals():
+    lo, hi = rl_eval.wilson_interval(0, 10)
+    assert lo == 0.0 and hi == pytest.approx(0.2775, abs=1e-4)
+    lo, hi = rl_eval.wilson_interval(5, 10)
+    assert (lo, hi) == pytest.approx((0.2366, 0.7634), abs=1e-4)
+    assert rl_eval._t975(1) == 12.706 and rl_eval._t975(60) == pytest.approx(2.0003, abs=2e-4)
+    assert rl_eval._t975(120) == pytest.approx(1.9799, abs=2e-4)
+    lo, hi = rl_eval.t_interval([1.0, 2.0, 3.0, np.nan])
+    assert (lo, hi) == pytest.approx((2.0 - 4.303 / math.sqrt(3), 2.0 + 4.303 / math.sqrt(3)))
+
+
+def test_selection_key_orders_failures_first():
+    def pe(failed, icpt):
+        m = {"failed": np.array(failed), "interception_ss_m": np.array(icpt), "formation_ss_m": np.zeros(len(icpt))}
+        return rl_eval.PolicyEval("x", {}, tuple(range(len(icpt))), m, [])
+
+    assert rl_eval.selection_key(pe([False, False], [0.5, 0.5])) < rl_eval.selection_key(pe([True, False], [0.1, 0.1]))
+    assert rl_eval.selection_key(pe([False], [0.2]))[1] == pytest.approx(0.2)
+    assert rl_eval.selection_key(pe([True], [np.nan]))[1] == math.inf
+
+
+def test_seed_sets_and_errors():
+    held = rl_eval.held_out_seeds(32)
+    assert len(held) == 32 and not set(held) & set(rl_eval.SELECTION_SEEDS)
+    with pytest.raises(ValueError, match="whole multiple"):
+        rl_eval.evaluate({"expert": expert_spec()}, "paper", SEEDS, 1.0, metric_dt=0.003)
+    with pytest.raises(ValueError, match="unknown policy kind"):
+        PolicySpec("nope")
+    with pytest.raises(ValueError, match="model_dir"):
+        PolicySpec("sb3")
+
+
+def test_learning_curves_from_progress_csv(tmp_path):
+    pytest.importorskip("matplotlib")
+    runs = []
+    for k in range(3):
+        d = tmp_path / f"run{k}"
+        d.mkdir()
+        with open(d / "progress.csv", "w") as fh:
+            fh.write("time/total_timesteps,rollout/ep_rew_mean,eval/interception_ss_m\n")
+            for step in range(1, 6):
+                fh.write(f"{step * 1000},{-10 + step + k},{1.0 / step if step % 2 else ''}\n")
+        runs.append(str(d))
+    path = rl_eval.plot_learning_curves({"a": runs[:2], "b": runs[2:]}, str(tmp_path / "lc.png"))
+    assert os.path.getsize(path) > 0

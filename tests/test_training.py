@@ -1,0 +1,219 @@
+"""Training library and scripts (``quadformation_env.training``, ``agents/train_*.py``): smoke runs,
+outputs, resume, checkpoint integrity."""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import os
+import shutil
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+pytest.importorskip("stable_baselines3")
+
+from quadformation_env import rl_eval  # noqa: E402
+from quadformation_env.envs import ACTION_MODES  # noqa: E402
+from quadformation_env.training import (  # noqa: E402
+    CheckpointError,
+    TrainConfig,
+    latest_checkpoint,
+    load_model,
+    parse_dataclass_args,
+    saved_config,
+    train,
+    verify_checkpoint,
+)
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+# 2 swarms x 3 agents = 6 rows; 256 steps a rollout = 1536 timesteps; 3000 -> 2 rollouts (3072).
+QUICK = ["--num-envs", "2", "--n-steps", "256", "--batch-size", "512", "--n-epochs", "2",
+         "--eval-seeds", "1000", "1001", "--eval-every", "1536", "--checkpoint-every", "1536", "--verbose", "0",
+         "--torch-threads", "1"]
+
+
+def run_script(script: str, *args: str) -> subprocess.CompletedProcess:
+    proc = subprocess.run([sys.executable, os.path.join(ROOT, "agents", script), *args], cwd=ROOT,
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    return proc
+
+
+def progress_steps(out: str) -> list[int]:
+    with open(os.path.join(out, "progress.csv"), newline="") as fh:
+        return [int(float(r["time/total_timesteps"])) for r in csv.DictReader(fh)]
+
+
+@pytest.fixture(scope="module")
+def residual_run(tmp_path_factory):
+    out = str(tmp_path_factory.mktemp("runs") / "res")
+    run_script("train_residual_ppo.py", "--scenario", "paper", "--timesteps", "3e3", "--seed", "0",
+               "--residual-mode", "residual", "--residual-scale", "0.05", "--duration", "4", "--eval-duration", "2",
+               "--out", out, *QUICK)
+    return out
+
+
+def test_residual_script_writes_and_reloads_its_outputs(residual_run):
+    out = residual_run
+    for name in ("config.json", "model.zip", "vecnormalize.pkl", "progress.csv", "evaluations.json", "timing.json",
+                 "best/model.zip", "best/vecnormalize.pkl", "best/config.json", "best/selection.json"):
+        assert os.path.getsize(os.path.join(out, name)) > 0, name
+    cfg = saved_config(out)
+    assert cfg.action_mode == "residual" and cfg.residual_scale == 0.05 and cfg.timesteps == 3000
+    assert cfg.eval_seeds == (1000, 1001) and cfg.num_envs == 2 and cfg.log_std_init == -2.0
+    assert TrainConfig.from_dict(cfg.to_dict()) == cfg
+    assert progress_steps(out) == [1536, 3072]
+    with open(os.path.join(out, "evaluations.json")) as fh:
+        evals = json.load(fh)
+    assert [e["timesteps"] for e in evals] == [0, 1536, 3072]
+    assert [int(d.split("_")[-1]) for d in sorted(os.listdir(os.path.join(out, "checkpoints")))] == [1536, 3072]
+    assert verify_checkpoint(latest_checkpoint(out))["num_timesteps"] == 3072
+    with open(os.path.join(out, "timing.json")) as fh:
+        timing = json.load(fh)
+    assert timing["end_timesteps"] == 3072 and 0.0 < timing["env_share"] < 1.0 and timing["steps_per_s"] > 0
+    # The step-0 evaluation is the zero residual, i.e. the expert on the selection seeds.
+    from quadformation_env.benchmark_policies import expert_spec
+
+    ref = rl_eval.run_policy(expert_spec(), "paper", (1000, 1001), 2.0)
+    assert evals[0]["selection_key"] == list(rl_eval.selection_key(ref))
+    # Reload the final and the best model and fly them through the harness.
+    model, normalizer, config = load_model(out)
+    assert model.num_timesteps == 3072 and normalizer is not None and config["action_mode"] == "residual"
+    from quadformation_env.benchmark_policies import sb3_spec
+
+    res = rl_eval.evaluate({"final": sb3_spec(out), "best": sb3_spec(os.path.join(out, "best"))}, "paper",
+                           (7,), 1.0)
+    assert res["final"].spec["action_mode"] == "residual"
+    assert all(np.isfinite(res[k].metrics["formation_rms_m"]).all() for k in ("final", "best"))
+
+
+def test_resume_continues_the_step_count(residual_run, tmp_path):
+    out = str(tmp_path / "res")
+    shutil.copytree(residual_run, out)
+    run_script("train_residual_ppo.py", "--out", out, "--timesteps", "6000", "--resume", "--verbose", "0")
+    steps = progress_steps(out)
+    assert steps == [1536, 3072, 4608, 6144]
+    assert verify_checkpoint(latest_checkpoint(out))["num_timesteps"] == 6144
+    with open(os.path.join(out, "evaluations.json")) as fh:
+        assert [e["timesteps"] for e in json.load(fh)] == [0, 1536, 3072, 4608, 6144]
+    model, _, _ = load_model(out)
+    assert model.num_timesteps == 6144
+    cfg = saved_config(out)
+    assert cfg.timesteps == 6000 and cfg.eval_every == 1536  # saved values kept, --timesteps applied
+    with open(os.path.join(out, "timing.json")) as fh:
+        assert json.load(fh)["start_timesteps"] == 3072
+
+
+def test_ppo_script_smoke(tmp_path):
+    out = str(tmp_path / "ppo")
+    run_script("train_ppo.py", "--timesteps", "3000", "--duration", "0.4", "--eval-duration", "0.2", "--out", out,
+               *QUICK)
+    cfg = saved_config(out)
+    assert cfg.action_mode == "wrench" and cfg.residual_scale is None and cfg.zero_init is False
+    model, normalizer, _ = load_model(os.path.join(out, "best"))
+    assert model.observation_space.shape == (38,)  # wrench mode: no expert block
+    assert progress_steps(out) == [1536, 3072]
+
+
+def test_corrupt_checkpoint_is_refused(residual_run, tmp_path):
+    out = str(tmp_path / "res")
+    shutil.copytree(residual_run, out)
+    ckpt = latest_checkpoint(out)
+    cfg = saved_config(out, timesteps=6000, verbose=0)
+    model_zip = os.path.join(ckpt, "model.zip")
+    with open(model_zip, "rb") as fh:
+        data = fh.read()
+    with open(model_zip, "wb") as fh:  # truncated
+        fh.write(data[: len(data) // 2])
+    with pytest.raises(CheckpointError, match="truncated"):
+        verify_checkpoint(ckpt)
+    with pytest.raises(CheckpointError, match="refusing"):
+        train(cfg, resume=True)
+    with open(model_zip, "wb") as fh:  # same size, one byte flipped
+        fh.write(data[:100] + bytes([data[100] ^ 1]) + data[101:])
+    with pytest.raises(CheckpointError, match="SHA-256"):
+        load_model(ckpt)
+    with open(model_zip, "wb") as fh:
+        fh.write(data)
+    assert verify_checkpoint(ckpt)["num_timesteps"] == 3072
+    with open(os.path.join(ckpt, "state.json"), "w") as fh:
+        fh.write('{"num_timesteps": 30')
+    with pytest.raises(CheckpointError, match="corrupt"):
+        train(cfg, resume=True)
+    os.remove(os.path.join(ckpt, "state.json"))
+    with pytest.raises(CheckpointError, match="incomplete"):
+        verify_checkpoint(ckpt)
+    assert progress_steps(out) == [1536, 3072] and saved_config(out).timesteps == 3000  # nothing was touched
+
+
+def test_fresh_run_refuses_an_existing_folder_and_resume_a_changed_config(residual_run):
+    cfg = saved_config(residual_run)
+    with pytest.raises(FileExistsError, match="resume"):
+        train(cfg)
+    with pytest.raises(ValueError, match="num_envs"):
+        train(dataclasses.replace(cfg, num_envs=4), resume=True)
+    with pytest.raises(ValueError, match="may change only"):
+        saved_config(residual_run, num_envs=4)
+
+
+def test_train_config_validation():
+    assert TrainConfig().zero_init and TrainConfig().residual
+    assert not TrainConfig(action_mode="wrench").zero_init
+    with pytest.raises(ValueError, match="action_mode"):
+        TrainConfig(action_mode="ctbr")
+    if "residual_velocity" in ACTION_MODES:
+        assert TrainConfig(action_mode="residual_velocity").residual
+    else:
+        with pytest.raises(ValueError, match="action_mode"):
+            TrainConfig(action_mode="residual_velocity")
+    with pytest.raises(ValueError, match="timesteps"):
+        TrainConfig(timesteps=0)
+    with pytest.raises(TypeError, match="unknown"):
+        TrainConfig.from_dict({"nope": 1})
+
+
+def test_dataclass_cli():
+    @dataclasses.dataclass
+    class Args:
+        timesteps: int = 10
+        """total steps"""
+        scale: float | None = 0.5
+        """a scale"""
+        arch: tuple[int, ...] = (64, 64)
+        """layers"""
+        resume: bool = False
+        """continue"""
+        name: str = "x"
+        """a name"""
+
+    a = parse_dataclass_args(Args, ["--timesteps", "2e6", "--scale", "None", "--arch", "32", "16", "--resume"])
+    assert (a.timesteps, a.scale, a.arch, a.resume, a.name) == (2_000_000, None, (32, 16), True, "x")
+    from quadformation_env.training import given_fields
+
+    assert given_fields(a) == {"timesteps", "scale", "arch", "resume"}
+    assert given_fields(Args(name="y")) == {"name"}
+    with pytest.raises(SystemExit):
+        parse_dataclass_args(Args, ["--timesteps", "1.5"])
+
+
+def test_evaluate_script_smoke(residual_run, tmp_path):
+    pytest.importorskip("matplotlib")
+    out = str(tmp_path / "eval")
+    proc = run_script("evaluate.py", "--policies", "expert", "expert_retuned", "residual", "ppo", "hover",
+                      "--episodes", "2", "--duration", "1", "--scenario", "paper", "--model",
+                      os.path.join(residual_run, "best"), "--retuned-k-t", "1.0", "--learning-curves", residual_run,
+                      "--out", out)
+    assert "ppo: skipped" in proc.stdout and "smoke run" in proc.stdout
+    for name in ("results.md", "results.csv", "episodes.csv", "results.json", "series.npz", "bars.png",
+                 "trajectories.png", "learning_curves.png"):
+        assert os.path.getsize(os.path.join(out, name)) > 0, name
+    with open(os.path.join(out, "results.json")) as fh:
+        data = json.load(fh)
+    assert list(data["policies"]) == ["expert", "expert_retuned", "residual_ppo", "hover"]
+    assert data["seeds"] == [rl_eval.HELD_OUT_BASE, rl_eval.HELD_OUT_BASE + 1]
+    assert data["policies"]["residual_ppo"]["spec"]["action_mode"] == "residual"
+    assert data["policies"]["expert_retuned"]["spec"]["gains"] == {"k_T": 1.0}
