@@ -44,7 +44,8 @@ class FormationParallelEnv(ParallelEnv):
 
     Args:
         scenario: Registered name (``"paper"``, ``"tetrahedron"``, ...) or a ``Scenario``.
-        action_mode: ``"wrench"`` (default) or ``"residual"``.
+        action_mode: ``"wrench"`` (default), ``"residual"``, ``"ctbr"`` or ``"rotor"``
+            (``quadformation_env.envs.ACTION_MODES``).
         agent_dt: Agent step, s (default: the scenario's ``control_dt`` = 2 ms in wrench mode,
             20 ms in residual mode).
         max_steps: Agent steps before truncation (default ``duration / agent_dt``).
