@@ -237,7 +237,7 @@ class SB3Actor:
         if self.normalizer is not None:
             rows = self.normalizer(rows)
         act, _ = self.model.predict(rows, deterministic=True)
-        return np.asarray(act, dtype=np.float32).reshape(b, n, 4)
+        return np.asarray(act, dtype=np.float32).reshape(b, n, -1)
 
 
 def _expert(spec: PolicySpec, core, seeds) -> _Wrapped:

@@ -226,3 +226,49 @@ def test_velocity_offset_enters_the_velocity_profile_only():
     np.testing.assert_allclose(d1[..., vt] - d0[..., vt], dv, atol=1e-12)
     np.testing.assert_array_equal(w1[0, 1], w0[0, 1])  # vehicle 1 had no offset
     assert not np.array_equal(w1[0, 0], w0[0, 0])
+
+
+def test_zero_velocity_residual_reproduces_the_expert():
+    seconds = 1.0
+    ref = expert_rollout(seconds)
+    env = qf.parallel_env("paper", action_mode="residual_velocity", agent_dt=0.01, duration=seconds)
+    obs, _ = env.reset(seed=1)
+    assert env.action_space("quad_0").shape == (3,)
+    states = []
+    while env.agents:
+        obs, rew, term, trunc, infos = env.step({a: np.zeros(3, np.float32) for a in env.agents})
+        states.append(env.state())
+        assert infos["quad_0"]["safety_intervened"] == 0.0
+    np.testing.assert_array_equal(np.stack(states), ref[4::5])
+
+
+def nearest_neighbour_push(obs):
+    """Each agent's velocity residual points at its nearest graph neighbour, full magnitude."""
+    act = {}
+    for a, o in obs.items():
+        rel = [o[ol.slot_start(k) + 2 : ol.slot_start(k) + 5] for k in range(2) if o[ol.slot_start(k)] > 0.5]
+        best = min(rel, key=np.linalg.norm)
+        act[a] = (best / np.linalg.norm(best)).astype(np.float32)
+    return act
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_safety_layer_stops_an_adversarial_velocity_residual_from_colliding(seed):
+    from quadformation_env.control.safety import SafetyLayer
+
+    def run(enabled):
+        env = qf.parallel_env("paper", action_mode="residual_velocity", residual_scale=10.0, duration=30.0,
+                              safety=SafetyLayer(enabled=enabled), constraints=Constraints(terminate_on=()))
+        obs, _ = env.reset(seed=seed)
+        collisions, intervened, dmin = 0.0, 0.0, np.inf
+        while env.agents:
+            obs, rew, term, trunc, infos = env.step(nearest_neighbour_push(obs))
+            collisions += sum(infos[a]["cost_collision"] for a in infos)
+            intervened += infos["quad_0"]["safety_intervened"]
+            dmin = min(dmin, min(infos[a]["margin_collision"] for a in infos) + 0.3)
+        return collisions, intervened, dmin
+
+    c_off, i_off, d_off = run(False)
+    c_on, i_on, d_on = run(True)
+    assert c_off > 0 and i_off == 0  # the adversary does collide without the layer
+    assert c_on == 0 and d_on > 0.3 and i_on > 0  # and cannot with it

@@ -56,18 +56,19 @@ def test_aec_api(scenario, kwargs):
 
 def test_modes_report_the_same_constraint_signals():
     keys = None
-    for sc, mode in (("crazyflie", "wrench"), ("crazyflie", "residual"), ("crazyflie", "ctbr"),
-                     ("crazyflie", "rotor")):
+    for sc, mode in (("crazyflie", "wrench"), ("crazyflie", "residual"), ("crazyflie", "residual_velocity"),
+                     ("crazyflie", "ctbr"), ("crazyflie", "rotor")):
         env = qf.parallel_env(sc, action_mode=mode, max_steps=3)
         env.reset(seed=0)
-        *_, infos = env.step({a: np.zeros(4, np.float32) for a in env.agents})
-        k = set(infos["quad_0"]) - {"expert_flags"}
+        dim = env.action_space("quad_0").shape
+        *_, infos = env.step({a: np.zeros(dim, np.float32) for a in env.agents})
+        k = set(infos["quad_0"]) - {"expert_flags", "safety_intervened", "safety_amount"}
         keys = k if keys is None else keys
         assert k == keys, mode
         for c in CONSTRAINT_NAMES:
             assert f"cost_{c}" in k and f"margin_{c}" in k
-        assert env.action_space("quad_0").shape == (4,)
-    assert ACTION_MODES == ("wrench", "residual", "ctbr", "rotor")
+        assert dim == ((3,) if mode == "residual_velocity" else (4,))
+    assert ACTION_MODES == ("wrench", "residual", "residual_velocity", "ctbr", "rotor")
     assert "overturn" in TERMINATION_REASONS
 
 

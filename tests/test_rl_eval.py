@@ -120,7 +120,7 @@ def test_zero_residual_model_evaluates_as_the_expert(mode):
     vn = VecNormalize(SB3VecEnv(1, "paper", seed=0, **cfg.env_kwargs()), clip_obs=cfg.clip_obs)
     vn.reset()
     for _ in range(5):  # non-trivial normaliser statistics
-        vn.step(np.zeros((vn.num_envs, 4), np.float32))
+        vn.step(np.zeros((vn.num_envs,) + vn.action_space.shape, np.float32))
     model = make_model(dataclasses.replace(cfg, seed=0), vn)
     w = model.policy.action_net
     assert not w.weight.detach().numpy().any() and not w.bias.detach().numpy().any()

@@ -44,9 +44,11 @@ def test_velocity_rule_leaves_safe_residuals_alone():
 
 def test_velocity_rule_upper_wall_and_beyond_a_wall():
     o = row_with_neighbour([0.0, 0.0, 1.5], lo=-0.2, up=1.0)  # upper wall sqrt(2) = 1.414 m
-    dv, _, _ = run_velocity(o, [0.0, 0.0, -3.0])  # moving away from j (j is above)
-    np.testing.assert_allclose(dv, [0.0, 0.0, -(np.sqrt(2.0) - 1.5) / 0.5])  # h_up < 0: must come back
-    assert dv[2] > 0
+    dv, it, _ = run_velocity(o, [0.3, 0.0, -3.0])  # moving away from j (j is above)
+    np.testing.assert_allclose(dv, [0.3, 0.0, 0.0])  # h_up < 0: no further separation, tangential kept
+    assert it == 1.0
+    dv, it, _ = run_velocity(o, [0.0, 0.0, 0.0])  # the layer never pushes by itself
+    assert it == 0.0 and np.all(dv == 0)
 
 
 def test_wrench_rule_scales_with_the_smallest_margin():

@@ -30,7 +30,7 @@ import numpy as np
 
 from .. import obs_layout as ol
 from ..dynamics.vehicle import action_to_wrench, wrench_to_action
-from .expert import NDIAG, STATE_SIZE, expert_kernel
+from .expert import NDIAG, STATE_SIZE, expert_kernel, expert_kernel_offset
 from .gains import ExpertGains
 
 
@@ -104,12 +104,25 @@ class BatchedExpert:
         self.action = np.zeros(shape + (4,))
         self.flags = np.zeros(shape, dtype=np.int64)
         self.diag = np.zeros(shape + (NDIAG,))
+        self.v_offset: np.ndarray | None = None
+        """``(B, N, 3)`` velocity offset added to the profile (``residual_velocity``), or None."""
 
     def reset(self, mask: np.ndarray | None = None) -> None:
         """Re-initialise the swarms in ``mask`` (all if None) at their next call."""
         m = slice(None) if mask is None else np.asarray(mask, dtype=bool)
         self.needs_init[m] = True
         self.applied[m] = 0.0
+        if self.v_offset is not None:
+            self.v_offset[m] = 0.0
+
+    def _kernel(self, obs, applied, state, needs_init, mass, inertia, f_max, tau_max, wrench, flags, diag, rows):
+        args = (state, needs_init, mass, inertia, f_max, tau_max, self.funnel, self.gain_array, self.dt,
+                wrench, flags, diag)
+        if self.v_offset is None:
+            expert_kernel(obs, applied, *args)
+        else:
+            off = self.v_offset if rows is None else np.ascontiguousarray(self.v_offset[rows])
+            expert_kernel_offset(obs, applied, off, *args)
 
     def __call__(self, obs: np.ndarray, applied_prev: np.ndarray | None = None,
                  rows: np.ndarray | None = None) -> np.ndarray:
@@ -129,8 +142,8 @@ class BatchedExpert:
         if rows is None:
             o = np.ascontiguousarray(obs[..., : self.width], dtype=np.float64)
             applied = self.applied if mu is None else self.applied / mu
-            expert_kernel(o, applied, self.state, self.needs_init, nm["mass"], nm["inertia"], nm["f_max"],
-                          nm["tau_max"], self.funnel, self.gain_array, self.dt, self.wrench, self.flags, self.diag)
+            self._kernel(o, applied, self.state, self.needs_init, nm["mass"], nm["inertia"], nm["f_max"],
+                         nm["tau_max"], self.wrench, self.flags, self.diag, None)
             if mu is not None:
                 self.wrench *= mu
             self.needs_init[:] = False
@@ -141,9 +154,8 @@ class BatchedExpert:
         o = np.ascontiguousarray(obs[idx, :, : self.width], dtype=np.float64)
         state, wrench, flags, diag = self.state[idx], self.wrench[idx], self.flags[idx], self.diag[idx]
         applied = self.applied[idx] if mu is None else self.applied[idx] / mu[idx]
-        expert_kernel(o, applied, state, self.needs_init[idx], *(nm[k][idx] for k in
-                      ("mass", "inertia", "f_max", "tau_max")), self.funnel, self.gain_array, self.dt,
-                      wrench, flags, diag)
+        self._kernel(o, applied, state, self.needs_init[idx], *(nm[k][idx] for k in
+                     ("mass", "inertia", "f_max", "tau_max")), wrench, flags, diag, idx)
         if mu is not None:
             wrench *= mu[idx]
         self.state[idx], self.wrench[idx], self.flags[idx], self.diag[idx] = state, wrench, flags, diag

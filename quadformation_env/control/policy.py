@@ -61,10 +61,11 @@ class ExpertPolicy:
         self.core = core
         self.agents = [f"quad_{i}" for i in range(core.n)]
         self.mode = core.action_mode
-        if self.mode not in ("wrench", "residual"):
+        if self.mode not in ("wrench", "residual", "residual_velocity"):
             raise ValueError(
                 f"ExpertPolicy acts through the wrench action; this env's action_mode is {self.mode!r}. Use "
-                "action_mode='wrench' (the motor model, lag and latency still apply to its wrench) or 'residual'"
+                "action_mode='wrench' (the motor model, lag and latency still apply to its wrench), 'residual' "
+                "or 'residual_velocity'"
             )
         if self.mode == "wrench" and core.agent_dt > MAX_EXPERT_DT * (1 + 1e-9):
             raise ValueError(
@@ -100,7 +101,7 @@ class ExpertPolicy:
             self.check_funnel(obs[fresh])
             self.expert.reset(fresh)
         if self.mode != "wrench":
-            return np.zeros(obs.shape[:2] + (4,), dtype=np.float32)
+            return np.zeros(obs.shape[:2] + (self.core.action_dim,), dtype=np.float32)
         return self.expert(obs).astype(np.float32)
 
     @property

@@ -18,8 +18,11 @@ condition on each margin: the residual may close a margin no faster than ``h / t
     -h_lo / tau  <=  dv_i . u  <=  h_up / tau,
 
 so the two agents' residuals together obey ``dh/dt >= -(2 / tau) h`` and cannot take an edge
-to a wall in finite time. Each violated bound is enforced by removing the excess along
-``u`` (a projection onto that half-space); the neighbours are swept twice.
+to a wall in finite time (an edge already beyond a wall, ``h < 0``, may not be pushed further:
+the bound becomes 0; the layer limits the residual, it never adds a push of its own, so a
+zero residual is never changed). Each violated bound is enforced by removing the excess
+along ``u`` (a projection onto that half-space); the neighbours are swept twice. The walls'
+own motion (the funnel shrinking) is left to the expert's barrier.
 
 **Wrench residual** (``action_mode="residual"``): a torque acts on position only through
 the attitude, so the residual is scaled as a whole: ``a_res <- s a_res`` with
@@ -103,8 +106,8 @@ def limit_velocity_residual(obs, dv, n_slots, tau, d_c, r_c, intervened, amount)
                     if r <= 1e-9:
                         continue
                     c = dv[b, i, 0] * ux + dv[b, i, 1] * uy + dv[b, i, 2] * uz
-                    lo_bound = -h_lo / tau
-                    up_bound = h_up / tau
+                    lo_bound = -max(h_lo, 0.0) / tau  # beyond a wall: no further approach at all
+                    up_bound = max(h_up, 0.0) / tau
                     fix = 0.0
                     if c < lo_bound:
                         fix = lo_bound - c

@@ -52,14 +52,20 @@ from ..scenarios import CONSTRAINT_NAMES, Scenario
 from .sensors import MEASURED_END, degrade, observe
 from .signals import FORMATION_ERROR, N_TERMS, R_CONTROL, R_COST, R_FORMATION, R_TARGET, step_signals
 
-ACTION_MODES = ("wrench", "residual", "ctbr", "rotor")
-_MODE_CODES = {"wrench": MODE_WRENCH, "residual": MODE_WRENCH, "ctbr": MODE_CTBR, "rotor": MODE_ROTOR}
+ACTION_MODES = ("wrench", "residual", "residual_velocity", "ctbr", "rotor")
+RESIDUAL_MODES = ("residual", "residual_velocity")
+"""Modes in which the core hosts the expert and the action is a residual on it."""
+_MODE_CODES = {"wrench": MODE_WRENCH, "residual": MODE_WRENCH, "residual_velocity": MODE_WRENCH,
+               "ctbr": MODE_CTBR, "rotor": MODE_ROTOR}
 TERMINATION_REASONS = ("", "collision", "connectivity", "funnel", "overturn", "non_finite", "diverged")
 """Values of ``infos[agent]["termination_reason"]``; ``""`` while the episode runs or on truncation."""
 
 DEFAULT_RESIDUAL_AGENT_DT = 0.02
 """Default agent step in residual modes: 50 Hz, the expert runs at its own 500 Hz inside."""
 DEFAULT_RESIDUAL_SCALE = 0.05
+"""Default residual gain of ``residual`` mode, action units (a fraction of each actuator range)."""
+DEFAULT_VELOCITY_RESIDUAL_SCALE = 0.5
+"""Default bound of ``residual_velocity`` mode, m/s per component (``dv = scale * a``)."""
 
 
 @dataclass
@@ -107,8 +113,9 @@ class FormationSim:
         action_mode: str = "wrench",
         agent_dt: float | None = None,
         max_steps: int | None = None,
-        residual_scale: float = DEFAULT_RESIDUAL_SCALE,
+        residual_scale: float | None = None,
         expert_gains=None,
+        safety=None,
     ) -> None:
         if not isinstance(scenario, Scenario):
             raise TypeError(f"scenario must be a Scenario, got {type(scenario).__name__}")
@@ -122,7 +129,7 @@ class FormationSim:
         self.action_mode = action_mode
         cdt = scenario.control_dt
         if agent_dt is None:
-            agent_dt = max(cdt, DEFAULT_RESIDUAL_AGENT_DT) if action_mode == "residual" else cdt
+            agent_dt = max(cdt, DEFAULT_RESIDUAL_AGENT_DT) if action_mode in RESIDUAL_MODES else cdt
         ratio = agent_dt / cdt
         if not (agent_dt > 0 and abs(ratio - round(ratio)) <= 1e-9 * ratio and round(ratio) >= 1):
             raise ValueError(
@@ -135,6 +142,9 @@ class FormationSim:
         if not (isinstance(max_steps, (int, np.integer)) and max_steps >= 1):
             raise ValueError(f"max_steps must be a positive integer, got {max_steps!r}")
         self.max_steps = int(max_steps)
+        if residual_scale is None:
+            residual_scale = (DEFAULT_VELOCITY_RESIDUAL_SCALE if action_mode == "residual_velocity"
+                              else DEFAULT_RESIDUAL_SCALE)
         if not (np.isfinite(residual_scale) and residual_scale >= 0):
             raise ValueError(f"residual_scale must be a non-negative number, got {residual_scale!r}")
         self.residual_scale = float(residual_scale)
@@ -178,7 +188,8 @@ class FormationSim:
         sn = scenario.sensor_noise
         self.noise = np.array([sn.pos, sn.vel, sn.att, sn.rate, sn.target], dtype=np.float64)
 
-        self.obs_dim = ol.obs_dim(k, with_expert=action_mode == "residual")
+        self.obs_dim = ol.obs_dim(k, with_expert=action_mode in RESIDUAL_MODES)
+        self.action_dim = 3 if action_mode == "residual_velocity" else 4
         self.state_dim = 18 * n + 6 + 1
 
         # Batch state.
@@ -205,10 +216,21 @@ class FormationSim:
         self._setup_realism()
 
         self.expert = None
-        if action_mode == "residual":
+        self.safety = None
+        if action_mode in RESIDUAL_MODES:
             from ..control.hosted import HostedExpert
+            from ..control.safety import SafetyLayer
 
             self.expert = HostedExpert(self, expert_gains)
+            if action_mode == "residual_velocity":
+                self.expert.v_offset = np.zeros((b, n, 3))
+            self.safety = SafetyLayer() if safety is None else safety
+            if not isinstance(self.safety, SafetyLayer):
+                raise TypeError(f"safety must be a SafetyLayer, got {type(self.safety).__name__}")
+            self._safety_it = np.zeros((b, n))
+            self._safety_am = np.zeros((b, n))
+        elif safety is not None:
+            raise ValueError(f"safety applies to the residual modes {RESIDUAL_MODES}, not {action_mode!r}")
 
     # ------------------------------------------------------------------ realism
     def _setup_realism(self) -> None:
@@ -363,7 +385,7 @@ class FormationSim:
 
     # ------------------------------------------------------------------ step
     def check_actions(self, actions: np.ndarray) -> np.ndarray:
-        """Validate ``(B, N, 4)`` actions; return them as float64, clipped to ``[-1, 1]``.
+        """Validate ``(B, N, action_dim)`` actions; return them as float64, clipped to ``[-1, 1]``.
 
         Raises:
             ValueError: wrong shape, a dtype that cannot be cast to float, NaN or inf; the
@@ -373,7 +395,7 @@ class FormationSim:
             a = np.asarray(actions, dtype=np.float64)
         except (TypeError, ValueError) as exc:
             raise ValueError(f"actions cannot be cast to float: {exc}") from None
-        want = (self.num_swarms, self.n, 4)
+        want = (self.num_swarms, self.n, self.action_dim)
         if a.shape != want:
             raise ValueError(f"actions must have shape {want}, got {a.shape}")
         bad = ~np.isfinite(a).all(-1)
@@ -389,11 +411,17 @@ class FormationSim:
         the views reset them. ``actions`` is validated first; nothing changes if it fails.
         """
         a = self.check_actions(actions)
+        if self.expert is not None:
+            self._safety_it[:] = 0.0
+            self._safety_am[:] = 0.0
         for k in range(self.samples_per_step):
             if self.expert is None:
                 applied = a
-            else:
-                applied = np.clip(self.expert.last_action + self.residual_scale * a, -1.0, 1.0)
+            elif self.action_mode == "residual":
+                applied = np.clip(self.expert.last_action + self._safe_residual(a), -1.0, 1.0)
+            else:  # residual_velocity: the offset enters the expert's next sample; it flies its own command now
+                self.expert.v_offset[...] = self._safe_residual(a)
+                applied = self.expert.last_action
             cmd = self.command(applied)
             if self.expert is not None:
                 self.expert.applied = cmd
@@ -408,6 +436,25 @@ class FormationSim:
         self.steps += 1
         return self._finish(a)
 
+    def _safe_residual(self, a: np.ndarray) -> np.ndarray:
+        """The residual in its units (action units or m/s), limited by the safety layer."""
+        from ..control.safety import limit_velocity_residual, scale_wrench_residual
+
+        if self.action_mode == "residual":
+            res = self.residual_scale * a
+        else:
+            res = np.ascontiguousarray(self.residual_scale * a[..., :3])
+        sf = self.safety
+        if sf.enabled:
+            it, am = np.zeros_like(self._safety_it), np.zeros_like(self._safety_am)
+            c = self.scenario.constraints
+            rule = scale_wrench_residual if self.action_mode == "residual" else limit_velocity_residual
+            rule(self.obs, res, self.max_degree, sf.h_ref if self.action_mode == "residual" else sf.tau,
+                 c.collision_distance, c.sensing_range, it, am)
+            self._safety_it += it / self.samples_per_step
+            self._safety_am += am / self.samples_per_step
+        return res
+
     def command(self, applied: np.ndarray) -> np.ndarray:
         """The setpoint ``(B, N, 4)`` of clipped actions ``applied`` in the action mode's units.
 
@@ -415,7 +462,7 @@ class FormationSim:
         ``rotor``: squared rotor speeds (rad^2/s^2). The maps use the nominal limits.
         """
         p = self.params
-        if self.action_mode in ("wrench", "residual"):
+        if self.action_mode in ("wrench",) + RESIDUAL_MODES:
             return action_to_wrench(applied, p["f_max"], p["tau_max"])
         if self.action_mode == "ctbr":
             out = np.empty(applied.shape)
@@ -535,6 +582,8 @@ class FormationSim:
         }
         if self.expert is not None:
             info["expert_flags"] = self.expert.flags.copy()
+            info["safety_intervened"] = self._safety_it.copy()
+            info["safety_amount"] = self._safety_am.copy()
         return StepResult(self.obs, reward, terminated, truncated, info)
 
     # ------------------------------------------------------------------ state

@@ -5,6 +5,7 @@ in ``"paper"``), also flagged in every observation (``obs_layout.LEADER``).
 
 Observation (per agent, ``Box(-inf, inf, (D,), float32)``): the layout of
 :mod:`quadformation_env.obs_layout`. Action (per agent): ``Box(-1, 1, (4,), float32)``,
+(``(3,)`` in ``residual_velocity`` mode: a velocity residual in m/s units of ``residual_scale``),
 mapped by :mod:`quadformation_env.envs.core` to thrust and body torques (``wrench``) or used
 as a residual on the hosted expert (``residual``). Finite values outside ``[-1, 1]`` are
 clipped; NaN, inf, a wrong shape or a dtype that cannot be cast raise ``ValueError`` naming
@@ -50,7 +51,9 @@ class FormationParallelEnv(ParallelEnv):
             20 ms in residual mode).
         max_steps: Agent steps before truncation (default ``duration / agent_dt``).
         residual_scale: Residual gain in action units (residual mode).
-        expert_gains: Gains of the hosted expert (residual mode).
+        expert_gains: Gains of the hosted expert (residual modes).
+        safety: :class:`~quadformation_env.control.safety.SafetyLayer` of the residual modes
+            (default: on); ``SafetyLayer(enabled=False)`` turns it off.
         render_mode: ``None``, ``"rgb_array"`` or ``"human"``.
         **scenario_overrides: Any :class:`~quadformation_env.scenarios.Scenario` field, e.g.
             ``sensor_noise=None``, ``duration=20.0``. Unknown names raise ``TypeError``.
@@ -72,13 +75,14 @@ class FormationParallelEnv(ParallelEnv):
         max_steps: int | None = None,
         residual_scale: float | None = None,
         expert_gains=None,
+        safety=None,
         render_mode: str | None = None,
         **scenario_overrides,
     ) -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
         sc = make_scenario(scenario, **scenario_overrides)
-        kwargs = {} if residual_scale is None else {"residual_scale": residual_scale}
+        kwargs = {"residual_scale": residual_scale, "safety": safety}
         self.core = FormationSim(
             sc, 1, action_mode=action_mode, agent_dt=agent_dt, max_steps=max_steps, expert_gains=expert_gains, **kwargs
         )
@@ -88,7 +92,7 @@ class FormationParallelEnv(ParallelEnv):
         self.agents: list[str] = []
         self.leader = self.possible_agents[sc.leader]
         self._obs_space = spaces.Box(-np.inf, np.inf, (self.core.obs_dim,), np.float32)
-        self._act_space = spaces.Box(-1.0, 1.0, (4,), np.float32)
+        self._act_space = spaces.Box(-1.0, 1.0, (self.core.action_dim,), np.float32)
         self.state_space = spaces.Box(-np.inf, np.inf, (self.core.state_dim,), np.float64)
         self.np_random, self.np_random_seed = seeding.np_random(None)
         self._renderer = None
@@ -146,7 +150,7 @@ class FormationParallelEnv(ParallelEnv):
             raise ValueError(f"actions must have one entry per live agent: missing {missing}, unknown {unknown}")
         try:  # fast path; the per-agent loop below only runs to name what is wrong
             out = np.array([actions[a] for a in self.agents], dtype=np.float64)
-            if out.shape == (len(self.agents), 4) and np.isfinite(out).all():
+            if out.shape == (len(self.agents), self.core.action_dim) and np.isfinite(out).all():
                 return out[None]
         except (TypeError, ValueError):
             pass
@@ -155,8 +159,8 @@ class FormationParallelEnv(ParallelEnv):
                 a = np.asarray(actions[name], dtype=np.float64)
             except (TypeError, ValueError):
                 raise ValueError(f"action of agent {name} cannot be cast to float: {actions[name]!r}") from None
-            if a.shape != (4,):
-                raise ValueError(f"action of agent {name} must have shape (4,), got {a.shape}")
+            if a.shape != (self.core.action_dim,):
+                raise ValueError(f"action of agent {name} must have shape ({self.core.action_dim},), got {a.shape}")
             if not np.all(np.isfinite(a)):
                 raise ValueError(f"action of agent {name} is not finite: {a.tolist()}")
         raise AssertionError("unreachable: actions passed every per-agent check")  # pragma: no cover

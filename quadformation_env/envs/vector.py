@@ -1,8 +1,8 @@
 """Gymnasium ``VectorEnv`` over ``B`` swarms of the batched core.
 
 One sub-env is one swarm: single observation ``Box(-inf, inf, (N, D), float32)`` (agent
-rows in the ``obs_layout`` layout), single action ``Box(-1, 1, (N, 4), float32)``. The
-reward of a swarm is the mean of its agents' rewards; the per-agent rewards are in
+rows in the ``obs_layout`` layout), single action ``Box(-1, 1, (N, A), float32)`` (``A = 4``;
+3 in ``residual_velocity`` mode). The reward of a swarm is the mean of its agents' rewards; the per-agent rewards are in
 ``infos["agent_reward"]`` ``(B, N)``. ``infos`` is a dict of arrays with leading ``B``
 (per-agent entries ``(B, N)``, as the ParallelEnv's ``infos[agent]`` keys).
 
@@ -47,10 +47,11 @@ class FormationVectorEnv(VectorEnv):
         max_steps: int | None = None,
         residual_scale: float | None = None,
         expert_gains=None,
+        safety=None,
         **scenario_overrides,
     ) -> None:
         sc = make_scenario(scenario, **scenario_overrides)
-        kwargs = {} if residual_scale is None else {"residual_scale": residual_scale}
+        kwargs = {"residual_scale": residual_scale, "safety": safety}
         self.core = FormationSim(
             sc, num_envs, action_mode=action_mode, agent_dt=agent_dt, max_steps=max_steps,
             expert_gains=expert_gains, **kwargs,
@@ -59,7 +60,7 @@ class FormationVectorEnv(VectorEnv):
         self.num_envs = self.core.num_swarms
         n = sc.n
         self.single_observation_space = spaces.Box(-np.inf, np.inf, (n, self.core.obs_dim), np.float32)
-        self.single_action_space = spaces.Box(-1.0, 1.0, (n, 4), np.float32)
+        self.single_action_space = spaces.Box(-1.0, 1.0, (n, self.core.action_dim), np.float32)
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self.render_mode = None

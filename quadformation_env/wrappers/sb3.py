@@ -143,7 +143,7 @@ class SB3VecEnv(VecEnv):
         self._swarm_seeds: list[int] | None = None
         self._actions: np.ndarray | None = None
         obs_space = spaces.Box(-np.inf, np.inf, (self.core.obs_dim,), np.float32)
-        act_space = spaces.Box(-1.0, 1.0, (4,), np.float32)
+        act_space = spaces.Box(-1.0, 1.0, (self.core.action_dim,), np.float32)
         super().__init__(b * n, obs_space, act_space)
         if seed is not None:
             self.seed(seed)
@@ -205,11 +205,12 @@ class SB3VecEnv(VecEnv):
             raise RuntimeError("step_wait() called without a pending step_async(actions)")
         a = np.asarray(self._actions)
         self._actions = None
-        if a.shape != (self.num_envs, 4):
-            raise ValueError(f"actions must have shape ({self.num_envs}, 4) (rows b * N + i), got {a.shape}")
+        ad = self.core.action_dim
+        if a.shape != (self.num_envs, ad):
+            raise ValueError(f"actions must have shape ({self.num_envs}, {ad}) (rows b * N + i), got {a.shape}")
         b, n = self.num_swarms, self.n_agents
         try:
-            res = self.core.step(a.reshape(b, n, 4))
+            res = self.core.step(a.reshape(b, n, ad))
         except ValueError as exc:  # the core names swarm and agent; add the row
             try:
                 bad = np.flatnonzero(~np.isfinite(np.asarray(a, dtype=np.float64)).all(-1))
@@ -343,14 +344,14 @@ class SingleAgentView(gym.Env):
         self.agent_name = f"quad_{self.agent}"
         self.others = others
         self.observation_space = spaces.Box(-np.inf, np.inf, (self.core.obs_dim,), np.float32)
-        self.action_space = spaces.Box(-1.0, 1.0, (4,), np.float32)
+        self.action_space = spaces.Box(-1.0, 1.0, (self.core.action_dim,), np.float32)
         self.render_mode = None
         # An (unregistered) spec, so ``gymnasium.make(env.spec)`` / ``env.spec.make()`` rebuild it.
         self.spec = EnvSpec(
             id=SINGLE_VIEW_ID, entry_point=f"{__name__}:SingleAgentView",
             kwargs={"scenario": scenario, "agent": self.agent, "others": others, **env_kwargs},
         )
-        self._fixed = np.zeros((1, n, 4))
+        self._fixed = np.zeros((1, n, self.core.action_dim))
         if self.core.action_mode == "wrench":
             p = self.core.params
             hover = np.zeros((1, n, 4))
