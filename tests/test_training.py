@@ -217,3 +217,47 @@ def test_evaluate_script_smoke(residual_run, tmp_path):
     assert data["seeds"] == [rl_eval.HELD_OUT_BASE, rl_eval.HELD_OUT_BASE + 1]
     assert data["policies"]["residual_ppo"]["spec"]["action_mode"] == "residual"
     assert data["policies"]["expert_retuned"]["spec"]["gains"] == {"k_T": 1.0}
+
+
+def test_killed_run_resumes_from_its_last_complete_checkpoint(tmp_path):
+    """SIGKILL a training run mid-flight; --resume continues from the newest complete checkpoint
+    with its step count and normaliser statistics, whatever the kill interrupted."""
+    import pickle
+    import signal
+    import time
+
+    out = str(tmp_path / "killed")
+    cmd = [sys.executable, os.path.join(ROOT, "agents", "train_residual_ppo.py"), "--scenario", "paper",
+           "--timesteps", "3e4", "--seed", "3", "--residual-mode", "residual", "--duration", "4",
+           "--eval-duration", "2", "--out", out, *QUICK]
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.time() + 240
+        while time.time() < deadline:
+            ck = latest_checkpoint(out) if os.path.isdir(os.path.join(out, "checkpoints")) else None
+            if ck is not None and verify_checkpoint(ck)["num_timesteps"] >= 3072:
+                break
+            time.sleep(0.2)
+        else:
+            raise AssertionError("no checkpoint appeared")
+        time.sleep(0.7)  # land the kill somewhere inside the next rollout or checkpoint write
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    ck = latest_checkpoint(out)
+    state = verify_checkpoint(ck)  # the newest complete checkpoint is intact
+    with open(os.path.join(ck, "vecnormalize.pkl"), "rb") as fh:
+        saved = pickle.load(fh).obs_rms
+    run_script("train_residual_ppo.py", "--out", out, "--timesteps", str(state["num_timesteps"] + 1536),
+               "--resume", "--verbose", "0")
+    with open(os.path.join(out, "timing.json")) as fh:
+        assert json.load(fh)["start_timesteps"] == state["num_timesteps"]
+    steps = progress_steps(out)
+    assert steps == sorted(set(steps)) and steps[-1] == state["num_timesteps"] + 1536
+    # The resumed normaliser continued from the checkpoint's statistics, not from scratch: its
+    # sample count is the checkpoint's plus the 1536 new rows (and one reset's 6 rows at most).
+    with open(os.path.join(latest_checkpoint(out), "vecnormalize.pkl"), "rb") as fh:
+        after = pickle.load(fh).obs_rms
+    assert saved.count + 1536 <= after.count <= saved.count + 1536 + 12
