@@ -1,0 +1,51 @@
+"""PPO training throughput and the environment's share of it.
+
+    python benchmarks/bench_training.py [--timesteps 20000] [--swarms 8 32 128] [--threads 1 2]
+
+For each (swarms, torch threads) trains residual PPO on the paper scenario in
+``residual_velocity`` mode for ``--timesteps`` with the library's default PPO settings
+(``quadformation_env.training.TrainConfig``) and reads the run's ``timing.json``: training
+steps/s and the share of training wall time spent inside the env (SB3VecEnv step/reset).
+Prints a markdown table and writes ``benchmarks/results/training.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import tempfile
+
+from quadformation_env.training import TrainConfig, train
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--timesteps", type=float, default=2e4)
+    ap.add_argument("--swarms", type=int, nargs="+", default=[8, 32, 128])
+    ap.add_argument("--threads", type=int, nargs="+", default=[1, 2])
+    ap.add_argument("--mode", default="residual_velocity")
+    ap.add_argument("--out", default="benchmarks/results")
+    args = ap.parse_args()
+    rows = []
+    for threads in args.threads:
+        for swarms in args.swarms:
+            with tempfile.TemporaryDirectory() as tmp:
+                cfg = TrainConfig(scenario="paper", timesteps=int(args.timesteps), num_envs=swarms, seed=0,
+                                  action_mode=args.mode, out_dir=os.path.join(tmp, "run"), torch_threads=threads,
+                                  eval_every=0, checkpoint_every=0, verbose=0)
+                t = train(cfg).timing
+            rows.append({"swarms": swarms, "torch_threads": threads, "steps_per_s": t["steps_per_s"],
+                         "env_share": t["env_share"], "env_share_cpu": t["env_share_cpu"]})
+            r = rows[-1]
+            print(f"| {swarms} | {threads} | {r['steps_per_s']:.0f} | {100 * r['env_share']:.0f} % "
+                  f"| {100 * r['env_share_cpu']:.0f} % |", flush=True)
+    os.makedirs(args.out, exist_ok=True)
+    tmp = os.path.join(args.out, "training.json.tmp")
+    with open(tmp, "w") as f:
+        json.dump(rows, f, indent=2)
+    os.replace(tmp, os.path.join(args.out, "training.json"))
+
+
+if __name__ == "__main__":
+    main()
