@@ -151,26 +151,42 @@ def to_jsonable(obj):
     return obj
 
 
-def write_json(obj, path: str | os.PathLike) -> str:
-    """Write ``obj`` as JSON atomically: a temporary file in the same folder, then ``os.replace``.
+def atomic_write(path: str | os.PathLike, write, binary: bool = False) -> str:
+    """Write a file atomically: ``write(fh)`` into a temporary file in the same folder, then
+    ``os.replace`` it onto ``path`` (readers see the old file or the new one, never half of it).
 
-    Numpy types are converted and NaN / inf are written as ``null`` (strict JSON). The folder is
-    created if missing. Returns the path written.
+    The temporary file gets the permissions of an ordinary file before the rename. The folder
+    is created if missing. Returns the path written.
     """
     path = os.fspath(path)
     folder = os.path.dirname(os.path.abspath(path))
     os.makedirs(folder, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=".tmp_", suffix=".json", dir=folder)
+    fd, tmp = tempfile.mkstemp(prefix=".tmp_", suffix=os.path.splitext(path)[1], dir=folder)
     try:
-        with os.fdopen(fd, "w") as fh:
-            json.dump(to_jsonable(obj), fh, indent=2, allow_nan=False)
-            fh.write("\n")
+        with os.fdopen(fd, "wb" if binary else "w", **({} if binary else {"newline": ""})) as fh:
+            write(fh)
+        mask = os.umask(0)
+        os.umask(mask)
+        os.chmod(tmp, 0o666 & ~mask)
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
             os.unlink(tmp)
         raise
     return path
+
+
+def write_json(obj, path: str | os.PathLike) -> str:
+    """Write ``obj`` as JSON atomically (:func:`atomic_write`).
+
+    Numpy types are converted and NaN / inf are written as ``null`` (strict JSON).
+    """
+
+    def dump(fh) -> None:
+        json.dump(to_jsonable(obj), fh, indent=2, allow_nan=False)
+        fh.write("\n")
+
+    return atomic_write(path, dump)
 
 
 def _fmt(v) -> str:

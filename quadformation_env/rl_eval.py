@@ -65,7 +65,6 @@ import io
 import json
 import math
 import os
-import tempfile
 import time
 import warnings
 from collections.abc import Callable, Mapping, Sequence
@@ -76,7 +75,7 @@ import numpy as np
 
 from .benchmark_policies import PolicySpec, build_actor, expert_spec, seeded_generators
 from .envs.core import FormationSim
-from .evaluation import settle_time, to_jsonable, write_json
+from .evaluation import atomic_write, settle_time, to_jsonable, write_json
 from .scenarios import CONSTRAINT_NAMES, make_scenario
 
 __all__ = [
@@ -508,7 +507,7 @@ class EvalResult:
             "csv": _write_csv(os.path.join(out_dir, "results.csv"), self.csv_rows()),
             "episodes": _write_csv(os.path.join(out_dir, "episodes.csv"),
                                    [r for pe in self.policies.values() for r in pe.per_episode()]),
-            "json": _readable(write_json(self.to_dict(), os.path.join(out_dir, "results.json"))),
+            "json": write_json(self.to_dict(), os.path.join(out_dir, "results.json")),
         }
         arrays = {}
         for name, pe in self.policies.items():
@@ -517,8 +516,8 @@ class EvalResult:
             for k, v in (pe.example or {}).items():
                 arrays[f"{name}/example_{k}"] = v
         if arrays:
-            paths["series"] = _atomic(os.path.join(out_dir, "series.npz"), lambda fh: np.savez_compressed(fh, **arrays),
-                                      binary=True)
+            paths["series"] = atomic_write(os.path.join(out_dir, "series.npz"),
+                                           lambda fh: np.savez_compressed(fh, **arrays), binary=True)
         if figures:
             paths["bars"] = plot_bars(self, os.path.join(out_dir, "bars.png"), dpi=dpi)
             if any(pe.example is not None for pe in self.policies.values()):
@@ -671,32 +670,8 @@ def markdown_table(summary: Mapping[str, dict], steady_window: float = STEADY_WI
     return "\n".join(lines)
 
 
-def _readable(path: str) -> str:
-    """Give a file written through ``mkstemp`` (mode 0600) the permissions of an ordinary file."""
-    mask = os.umask(0)
-    os.umask(mask)
-    os.chmod(path, 0o666 & ~mask)
-    return path
-
-
-def _atomic(path: str, write: Callable, binary: bool = False) -> str:
-    folder = os.path.dirname(os.path.abspath(path))
-    os.makedirs(folder, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=".tmp_", suffix=os.path.splitext(path)[1], dir=folder)
-    try:
-        with os.fdopen(fd, "wb" if binary else "w", **({} if binary else {"newline": ""})) as fh:
-            write(fh)
-        _readable(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    return path
-
-
 def _write_text(path: str, text: str) -> str:
-    return _atomic(path, lambda fh: fh.write(text))
+    return atomic_write(path, lambda fh: fh.write(text))
 
 
 def _write_csv(path: str, rows: list[dict]) -> str:
@@ -721,7 +696,7 @@ def _figure(figsize):
 
 
 def _save(fig, path: str, dpi: int) -> str:
-    return _atomic(path, lambda fh: fig.savefig(fh, dpi=dpi, format="png"), binary=True)
+    return atomic_write(path, lambda fh: fig.savefig(fh, dpi=dpi, format="png"), binary=True)
 
 
 BAR_METRICS = ("interception_ss_m", "formation_ss_m", "formation_rms_m", "violated_any")

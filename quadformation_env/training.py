@@ -399,13 +399,6 @@ def _save_model_files(model, vn, folder: str) -> dict[str, dict[str, Any]]:
     return files
 
 
-def _write_json(obj, path: str) -> str:
-    """:func:`quadformation_env.evaluation.write_json` (atomic), readable like an ordinary file."""
-    write_json(obj, path)
-    os.chmod(path, 0o666 & ~_umask())
-    return path
-
-
 def _umask() -> int:
     mask = os.umask(0)
     os.umask(mask)
@@ -656,7 +649,7 @@ class _Trainer:
         if improved:
             self.best_key = key
             self._save_best(model, row)
-        _write_json(self.evaluations, os.path.join(c.out_dir, "evaluations.json"))
+        write_json(self.evaluations, os.path.join(c.out_dir, "evaluations.json"))
         self.last_eval_step = steps
         self.eval_time += time.perf_counter() - t
         self.eval_cpu += time.thread_time() - tc
@@ -667,8 +660,8 @@ class _Trainer:
         tmp = _mkdtemp(".tmp_best_", out)
         try:
             files = _save_model_files(model, self.vn, tmp)
-            _write_json(self.config.to_dict(), os.path.join(tmp, CONFIG_FILE))
-            _write_json({**row, "files": files}, os.path.join(tmp, "selection.json"))
+            write_json(self.config.to_dict(), os.path.join(tmp, CONFIG_FILE))
+            write_json({**row, "files": files}, os.path.join(tmp, "selection.json"))
             _replace_dir(tmp, os.path.join(out, "best"))
         except BaseException:
             shutil.rmtree(tmp, ignore_errors=True)
@@ -690,7 +683,7 @@ class _Trainer:
                      "best_key": list(self.best_key) if self.best_key is not None else None,
                      "evaluations": len(self.evaluations), "config": self.config.to_dict(),
                      "written_at": time.time()}
-            _write_json(state, os.path.join(tmp, STATE_FILE))
+            write_json(state, os.path.join(tmp, STATE_FILE))
             _replace_dir(tmp, final)
         except BaseException:
             shutil.rmtree(tmp, ignore_errors=True)
@@ -772,7 +765,7 @@ def train(config: TrainConfig, resume: bool = False) -> TrainResult:
         if ckpt is None:
             raise FileNotFoundError(f"nothing to resume in {c.out_dir!r}: no checkpoints/step_<n>")
         start_steps = verify_checkpoint(ckpt)["num_timesteps"]  # before building or writing anything
-        _write_json(c.to_dict(), cfg_path)  # the resumable fields as now run (e.g. a longer timesteps)
+        write_json(c.to_dict(), cfg_path)  # the resumable fields as now run (e.g. a longer timesteps)
         seed = _resume_seed(c.seed, start_steps)
         _set_threads(c)
         venv, timer = _make_env(c, seed)
@@ -797,7 +790,7 @@ def train(config: TrainConfig, resume: bool = False) -> TrainResult:
         if os.path.exists(cfg_path) or latest_checkpoint(c.out_dir) is not None:
             raise FileExistsError(f"{c.out_dir!r} already holds a run; pass resume=True (--resume) to continue it "
                                   "or choose another out_dir")
-        _write_json(c.to_dict(), cfg_path)
+        write_json(c.to_dict(), cfg_path)
         start_steps = 0
         _set_threads(c)
         venv, timer = _make_env(c, c.seed)
@@ -858,7 +851,7 @@ def train(config: TrainConfig, resume: bool = False) -> TrainResult:
                  "main thread (evaluations and checkpoints excluded), not inflated by other processes; "
                  "process_cpu_s includes torch's worker threads",
     }
-    _write_json(timing, os.path.join(c.out_dir, "timing.json"))
+    write_json(timing, os.path.join(c.out_dir, "timing.json"))
     venv.close()
     return TrainResult(out_dir=c.out_dir, num_timesteps=steps, best_key=trainer.best_key, timing=timing,
                        evaluations=trainer.evaluations)

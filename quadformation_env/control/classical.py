@@ -28,7 +28,7 @@ import numpy as np
 
 from .. import obs_layout as ol
 from ..dynamics.vehicle import GRAVITY, wrench_to_action
-from .policy import MAX_EXPERT_DT, core_of
+from .policy import MAX_EXPERT_DT, SwarmPolicy, core_of
 
 
 @dataclass(frozen=True)
@@ -60,7 +60,7 @@ class GradientGains:
             raise ValueError("GradientGains needs k_T >= 0 and 0 < theta_max_deg < 90")
 
 
-class GradientFormationPolicy:
+class GradientFormationPolicy(SwarmPolicy):
     """The classical baseline as a policy (same interface as ``ExpertPolicy``).
 
     Args:
@@ -92,13 +92,6 @@ class GradientFormationPolicy:
 
     def reset(self) -> None:
         self.fresh[:] = True
-
-    def __call__(self, observations):
-        if isinstance(observations, dict):
-            obs = np.stack([observations[a] for a in self.agents])[None]
-            act = self.act(obs)[0]
-            return {a: act[i] for i, a in enumerate(self.agents) if a in observations}
-        return self.act(np.asarray(observations))
 
     def act(self, obs: np.ndarray) -> np.ndarray:
         """``(B, N, D)`` observations -> ``(B, N, 4)`` float32 actions."""

@@ -37,7 +37,27 @@ def core_of(env):
     raise TypeError(f"ExpertPolicy needs a quadformation_env env, got {type(env).__name__}")
 
 
-class ExpertPolicy:
+class SwarmPolicy:
+    """Shared call convention of the analytic policies: a ParallelEnv's dict of observations
+    (returns a dict of actions) or a VectorEnv's ``(B, N, D)`` array (returns ``(B, N, A)``).
+
+    Subclasses set ``self.agents`` and implement ``act(obs (B, N, D)) -> (B, N, A)``.
+    """
+
+    agents: list[str]
+
+    def __call__(self, observations):
+        if isinstance(observations, dict):
+            obs = np.stack([observations[a] for a in self.agents])[None]
+            act = self.act(obs)[0]
+            return {a: act[i] for i, a in enumerate(self.agents) if a in observations}
+        return self.act(np.asarray(observations))
+
+    def act(self, obs: np.ndarray) -> np.ndarray:  # pragma: no cover - interface
+        raise NotImplementedError
+
+
+class ExpertPolicy(SwarmPolicy):
     """The barrier-backstepping expert of ``controller.md`` acting through the env's actions.
 
     Args:
@@ -82,14 +102,6 @@ class ExpertPolicy:
     def reset(self) -> None:
         """Forget the controller's internal states (done automatically at t = 0)."""
         self.expert.reset()
-
-    def __call__(self, observations):
-        """Actions for a ParallelEnv's dict (returns a dict) or a VectorEnv's ``(B, N, D)`` array."""
-        if isinstance(observations, dict):
-            obs = np.stack([observations[a] for a in self.agents])[None]
-            act = self.act(obs)[0]
-            return {a: act[i] for i, a in enumerate(self.agents) if a in observations}
-        return self.act(np.asarray(observations))
 
     def act(self, obs: np.ndarray) -> np.ndarray:
         """Batched form: ``(B, N, D)`` observations -> ``(B, N, 4)`` float32 actions."""
