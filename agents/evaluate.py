@@ -11,8 +11,12 @@ Policies (``--policies``): ``expert`` (the paper's expert, wrench mode, 2 ms), `
 (the expert with its interception gain ``k_T`` chosen by a grid search on the *selection* seeds,
 :func:`quadformation_env.rl_eval.retune_interception_gain`; ``--retuned-k-t`` skips the search),
 ``residual`` (alias ``residual_ppo``: every ``--model`` folder), ``ppo`` (every ``--ppo-model``
-folder), ``hover``, ``random``, ``gradient`` (the classical baseline). A learned policy whose
-model folder is not given is skipped with a note.
+folder), ``hover``, ``random``, ``gradient`` (the classical baseline). A pure PPO policy whose
+model folder is not given is skipped with a note; ``residual`` without ``--model`` flies the
+shipped checkpoint :data:`SHIPPED_RESIDUAL` (``agents/checkpoints/residual_velocity_combined_mismatch``,
+a ``residual_velocity`` policy trained on ``combined_mismatch``), so the script works right after
+install. ``--safety-off`` adds, for every residual model, a row flown with the safety layer
+disabled (``SafetyLayer(enabled=False)``; same model, same seeds), label suffix ``[safety off]``.
 
 Episodes run on held-out seeds ``--seed-base, --seed-base + 1, ...`` (default 100000...),
 disjoint from the selection seeds the checkpoints and the re-tuned gain were chosen on. The
@@ -37,12 +41,16 @@ from quadformation_env.benchmark_policies import (
     sb3_spec,
 )
 from quadformation_env.control.hosted import scenario_gains
+from quadformation_env.control.safety import SafetyLayer
 from quadformation_env.evaluation import write_json
 from quadformation_env.scenarios import make_scenario
 from quadformation_env.training import parse_dataclass_args
 
 ALL_POLICIES = ("expert", "expert_retuned", "residual", "ppo", "hover", "random", "gradient")
 MIN_REPORT_EPISODES = 32
+SHIPPED_RESIDUAL = os.path.join(os.path.dirname(os.path.abspath(__file__)), "checkpoints",
+                                "residual_velocity_combined_mismatch")
+"""The shipped residual checkpoint: the ``residual`` policy's model when no ``--model`` is given."""
 
 
 @dataclass
@@ -58,7 +66,10 @@ class Args:
     duration: float | None = None
     """episode length in s (None: the scenario's)"""
     model: tuple[str, ...] = ()
-    """residual PPO model folders (a run, its best/ or a checkpoint); several: one row each plus a pooled row"""
+    """residual PPO model folders (a run, its best/ or a checkpoint); several: one row each plus a pooled row;
+    none: the shipped checkpoint agents/checkpoints/residual_velocity_combined_mismatch"""
+    safety_off: bool = False
+    """also fly every residual model with the safety layer disabled (extra rows, label suffix [safety off])"""
     ppo_model: tuple[str, ...] = ()
     """pure PPO model folders"""
     out: str = "results/eval"
@@ -114,13 +125,23 @@ def build_specs(args: Args, notes: list[str]) -> dict:
                              f"selection seeds {rl_eval.SELECTION_SEEDS[0]}..{rl_eval.SELECTION_SEEDS[-1]} ({grid})")
             specs["expert_retuned"] = expert_spec(dataclasses.replace(base, k_T=k), label="expert_retuned")
         elif name in ("residual", "residual_ppo"):
-            if not args.model:
-                notes.append("residual: skipped (no --model folder given)")
-            for path in args.model:
-                _check_mode(path, residual=True)
-                label = "residual_ppo" if len(args.model) == 1 else f"residual_ppo[{_run_label(path)}]"
-                specs[label] = sb3_spec(path, label=label)
-                residual_labels.append(label)
+            models = args.model
+            if not models:
+                if os.path.isdir(SHIPPED_RESIDUAL):
+                    models = (SHIPPED_RESIDUAL,)
+                    notes.append(f"residual: no --model given, flying the shipped checkpoint {SHIPPED_RESIDUAL}")
+                else:
+                    notes.append("residual: skipped (no --model folder given and no shipped checkpoint)")
+            for variant in ((False, True) if args.safety_off else (False,)):
+                for path in models:
+                    _check_mode(path, residual=True)
+                    label = "residual_ppo" if len(models) == 1 else f"residual_ppo[{_run_label(path)}]"
+                    kw = {}
+                    if variant:
+                        label += "[safety off]"
+                        kw["env_kwargs"] = {"safety": SafetyLayer(enabled=False)}
+                    specs[label] = sb3_spec(path, label=label, **kw)
+                    residual_labels.append(label)
         elif name == "ppo":
             if not args.ppo_model:
                 notes.append("ppo: skipped (no --ppo-model folder given)")
@@ -158,10 +179,11 @@ def main(args: Args) -> rl_eval.EvalResult:
         print(f"  {name}: {pe.episodes} episodes in {pe.wall_time:.1f} s")
 
     result = rl_eval.evaluate(specs, args.scenario, seeds, args.duration, progress=progress)
-    residual = [k for k in specs if k.startswith("residual_ppo[")]
-    if len(residual) > 1:
-        pooled = f"residual_ppo (pooled {len(residual)} seeds)"
-        result.policies[pooled] = result.pooled(residual, pooled)
+    for off in (False, True):
+        residual = [k for k in specs if k.startswith("residual_ppo[") and k.endswith("[safety off]") == off]
+        if len(residual) > 1:
+            pooled = f"residual_ppo (pooled {len(residual)} seeds)" + ("[safety off]" if off else "")
+            result.policies[pooled] = result.pooled(residual, pooled)
     result.settings["notes"] = notes
     paths = result.save(args.out, figures=args.figures)
     if args.learning_curves and args.figures:

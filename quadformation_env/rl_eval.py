@@ -165,7 +165,9 @@ def wilson_interval(k: int, n: int, z: float = _Z975) -> tuple[float, float]:
     den = 1.0 + z * z / n
     centre = (p + z * z / (2 * n)) / den
     half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
-    return max(0.0, centre - half), min(1.0, centre + half)
+    lo = 0.0 if k == 0 else max(0.0, centre - half)  # exact ends: rounding gave 7e-18 for 0/50
+    hi = 1.0 if k == n else min(1.0, centre + half)
+    return lo, hi
 
 
 # ---------------------------------------------------------------------------------------------
@@ -715,8 +717,8 @@ def plot_bars(result: EvalResult, path: str, metrics: Sequence[str] = BAR_METRIC
             m = v.get("rate", v.get("mean", math.nan))
             ci = v.get("ci95", [math.nan, math.nan])
             vals.append(m)
-            lo.append(m - ci[0] if math.isfinite(m) else 0.0)
-            hi.append(ci[1] - m if math.isfinite(m) else 0.0)
+            lo.append(max(0.0, m - ci[0]) if math.isfinite(m) and math.isfinite(ci[0]) else 0.0)
+            hi.append(max(0.0, ci[1] - m) if math.isfinite(m) and math.isfinite(ci[1]) else 0.0)
         x = np.arange(len(names))
         ax.bar(x, np.nan_to_num(vals), yerr=[lo, hi], capsize=3, color=[f"C{k % 10}" for k in range(len(names))])
         ax.set_xticks(x, names, rotation=45, ha="right", fontsize=8)

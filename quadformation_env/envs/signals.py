@@ -28,7 +28,7 @@ def step_signals(x, min_pair, max_edge, funnel_m, min_b3z, status, edges, edge_d
         edges: ``(E, 2)``; edge_d: ``(E,)`` desired distances, m.
         thresholds: ``(3,)`` ``(collision distance m, sensing range m, cos tilt limit)``.
         leader: Leader index. target_pos: ``(B, 3)`` target position after the step, m.
-        actions: ``(B, N, 4)`` the agents' (clipped) actions.
+        actions: ``(B, N, A)`` the agents' (clipped) actions (``A`` = 4, or 3 in ``residual_velocity``).
         weights: ``(5,)`` ``(formation, target, control, cost, alive)`` reward weights.
         cost: ``(B, N, 4)`` out, 0/1 per constraint (0 for a swarm with a numerical failure).
         margin: ``(B, N, 4)`` out, signed margins (positive = satisfied): m, m, m, unitless.
@@ -72,7 +72,7 @@ def step_signals(x, min_pair, max_edge, funnel_m, min_b3z, status, edges, edge_d
                 cost[b, i, c] = 1.0 if (hit and ok) else 0.0
                 total += cost[b, i, c]
             a2 = 0.0
-            for k in range(4):
+            for k in range(actions.shape[2]):  # 4 in wrench/residual modes, 3 in residual_velocity
                 a2 += actions[b, i, k] * actions[b, i, k]
             terms[b, i, R_FORMATION] = -weights[0] * terms[b, i, FORMATION_ERROR]
             terms[b, i, R_TARGET] = -weights[1] * icpt[b]
