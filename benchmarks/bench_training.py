@@ -25,6 +25,9 @@ def main() -> None:
     ap.add_argument("--swarms", type=int, nargs="+", default=[8, 32, 128])
     ap.add_argument("--threads", type=int, nargs="+", default=[1, 2])
     ap.add_argument("--mode", default="residual_velocity")
+    ap.add_argument("--batch-size", type=int, default=None, help="PPO minibatch (default: the library's)")
+    ap.add_argument("--n-epochs", type=int, default=None, help="PPO epochs (default: the library's)")
+    ap.add_argument("--name", default="training", help="result file name (benchmarks/results/<name>.json)")
     ap.add_argument("--out", default="benchmarks/results")
     args = ap.parse_args()
     rows = []
@@ -33,7 +36,9 @@ def main() -> None:
             with tempfile.TemporaryDirectory() as tmp:
                 cfg = TrainConfig(scenario="paper", timesteps=int(args.timesteps), num_envs=swarms, seed=0,
                                   action_mode=args.mode, out_dir=os.path.join(tmp, "run"), torch_threads=threads,
-                                  eval_every=0, checkpoint_every=0, verbose=0)
+                                  eval_every=0, checkpoint_every=0, verbose=0,
+                                  **{k: v for k, v in (("batch_size", args.batch_size), ("n_epochs", args.n_epochs))
+                                     if v is not None})
                 t = train(cfg).timing
             rows.append({"swarms": swarms, "torch_threads": threads, "steps_per_s": t["steps_per_s"],
                          "env_share": t["env_share"], "env_share_cpu": t["env_share_cpu"]})
@@ -41,10 +46,10 @@ def main() -> None:
             print(f"| {swarms} | {threads} | {r['steps_per_s']:.0f} | {100 * r['env_share']:.0f} % "
                   f"| {100 * r['env_share_cpu']:.0f} % |", flush=True)
     os.makedirs(args.out, exist_ok=True)
-    tmp = os.path.join(args.out, "training.json.tmp")
+    tmp = os.path.join(args.out, f"{args.name}.json.tmp")
     with open(tmp, "w") as f:
         json.dump(rows, f, indent=2)
-    os.replace(tmp, os.path.join(args.out, "training.json"))
+    os.replace(tmp, os.path.join(args.out, f"{args.name}.json"))
 
 
 if __name__ == "__main__":
