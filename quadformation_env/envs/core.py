@@ -36,14 +36,24 @@ evaluated on the true state after every physics step.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from .. import obs_layout as ol
-from ..dynamics import STATE_SIZE, action_to_wrench, integrate, rotation_to_quaternion, stack_vehicles
+from ..control.hosted import HostedExpert
+from ..control.safety import SafetyLayer, limit_velocity_residual, scale_wrench_residual
+from ..dynamics import (
+    STATE_SIZE,
+    action_to_wrench,
+    euler_zyx_to_rotation,
+    integrate,
+    quaternion_to_rotation,
+    rotation_to_quaternion,
+    so3_exp,
+    stack_vehicles,
+)
 from ..dynamics.actuators import MODE_CTBR, MODE_ROTOR, MODE_WRENCH
 from ..dynamics.rigid_body import STATUS_DIVERGED, STATUS_NONFINITE, integrate_actuated
 from ..dynamics.vehicle import GRAVITY
@@ -218,9 +228,6 @@ class FormationSim:
         self.expert = None
         self.safety = None
         if action_mode in RESIDUAL_MODES:
-            from ..control.hosted import HostedExpert
-            from ..control.safety import SafetyLayer
-
             self.expert = HostedExpert(self, expert_gains)
             if action_mode == "residual_velocity":
                 self.expert.v_offset = np.zeros((b, n, 3))
@@ -438,8 +445,6 @@ class FormationSim:
 
     def _safe_residual(self, a: np.ndarray) -> np.ndarray:
         """The residual in its units (action units or m/s), limited by the safety layer."""
-        from ..control.safety import limit_velocity_residual, scale_wrench_residual
-
         if self.action_mode == "residual":
             res = self.residual_scale * a
         else:
@@ -594,8 +599,6 @@ class FormationSim:
         (3, m/s, W), rotation matrix body-to-world (9, row-major), body rates (3, rad/s, B);
         then the target's position (3) and velocity (3); then the time t (s).
         """
-        from ..dynamics import quaternion_to_rotation
-
         b, n = self.num_swarms, self.n
         out = np.empty((b, self.state_dim))
         veh = np.concatenate(
@@ -607,15 +610,9 @@ class FormationSim:
         out[:, -1] = self.t
         return out
 
-    def replace_scenario(self, **changes) -> Scenario:
-        """A copy of the scenario with fields replaced (helper for views)."""
-        return dataclasses.replace(self.scenario, **changes)
-
 
 def _random_upright(rng: np.random.Generator, n: int, max_tilt: float) -> np.ndarray:
     """``n`` random attitudes: tilt uniform in ``[0, max_tilt]``, uniform direction and yaw."""
-    from ..dynamics import euler_zyx_to_rotation, so3_exp
-
     tilt = rng.uniform(0.0, max_tilt, n)
     az = rng.uniform(-np.pi, np.pi, n)
     yaw = rng.uniform(-np.pi, np.pi, n)
