@@ -36,8 +36,8 @@ flies the expert's trajectory bitwise, and so the metrics are bitwise the expert
 * ``settle_time_s``: :func:`quadformation_env.evaluation.settle_time` of ``max |e_ij|`` on the grid.
 * ``control_effort``: mean over control samples and agents of ``|a|^2``, ``a`` the *applied*
   action in action units (after the residual is added and clipped; the thrust channel is 0 at
-  half ``f_max``, the paper vehicle's hover). The harness wraps the core's ``command`` (the
-  one call every applied setpoint passes through) to see every control sample.
+  half ``f_max``, the paper vehicle's hover), from the core's per-sample record
+  ``FormationSim.sample_effort``.
 * ``torque_peak_Nm`` / ``torque_peak_after_1s_Nm``: largest commanded ``|tau_k|``.
 * ``min_distance_m``, ``min_b3z``: minimum pair distance (all pairs) and ``cos(phi) cos(theta)``
   over every physics step (the env's margins, worst over each agent step) and the initial state.
@@ -246,11 +246,11 @@ def _build_core(spec: PolicySpec, scenario, num: int, duration: float | None, ov
 
 
 class _CommandRecorder:
-    """Wraps ``core.command`` to accumulate effort and torque peaks at every control sample."""
+    """Accumulates effort and torque peaks over every control sample from the core's
+    per-sample records (``FormationSim.sample_effort``, ``sample_torque_peak``, ``sample_times``)."""
 
-    def __init__(self, core: FormationSim, alive: np.ndarray) -> None:
-        self.core, self.alive = core, alive
-        self.inner = core.command
+    def __init__(self, core: FormationSim) -> None:
+        self.core = core
         b = core.num_swarms
         self.sq, self.count = np.zeros(b), np.zeros(b)
         self.tau_peak, self.tau_peak1 = np.zeros(b), np.zeros(b)
@@ -258,24 +258,19 @@ class _CommandRecorder:
         self.wrench = core.action_mode == "wrench" or core.action_mode.startswith("residual")
         if not self.wrench:
             self.tau_peak[:] = self.tau_peak1[:] = np.nan
-        core.command = self
 
-    def __call__(self, applied: np.ndarray) -> np.ndarray:
-        cmd = self.inner(applied)
-        live = self.alive
-        self.sq += np.where(live, (applied * applied).sum(-1).mean(-1), 0.0)
-        self.count += live
-        if self.wrench:
-            tau = np.abs(cmd[..., 1:]).max(axis=(-1, -2))
-            self.tau_peak = np.where(live, np.maximum(self.tau_peak, tau), self.tau_peak)
-            late = live & (self.core.t > 1.0 + _EPS_T)
-            self.count1 += late
-            self.tau_peak1 = np.where(late, np.maximum(self.tau_peak1, tau), self.tau_peak1)
-        return cmd
-
-    def detach(self) -> None:
-        if self.core.__dict__.get("command") is self:
-            del self.core.command
+    def update(self, live: np.ndarray) -> None:
+        """Add the control samples of the last agent step of the swarms in ``live``."""
+        core = self.core
+        for k in range(core.samples_per_step):  # sample by sample: the sums do not depend on the agent step
+            self.sq += np.where(live, core.sample_effort[:, k], 0.0)
+            self.count += live
+            if self.wrench:
+                tau = core.sample_torque_peak[:, k]
+                self.tau_peak = np.where(live, np.maximum(self.tau_peak, tau), self.tau_peak)
+                late = live & (core.sample_times[:, k] > 1.0 + _EPS_T)
+                self.count1 += late
+                self.tau_peak1 = np.where(late, np.maximum(self.tau_peak1, tau), self.tau_peak1)
 
 
 def _edge_stats(core: FormationSim) -> tuple[np.ndarray, np.ndarray]:
@@ -313,7 +308,7 @@ def run_policy(spec: PolicySpec, scenario="paper", seeds: Sequence[int] = SELECT
     actor = build_actor(spec, core, seeds)
     actor.reset()
     alive = np.ones(b, dtype=bool)
-    rec = _CommandRecorder(core, alive)
+    rec = _CommandRecorder(core)
 
     t_grid = np.arange(n_samples) * (stride * core.agent_dt)
     f_rms = np.full((n_samples, b), np.nan)
@@ -340,41 +335,39 @@ def run_policy(spec: PolicySpec, scenario="paper", seeds: Sequence[int] = SELECT
     safety: dict[str, list[np.ndarray]] = {}
     reason = np.full(b, "", dtype=object)
     end_time = np.full(b, np.nan)
-    try:
-        for step in range(core.max_steps):
-            with np.errstate(all="ignore"):
-                act = np.asarray(actor.act(obs), dtype=np.float32)
-            if not alive.all():
-                act = np.where(alive[:, None, None], act, np.float32(0.0))
-            live = alive.copy()
-            res = core.step(act)
-            info = res.info
-            min_dist = np.where(live, np.minimum(min_dist, info["margin_collision"].min(-1) + d_c), min_dist)
-            min_b3z = np.where(live, np.minimum(min_b3z, info["margin_overturn"].min(-1) + cos_lim), min_b3z)
-            for k in CONSTRAINT_NAMES:
-                violated[k] |= live & (info[f"cost_{k}"] > 0).any(-1)
-            ret += np.where(live, res.reward.mean(-1), 0.0)
-            live_steps += live
-            for key, val in info.items():
-                if key.startswith("safety") and np.asarray(val).dtype.kind in "biuf":
-                    v = np.asarray(val, dtype=np.float64).reshape(b, -1)
-                    acc = safety.setdefault(key, [np.zeros(b), np.zeros(b), np.zeros(b)])
-                    acc[0] += np.where(live, (v != 0).sum(-1), 0.0)
-                    acc[1] += np.where(live, v.sum(-1), 0.0)
-                    acc[2] += np.where(live, v.shape[1], 0)
-            if (step + 1) % stride == 0:
-                sample((step + 1) // stride, live)
-            done = live & (res.terminated | res.truncated)
-            if done.any():
-                idx = np.flatnonzero(done)
-                reason[idx] = [r if r else "truncated" for r in info["termination_reason"][idx]]
-                end_time[idx] = info["time"][idx]
-                alive &= ~done
-            if not alive.any():
-                break
-            obs = res.obs
-    finally:
-        rec.detach()
+    for step in range(core.max_steps):
+        with np.errstate(all="ignore"):
+            act = np.asarray(actor.act(obs), dtype=np.float32)
+        if not alive.all():
+            act = np.where(alive[:, None, None], act, np.float32(0.0))
+        live = alive.copy()
+        res = core.step(act)
+        rec.update(live)
+        info = res.info
+        min_dist = np.where(live, np.minimum(min_dist, info["margin_collision"].min(-1) + d_c), min_dist)
+        min_b3z = np.where(live, np.minimum(min_b3z, info["margin_overturn"].min(-1) + cos_lim), min_b3z)
+        for k in CONSTRAINT_NAMES:
+            violated[k] |= live & (info[f"cost_{k}"] > 0).any(-1)
+        ret += np.where(live, res.reward.mean(-1), 0.0)
+        live_steps += live
+        for key, val in info.items():
+            if key.startswith("safety") and np.asarray(val).dtype.kind in "biuf":
+                v = np.asarray(val, dtype=np.float64).reshape(b, -1)
+                acc = safety.setdefault(key, [np.zeros(b), np.zeros(b), np.zeros(b)])
+                acc[0] += np.where(live, (v != 0).sum(-1), 0.0)
+                acc[1] += np.where(live, v.sum(-1), 0.0)
+                acc[2] += np.where(live, v.shape[1], 0)
+        if (step + 1) % stride == 0:
+            sample((step + 1) // stride, live)
+        done = live & (res.terminated | res.truncated)
+        if done.any():
+            idx = np.flatnonzero(done)
+            reason[idx] = [r if r else "truncated" for r in info["termination_reason"][idx]]
+            end_time[idx] = info["time"][idx]
+            alive &= ~done
+        if not alive.any():
+            break
+        obs = res.obs
     if alive.any():  # cannot happen with max_steps steps; guards against a core that never truncates
         reason[alive] = "truncated"
         end_time[alive] = core.t[alive]

@@ -1,10 +1,20 @@
-"""With every realism feature off, trajectories are bitwise those of the code before the features.
+"""With every realism feature off, trajectories are those of the code before the features.
 
 ``tests/data/reference_rollouts.npz`` was recorded from the commit before the realism issue
 (``tests/data/reference_rollouts.py`` says how): 1 s of the expert on "paper" and
 "tetrahedron" through ``ExpertPolicy``, random-action rollouts in wrench and residual mode,
 with and without noise and disturbance, and a 3-swarm vector env with randomised initial
-states. States, observations, rewards and info arrays must match exactly.
+states.
+
+Until the performance work the match was bitwise. Since then the physics kernels let the
+compiler fuse multiply-adds (``fastmath={"contract"}``: one rounding instead of two), the
+expert takes ``cos``/``sin`` of its Euler angles from the rotation matrix algebraically
+instead of through ``asin``/``atan2`` and the target is evaluated by a compiled function:
+the same equations, rounded differently. The rollouts must therefore agree to floating-point
+tolerance: ``1e-9`` relative (the largest deviation measured, 2e-11, is in the closed loop of
+the expert with random residual actions), the float32 observations to one float32 rounding,
+and the 0/1 costs and termination exactly. ``tests/test_performance.py`` checks bit for bit
+that the fused step kernel equals its parts called one by one.
 """
 
 from __future__ import annotations
@@ -38,11 +48,18 @@ def test_fixture_covers_every_rollout(reference, current):
 
 @pytest.mark.parametrize("rollout", ["expert_paper", "expert_tetrahedron", "random_paper", "random_octahedron",
                                      "residual_paper", "random_paper_clean", "vector_paper"])
-def test_features_off_is_bitwise_unchanged(reference, current, rollout):
+def test_features_off_agrees_with_the_reference(reference, current, rollout):
     keys = [k for k in reference.files if k.startswith(rollout + "/")]
     assert keys
     for k in keys:
-        np.testing.assert_array_equal(current[k], reference[k], err_msg=k)
+        ref, cur = reference[k], current[k]
+        assert cur.dtype == ref.dtype and cur.shape == ref.shape, k
+        if k.endswith("info_cost") or ref.dtype.kind not in "f":
+            np.testing.assert_array_equal(cur, ref, err_msg=k)
+        elif ref.dtype == np.float32:
+            np.testing.assert_allclose(cur, ref, rtol=2.0**-23, atol=1e-6, err_msg=k)
+        else:
+            np.testing.assert_allclose(cur, ref, rtol=1e-9, atol=1e-9, err_msg=k)
 
 
 def test_default_scenarios_take_the_ideal_actuator_kernel():

@@ -207,7 +207,7 @@ GL_WEIGHTS = 0.5 * _GL_W
 # =============================================================================================
 # §4 funnel and barrier transform
 # =============================================================================================
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def funnel_bounds(funnel, t):
     """§4: ``(L, U, L_dot, U_dot)`` at time ``t`` for ``funnel = (L0, Linf, U0, Uinf, a)``."""
     e = math.exp(-funnel[4] * t)
@@ -218,7 +218,7 @@ def funnel_bounds(funnel, t):
     return lower, upper, lower_dot, upper_dot
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def barrier_transform(ell, lower, upper, lower_dot, upper_dot, eps):
     """§4: ``(z, eta, omega, clamped)`` of one edge with ``ell = |p~|^2 - d^2``.
 
@@ -227,6 +227,13 @@ def barrier_transform(ell, lower, upper, lower_dot, upper_dot, eps):
     ``(L, U)`` sets ``clamped``; the value used is always clamped to
     ``[L + eps (U - L), U - eps (U - L)]``.
     """
+    return _barrier(ell, lower, upper, lower_dot, upper_dot, eps, math.log(-lower) - math.log(upper))
+
+
+@njit(cache=True, error_model="numpy")
+def _barrier(ell, lower, upper, lower_dot, upper_dot, eps, z_ref):
+    """:func:`barrier_transform` with its edge-independent ``z_ref = ln(-L) - ln(U)`` given
+    (computed once per call of :func:`velocity_profile`, not once per edge)."""
     width = upper - lower
     lo = lower + eps * width
     hi = upper - eps * width
@@ -234,21 +241,21 @@ def barrier_transform(ell, lower, upper, lower_dot, upper_dot, eps):
     lc = min(max(ell, lo), hi)
     a = lc - lower
     c = upper - lc
-    z = (math.log(a) - math.log(c)) - (math.log(-lower) - math.log(upper))
+    z = (math.log(a) - math.log(c)) - z_ref
     eta = 2.0 * (1.0 / a + 1.0 / c)
     dz_dt = -lower_dot / a - upper_dot / c - lower_dot / lower + upper_dot / upper
     omega = -dz_dt / eta
     return z, eta, omega, clamped
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def funnel_inverse(z, lower, upper):
     """§4: the inverse transform ``l = -L U (e^z - 1) / (U - L e^z)``."""
     ez = math.exp(z)
     return -lower * upper * (ez - 1.0) / (upper - lower * ez)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def sat_factor(norm, v):
     """The positive factor of ``sat_v(x) = x / sqrt(1 + |x|^2/v^2)`` for ``|x| = norm``."""
     return 1.0 / math.sqrt(1.0 + (norm / v) ** 2)
@@ -257,7 +264,7 @@ def sat_factor(norm, v):
 # =============================================================================================
 # §5.1 velocity profile
 # =============================================================================================
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def velocity_profile(row, n_slots, h, t, vt0, vt1, vt2, sh0, sh1, sh2, leader, funnel, gains):
     """§5.1: ``vartheta_i`` from vehicle i's row, with the neighbours moved by ``h`` along
     their relative velocities (``p~_ij + h (v_i - v_j)``) for the directional derivative of §5.3.
@@ -272,6 +279,7 @@ def velocity_profile(row, n_slots, h, t, vt0, vt1, vt2, sh0, sh1, sh2, leader, f
     k_l = gains[G_K_L]
     eps = gains[G_CLAMP_EPS]
     jacobi = int(gains[G_FEEDFORWARD]) == FEEDFORWARD_JACOBI
+    z_ref = math.log(-lower) - math.log(upper)
     g0 = g1 = g2 = 0.0
     ff0 = ff1 = ff2 = 0.0
     clamped = False
@@ -289,7 +297,7 @@ def velocity_profile(row, n_slots, h, t, vt0, vt1, vt2, sh0, sh1, sh2, leader, f
         p2 = -(row[rp + 2] + h * row[rv + 2])
         dist2 = p0 * p0 + p1 * p1 + p2 * p2
         ell = dist2 - d * d  # unclamped l_ij (used by the far field)
-        z, eta, omega, c = barrier_transform(ell, lower, upper, lower_dot, upper_dot, eps)
+        z, eta, omega, c = _barrier(ell, lower, upper, lower_dot, upper_dot, eps, z_ref)
         clamped = clamped or c
         z_max = max(z_max, abs(z))
         coef = k_z * eta * z + 2.0 * k_l * ell
@@ -317,32 +325,32 @@ def velocity_profile(row, n_slots, h, t, vt0, vt1, vt2, sh0, sh1, sh2, leader, f
 # =============================================================================================
 # §7.2-§7.4 attitude kinematics and the virtual body rates alpha
 # =============================================================================================
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def wrap_angle(a):
     """Wrap an angle to [-pi, pi)."""
     return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def tilt_matrix(r):
     """§7.2: ``A = [-b2_x b1_x; -b2_y b1_y]`` (``zeta_dot = A omega_xy``) as ``(a11, a12, a21, a22)``."""
     return -r[0, 1], r[0, 0], -r[1, 1], r[1, 0]
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def tangent_jacobian(z0, z1, beta):
     """§7.3: ``J_y = I/beta + zeta zeta^T / beta^3`` (dy/dzeta of y = zeta/beta), ``(j11, j12, j21, j22)``."""
     b3 = beta * beta * beta
     return 1.0 / beta + z0 * z0 / b3, z0 * z1 / b3, z0 * z1 / b3, 1.0 / beta + z1 * z1 / b3
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def tangent_jacobian_inv(z0, z1, beta):
     """§7.3: ``J_y^{-1} = beta (I - zeta zeta^T)``, ``(k11, k12, k21, k22)``."""
     return beta * (1.0 - z0 * z0), -beta * z0 * z1, -beta * z0 * z1, beta * (1.0 - z1 * z1)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _bregman_hessian(s0, s1):
     """§7.3: ``H(s) = I/(1-|s|^2) + 2 s s^T/(1-|s|^2)^2`` as ``(h11, h12, h22)`` (symmetric)."""
     q = max(1.0 - s0 * s0 - s1 * s1, 1e-12)
@@ -351,7 +359,7 @@ def _bregman_hessian(s0, s1):
     return a + b * s0 * s0, b * s0 * s1, a + b * s1 * s1
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def attitude_virtual_control(r, zc0, zc1, zcd0, zcd1, t, psi_ref, gains):
     """§7.3-§7.4: virtual body rates ``alpha`` and the cross terms of the torque law.
 
@@ -416,16 +424,17 @@ def attitude_virtual_control(r, zc0, zc1, zcd0, zcd1, t, psi_ref, gains):
     ax = (a22 * u0 - a12 * u1) / det
     ay = (-a21 * u0 + a11 * u1) / det
     # §7.4 yaw law, Euler angles from R (ZYX)
-    theta = -math.asin(min(max(r[2, 0], -1.0), 1.0))
-    phi = math.atan2(r[2, 1], r[2, 2])
+    # cos/sin of theta = -asin(r20) and phi = atan2(r21, r22), without the trigonometry
+    s_th = min(max(r[2, 0], -1.0), 1.0)
+    cth = math.sqrt(1.0 - s_th * s_th)
+    rho = math.sqrt(r[2, 1] * r[2, 1] + r[2, 2] * r[2, 2])
+    cphi = r[2, 2] / rho
+    sphi = r[2, 1] / rho
     psi = math.atan2(r[1, 0], r[0, 0])
     e = math.exp(-gains[G_PSI_RATE] * t)
     psi_d = gains[G_PSI_AMP] * e
     psi_d_dot = -gains[G_PSI_RATE] * gains[G_PSI_AMP] * e
     psi_tilde = psi_ref + wrap_angle(psi - psi_d - psi_ref)
-    cphi = math.cos(phi)
-    sphi = math.sin(phi)
-    cth = math.cos(theta)
     az = (cth / cphi) * (psi_d_dot - kappa1 * psi_tilde) - (sphi / cphi) * ay
     gamma1 = sphi / cth
     gamma2 = cphi / cth
@@ -436,7 +445,7 @@ def attitude_virtual_control(r, zc0, zc1, zcd0, zcd1, t, psi_ref, gains):
     return ax, ay, az, cr0, cr1, cr2, psi_tilde, v_zeta
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _perturb_rotation(r, omega, h, out):
     """``out = R (I + h S(Omega))`` = R + h R S(Omega), the first-order motion of R (§7.5)."""
     for i in range(3):
@@ -451,7 +460,7 @@ def _perturb_rotation(r, omega, h, out):
 # =============================================================================================
 # §7.1 command filter, one step
 # =============================================================================================
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def command_filter_step(x, zd0, zd1, omega_f, dt):
     """§7.1: one forward-Euler step of the triple-pole filter, in place.
 
@@ -475,7 +484,7 @@ def command_filter_step(x, zd0, zd1, omega_f, dt):
 # =============================================================================================
 # §5.6 anti-windup, one step
 # =============================================================================================
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _anti_windup_step(xi, du, ve, gains, dt):
     """§5.6: advance xi by one control step, in place.
 
@@ -503,24 +512,24 @@ def _anti_windup_step(xi, du, ve, gains, dt):
 # =============================================================================================
 # One vehicle
 # =============================================================================================
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _row_is_finite(row, n_slots):
+    """All entries of an observation row that the law reads are finite (0 x v is 0 for a
+    finite v and NaN otherwise, so one comparison per block instead of one branch per entry)."""
+    acc = 0.0
     for k in range(O_SLOTS):
-        if not math.isfinite(row[k]):
-            return False
+        acc += row[k] * 0.0
     for k in range(n_slots):
         base = O_SLOTS + O_SLOT_SIZE * k
         m = row[base + O_SLOT_MASK]
-        if not math.isfinite(m):
-            return False
+        acc += m * 0.0
         if m > 0.5:
             for c in range(1, O_SLOT_SIZE):
-                if not math.isfinite(row[base + c]):
-                    return False
-    return True
+                acc += row[base + c] * 0.0
+    return acc == 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _hold_command(applied, mass, f_max, tau_max, gains, out_wrench):
     """Fallback for a non-finite input: hold the previous applied wrench within the limits."""
     f_min = gains[G_F_MIN_FRAC] * mass * G
@@ -536,7 +545,7 @@ def _hold_command(applied, mass, f_max, tau_max, gains, out_wrench):
         out_wrench[1] = out_wrench[2] = out_wrench[3] = 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _vehicle_law(row, n_slots, applied, st, init, mass, jm, f_max, tau_max, funnel, gains, dt,
                  out_wrench, out_diag, rw, st_backup, dv):  # fmt: skip
     """The controller of one vehicle at one control sample. Returns the flag bitmask.
@@ -859,12 +868,12 @@ def _vehicle_law(row, n_slots, applied, st, init, mass, jm, f_max, tau_max, funn
     out_diag[D_Z_MAX] = z_max
 
     # ---- last line of defence: never return or keep a non-finite value --------------------
-    ok = True
+    acc = 0.0
     for c in range(4):
-        ok = ok and math.isfinite(out_wrench[c])
+        acc += out_wrench[c] * 0.0
     for c in range(STATE_SIZE):
-        ok = ok and math.isfinite(st[c])
-    if not ok:
+        acc += st[c] * 0.0
+    if not acc == 0.0:
         for c in range(STATE_SIZE):
             st[c] = st_backup[c]
         _hold_command(applied, mass, f_max, tau_max, gains, out_wrench)
@@ -872,7 +881,7 @@ def _vehicle_law(row, n_slots, applied, st, init, mass, jm, f_max, tau_max, funn
     return flags
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def slot_count(obs_dim):
     """Number K of neighbour slots in an observation row of length ``obs_dim`` (with or
     without the 4 expert numbers appended); -1 if ``obs_dim`` fits neither layout."""
@@ -885,7 +894,7 @@ def slot_count(obs_dim):
     return -1
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def expert_kernel(obs, applied_prev, state, needs_init, mass, inertia, f_max, tau_max, funnel, gains, dt,
                   out_wrench, out_flags, out_diag):  # fmt: skip
     """The expert controller for every vehicle of every swarm; see the module docstring."""
@@ -893,7 +902,7 @@ def expert_kernel(obs, applied_prev, state, needs_init, mass, inertia, f_max, ta
                          funnel, gains, dt, out_wrench, out_flags, out_diag)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def expert_kernel_offset(obs, applied_prev, v_offset, state, needs_init, mass, inertia, f_max, tau_max, funnel,
                          gains, dt, out_wrench, out_flags, out_diag):  # fmt: skip
     """:func:`expert_kernel` with ``v_offset`` ``(B, N, 3)`` (m/s, world) added to every

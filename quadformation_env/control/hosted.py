@@ -26,11 +26,11 @@ disturbances), so the closed loop is the one the gains were tuned for. Diagnosti
 
 from __future__ import annotations
 
+import numba as nb
 import numpy as np
 
 from .. import obs_layout as ol
-from ..dynamics.vehicle import action_to_wrench, wrench_to_action
-from .expert import NDIAG, STATE_SIZE, expert_kernel, expert_kernel_offset
+from .expert import NDIAG, STATE_SIZE, expert_kernel_offset
 from .gains import ExpertGains
 
 
@@ -106,6 +106,7 @@ class BatchedExpert:
         self.diag = np.zeros(shape + (NDIAG,))
         self.v_offset: np.ndarray | None = None
         """``(B, N, 3)`` velocity offset added to the profile (``residual_velocity``), or None."""
+        self._rest = None  # the arguments of expert_sample after obs (built at the first call)
 
     def reset(self, mask: np.ndarray | None = None) -> None:
         """Re-initialise the swarms in ``mask`` (all if None) at their next call."""
@@ -114,15 +115,6 @@ class BatchedExpert:
         self.applied[m] = 0.0
         if self.v_offset is not None:
             self.v_offset[m] = 0.0
-
-    def _kernel(self, obs, applied, state, needs_init, mass, inertia, f_max, tau_max, wrench, flags, diag, rows):
-        args = (state, needs_init, mass, inertia, f_max, tau_max, self.funnel, self.gain_array, self.dt,
-                wrench, flags, diag)
-        if self.v_offset is None:
-            expert_kernel(obs, applied, *args)
-        else:
-            off = self.v_offset if rows is None else np.ascontiguousarray(self.v_offset[rows])
-            expert_kernel_offset(obs, applied, off, *args)
 
     def __call__(self, obs: np.ndarray, applied_prev: np.ndarray | None = None,
                  rows: np.ndarray | None = None) -> np.ndarray:
@@ -137,37 +129,82 @@ class BatchedExpert:
         """
         if applied_prev is not None:
             self.applied[...] = applied_prev
-        nm = self._kernel_params
-        mu = self.scale
         if rows is None:
-            o = np.ascontiguousarray(obs[..., : self.width], dtype=np.float64)
-            applied = self.applied if mu is None else self.applied / mu
-            self._kernel(o, applied, self.state, self.needs_init, nm["mass"], nm["inertia"], nm["f_max"],
-                         nm["tau_max"], self.wrench, self.flags, self.diag, None)
-            if mu is not None:
-                self.wrench *= mu
-            self.needs_init[:] = False
-            self.action = self._quantise(self.wrench, self.f_lim, self.tau_lim)
-            self.applied = action_to_wrench(self.action, self.f_lim, self.tau_lim)
+            expert_sample(*self.sample_args(obs))
             return self.action
         idx = np.flatnonzero(rows)
-        o = np.ascontiguousarray(obs[idx, :, : self.width], dtype=np.float64)
-        state, wrench, flags, diag = self.state[idx], self.wrench[idx], self.flags[idx], self.diag[idx]
-        applied = self.applied[idx] if mu is None else self.applied[idx] / mu[idx]
-        self._kernel(o, applied, state, self.needs_init[idx], *(nm[k][idx] for k in
-                     ("mass", "inertia", "f_max", "tau_max")), wrench, flags, diag, idx)
-        if mu is not None:
-            wrench *= mu[idx]
-        self.state[idx], self.wrench[idx], self.flags[idx], self.diag[idx] = state, wrench, flags, diag
-        self.needs_init[idx] = False
-        self.action[idx] = self._quantise(wrench, self.f_lim[idx], self.tau_lim[idx])
-        self.applied[idx] = action_to_wrench(self.action[idx], self.f_lim[idx], self.tau_lim[idx])
+        args = list(self.sample_args(obs))
+        for k in _PER_SWARM:
+            if args[k].shape[0]:  # empty: no offset / no scale
+                args[k] = np.ascontiguousarray(args[k][idx])
+        expert_sample(*args)
+        for k, name in _SAMPLE_OUTPUTS:
+            getattr(self, name)[idx] = args[k]
         return self.action
 
-    @staticmethod
-    def _quantise(wrench: np.ndarray, f_lim: np.ndarray, tau_lim: np.ndarray) -> np.ndarray:
-        """The command in action units, clipped and rounded to float32 as an agent's action is."""
-        return np.clip(wrench_to_action(wrench, f_lim, tau_lim), -1.0, 1.0).astype(np.float32).astype(np.float64)
+    def sample_args(self, obs: np.ndarray) -> tuple:
+        """The arguments of :func:`expert_sample` for all ``B`` swarms on ``obs`` (for the fused
+        step kernel of the env, which calls it once per control sample)."""
+        rest = self._rest
+        if rest is None or rest[0] is not self.v_offset:
+            nm = self._kernel_params
+            shape = self.state.shape[:2]
+            off = self.v_offset if self.v_offset is not None else _NO_OFFSET
+            mu = self.scale if self.scale is not None else _NO_SCALE
+            rest = self._rest = (self.v_offset, (
+                self.applied, mu, off, self.state, self.needs_init, nm["mass"], nm["inertia"], nm["f_max"],
+                nm["tau_max"], self.funnel, self.gain_array, self.dt, self.f_lim, self.tau_lim,
+                np.zeros(shape + (self.width,)), np.zeros(shape + (4,)), self.wrench, self.flags, self.diag,
+                self.action))
+        return (obs,) + rest[1]
+
+
+_NO_OFFSET = np.zeros((0, 0, 3))
+_NO_SCALE = np.zeros((0, 0, 4))
+# positions in sample_args of the per-swarm arrays (leading B), and of the arrays expert_sample writes
+_PER_SWARM = (0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 13, 14, 15, 16, 17, 18, 19, 20)
+_SAMPLE_OUTPUTS = ((1, "applied"), (4, "state"), (5, "needs_init"), (17, "wrench"), (18, "flags"), (19, "diag"),
+                   (20, "action"))
+
+
+@nb.njit(cache=True, error_model="numpy")
+def expert_sample(obs, applied, mu, v_offset, state, needs_init, mass, inertia, f_max, tau_max, funnel, gains, dt,
+                  f_lim, tau_lim, obs64, scaled, wrench, flags, diag, action):  # fmt: skip
+    """One control sample of the expert for every swarm, in place: the command in action units.
+
+    ``obs`` (B, N, D) rows are copied to float64 (``obs64``, the first ``obs64.shape[2]``
+    columns); ``applied`` (B, N, 4) is the wrench applied over the previous sample and
+    receives the wrench of the new command as the env's action map makes it; ``mu``
+    (B, N, 4) the dynamic-similarity factors or an empty array; ``v_offset`` the
+    ``residual_velocity`` offset or an empty array; ``mass ... tau_max`` the parameters of
+    the vehicle the kernel controls; ``f_lim, tau_lim`` the action map's limits. Writes
+    ``wrench``, ``flags``, ``diag``, ``action`` (clipped, rounded to float32 as an agent's
+    action is, stored as float64) and clears ``needs_init``.
+    """
+    nb_, n, width = obs64.shape
+    scale = mu.shape[0] > 0
+    for b in range(nb_):
+        for i in range(n):
+            for c in range(width):
+                obs64[b, i, c] = obs[b, i, c]
+            for c in range(4):
+                scaled[b, i, c] = applied[b, i, c] / mu[b, i, c] if scale else applied[b, i, c]
+    expert_kernel_offset(obs64, scaled, v_offset, state, needs_init, mass, inertia, f_max, tau_max, funnel, gains,
+                         dt, wrench, flags, diag)
+    for b in range(nb_):
+        needs_init[b] = False
+        for i in range(n):
+            w = wrench[b, i]
+            if scale:
+                for c in range(4):
+                    w[c] *= mu[b, i, c]
+            a0 = min(max(2.0 * w[0] / f_lim[b, i] - 1.0, -1.0), 1.0)
+            action[b, i, 0] = np.float64(np.float32(a0))
+            applied[b, i, 0] = 0.5 * (action[b, i, 0] + 1.0) * f_lim[b, i]
+            for c in range(3):
+                ac = min(max(w[1 + c] / tau_lim[b, i, c], -1.0), 1.0)
+                action[b, i, 1 + c] = np.float64(np.float32(ac))
+                applied[b, i, 1 + c] = action[b, i, 1 + c] * tau_lim[b, i, c]
 
 
 class HostedExpert(BatchedExpert):

@@ -48,7 +48,7 @@ class SwarmPolicy:
 
     def __call__(self, observations):
         if isinstance(observations, dict):
-            obs = np.stack([observations[a] for a in self.agents])[None]
+            obs = np.array([observations[a] for a in self.agents])[None]
             act = self.act(obs)[0]
             return {a: act[i] for i, a in enumerate(self.agents) if a in observations}
         return self.act(np.asarray(observations))

@@ -65,7 +65,7 @@ class SafetyLayer:
             raise ValueError(f"SafetyLayer needs tau > 0 and h_ref > 0, got tau={self.tau}, h_ref={self.h_ref}")
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True, inline="always", error_model="numpy")
 def _walls(row, base, d_c, r_c):
     """(u (3), r, h_lo, h_up) for the neighbour slot at ``base`` of one observation row."""
     px = -row[base + 2]
@@ -81,7 +81,7 @@ def _walls(row, base, d_c, r_c):
     return px * inv, py * inv, pz * inv, r, r - lo, up - r
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, error_model="numpy")
 def limit_velocity_residual(obs, dv, n_slots, tau, d_c, r_c, intervened, amount):
     """Apply the velocity rule in place.
 
@@ -122,7 +122,7 @@ def limit_velocity_residual(obs, dv, n_slots, tau, d_c, r_c, intervened, amount)
             intervened[b, i] = 1.0 if amount[b, i] > 0.0 else 0.0
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, error_model="numpy")
 def scale_wrench_residual(obs, res, n_slots, h_ref, d_c, r_c, intervened, amount):
     """Apply the wrench rule in place: ``res (B, N, 4) <- s res`` (see the module docstring)."""
     nb_, n = res.shape[0], res.shape[1]

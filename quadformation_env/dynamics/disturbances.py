@@ -18,6 +18,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 
+import numba as nb
 import numpy as np
 
 __all__ = [
@@ -96,18 +97,31 @@ class SinusoidalDisturbance(Disturbance):
 
     def __call__(self, t: np.ndarray, n: int) -> np.ndarray:
         t = np.asarray(t, dtype=np.float64)
-        if len(self.freqs):
-            wt = t[..., None] * self._freqs  # (..., M)
-            out = self._bias + np.cos(wt) @ self._cos_amp + np.sin(wt) @ self._sin_amp
-        else:
-            out = np.broadcast_to(self._bias, t.shape + (6,))
-        return np.repeat(out[..., None, :], n, axis=-2)
+        out = np.empty(t.shape + (n, 6))
+        _sinusoids(t.reshape(-1), self._bias, self._freqs, self._cos_amp, self._sin_amp, out.reshape(-1, n, 6))
+        return out
 
     def bound(self) -> np.ndarray:
         b = np.abs(np.asarray(self.bias, dtype=np.float64))
         if self.freqs:
             b = b + np.abs(np.asarray(self.cos_amp)).sum(0) + np.abs(np.asarray(self.sin_amp)).sum(0)
         return b
+
+
+@nb.njit(cache=True, error_model="numpy")
+def _sinusoids(t, bias, freqs, cos_amp, sin_amp, out):
+    """``out[k, i] = bias + sum_m cos_amp[m] cos(freqs[m] t_k) + sin_amp[m] sin(freqs[m] t_k)`` for every vehicle i."""
+    for k in range(t.shape[0]):
+        for c in range(6):
+            cs = 0.0
+            sn = 0.0
+            for m in range(freqs.shape[0]):
+                wt = t[k] * freqs[m]
+                cs += np.cos(wt) * cos_amp[m, c]
+                sn += np.sin(wt) * sin_amp[m, c]
+            v = bias[c] + cs + sn if freqs.shape[0] else bias[c]
+            for i in range(out.shape[1]):
+                out[k, i, c] = v
 
 
 def paper_wind() -> SinusoidalDisturbance:

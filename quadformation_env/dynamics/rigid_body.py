@@ -58,14 +58,14 @@ def pack_state(pos: np.ndarray, vel: np.ndarray, quat: np.ndarray, omega: np.nda
     return np.ascontiguousarray(np.concatenate([pos, vel, quat, omega], axis=-1), dtype=np.float64)
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True, inline="always", error_model="numpy", fastmath={"contract"})
 def funnel_bounds(t: float, funnel: np.ndarray) -> tuple[float, float]:
     """``(L(t), U(t))`` of ``controller.md`` §4 from ``funnel = (L0, Linf, U0, Uinf, a)``."""
     e = np.exp(-funnel[4] * t)
     return -((funnel[0] - funnel[1]) * e + funnel[1]), (funnel[2] - funnel[3]) * e + funnel[3]
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True, inline="always", error_model="numpy", fastmath={"contract"})
 def _deriv(x, f, tau, m, jm, jinv, d, kd, air, out):
     """Time derivative of one vehicle's 13-state; writes ``out``.
 
@@ -106,7 +106,7 @@ def _deriv(x, f, tau, m, jm, jinv, d, kd, air, out):
     out[12] = jinv[2, 0] * r0 + jinv[2, 1] * r1 + jinv[2, 2] * r2
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True, inline="always", error_model="numpy", fastmath={"contract"})
 def _begin(b, n, ne, accumulate, status, min_pair_dist, min_b3z, max_edge_len, funnel_margin):
     """Re-initialise swarm ``b``'s extremes (unless accumulating); False if it is to be skipped."""
     if not accumulate:
@@ -121,16 +121,17 @@ def _begin(b, n, ne, accumulate, status, min_pair_dist, min_b3z, max_edge_len, f
     return status[b] == STATUS_OK
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True, inline="always", error_model="numpy", fastmath={"contract"})
 def _check_state(x, b, n, limits, min_b3z, status):
     """Finite, diverged, min b3_z after one physics step; returns False on a numerical failure."""
     bad = False
     for i in range(n):
         xi = x[b, i]
+        acc = 0.0  # 0 * x is 0 for finite x and NaN for inf or NaN: one branch per vehicle
         for k in range(STATE_SIZE):
-            if not np.isfinite(xi[k]):
-                bad = True
-        if bad:
+            acc += xi[k] * 0.0
+        if acc != 0.0:
+            bad = True
             break
         v2 = xi[3] * xi[3] + xi[4] * xi[4] + xi[5] * xi[5]
         w2 = xi[10] * xi[10] + xi[11] * xi[11] + xi[12] * xi[12]
@@ -144,7 +145,7 @@ def _check_state(x, b, n, limits, min_b3z, status):
     return status[b] == STATUS_OK
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True, inline="always", error_model="numpy", fastmath={"contract"})
 def _check_geometry(x, b, n, t_after, edges, edge_d, funnel, min_pair_dist, max_edge_len, funnel_margin):
     ne = edges.shape[0]
     for i in range(n):
@@ -174,7 +175,7 @@ def _check_geometry(x, b, n, t_after, edges, edge_d, funnel, min_pair_dist, max_
             funnel_margin[b, e] = mm
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, error_model="numpy", fastmath={"contract"})
 def integrate(
     x,
     wrench,
@@ -266,13 +267,13 @@ def integrate(
                             funnel_margin)
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True, inline="always", error_model="numpy", fastmath={"contract"})
 def _matvec4(m, v, out):
     for r in range(4):
         out[r] = m[r, 0] * v[0] + m[r, 1] * v[1] + m[r, 2] * v[2] + m[r, 3] * v[3]
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True, inline="always", error_model="numpy", fastmath={"contract"})
 def _scale_to_fit(base, part, lo, hi):
     """Largest ``lam`` in [0, 1] with ``lo <= base + lam part <= hi`` for every channel (base inside)."""
     lam = 1.0
@@ -284,7 +285,7 @@ def _scale_to_fit(base, part, lo, hi):
     return lam
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True, inline="always", error_model="numpy", fastmath={"contract"})
 def _allocate(alloc, wd, lo, hi, s_f, s_rp, s_y, out):
     """Rotor allocation with the saturation rule of ``dynamics.actuators``.
 
@@ -311,7 +312,7 @@ def _allocate(alloc, wd, lo, hi, s_f, s_rp, s_y, out):
         out[k] = min(max(s_f[k] + lam * s_y[k], lo[k]), hi[k])
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, error_model="numpy", fastmath={"contract"})
 def integrate_actuated(
     x,
     cmd,

@@ -27,7 +27,7 @@ SALT_DROPOUT = np.uint64(0x2545F4914F6CDD1D)
 __all__ = ["SALT_DROPOUT", "SALT_WIND", "gaussians", "uniforms"]
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True, inline="always", error_model="numpy")
 def _splitmix64(z):
     z = z + _GOLDEN
     z = (z ^ (z >> np.uint64(30))) * _M1
@@ -35,7 +35,7 @@ def _splitmix64(z):
     return z ^ (z >> np.uint64(31))
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, error_model="numpy")
 def gaussians(key, counter, out):
     """Fill ``out`` (1-D float64) with independent N(0, 1) draws for ``(key, counter)``.
 
@@ -54,7 +54,7 @@ def gaussians(key, counter, out):
             out[k + 1] = r * np.sin(2.0 * np.pi * u2)
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, error_model="numpy")
 def uniforms(key, counter, out):
     """Fill ``out`` (1-D float64) with independent U[0, 1) draws for ``(key, counter)``."""
     base = _splitmix64(key ^ _splitmix64(counter))

@@ -135,7 +135,7 @@ class Wind:
         return tuple(np.broadcast_to(a, (n, 3)).copy() for a in (mean, gust, force))
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, error_model="numpy")
 def advance_gusts(gust, mean, air, keys, counters, a, s, shared):
     """One exact OU step of every swarm's gusts; ``air = mean + gust`` afterwards.
 

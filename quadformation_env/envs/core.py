@@ -42,25 +42,24 @@ from dataclasses import dataclass
 import numpy as np
 
 from .. import obs_layout as ol
+from ..control.expert import NDIAG, NGAINS
+from ..control.expert import STATE_SIZE as EXPERT_STATE_SIZE
 from ..control.hosted import HostedExpert
-from ..control.safety import SafetyLayer, limit_velocity_residual, scale_wrench_residual
+from ..control.safety import SafetyLayer
 from ..dynamics import (
     STATE_SIZE,
-    action_to_wrench,
     euler_zyx_to_rotation,
-    integrate,
     quaternion_to_rotation,
     rotation_to_quaternion,
     so3_exp,
     stack_vehicles,
 )
 from ..dynamics.actuators import MODE_CTBR, MODE_ROTOR, MODE_WRENCH
-from ..dynamics.rigid_body import STATUS_DIVERGED, STATUS_NONFINITE, integrate_actuated
 from ..dynamics.vehicle import GRAVITY
-from ..dynamics.wind import AIR_DENSITY, advance_gusts
+from ..dynamics.wind import AIR_DENSITY
 from ..scenarios import CONSTRAINT_NAMES, Scenario
+from .fused import ACTION_KINDS, advance, clip_actions, clock_table, setpoint
 from .sensors import MEASURED_END, degrade, observe
-from .signals import FORMATION_ERROR, N_TERMS, R_CONTROL, R_COST, R_FORMATION, R_TARGET, step_signals
 
 ACTION_MODES = ("wrench", "residual", "residual_velocity", "ctbr", "rotor")
 RESIDUAL_MODES = ("residual", "residual_velocity")
@@ -69,6 +68,11 @@ _MODE_CODES = {"wrench": MODE_WRENCH, "residual": MODE_WRENCH, "residual_velocit
                "ctbr": MODE_CTBR, "rotor": MODE_ROTOR}
 TERMINATION_REASONS = ("", "collision", "connectivity", "funnel", "overturn", "non_finite", "diverged")
 """Values of ``infos[agent]["termination_reason"]``; ``""`` while the episode runs or on truncation."""
+_REASONS = np.array(TERMINATION_REASONS, dtype=object)
+SIGNAL_KEYS = ("cost", *(f"cost_{k}" for k in CONSTRAINT_NAMES), *(f"margin_{k}" for k in CONSTRAINT_NAMES),
+               "reward_formation", "reward_target", "reward_control", "reward_cost", "formation_error")
+"""Per-agent float ``info`` entries (``StepResult.signals`` columns); residual modes add
+``safety_intervened`` and ``safety_amount``."""
 
 DEFAULT_RESIDUAL_AGENT_DT = 0.02
 """Default agent step in residual modes: 50 Hz, the expert runs at its own 500 Hz inside."""
@@ -87,6 +91,9 @@ class StepResult:
     terminated: np.ndarray
     truncated: np.ndarray
     info: dict[str, np.ndarray]
+    signals: np.ndarray | None = None
+    """``(B, N, len(FormationSim.signal_keys))`` the per-agent float entries of ``info`` as
+    one array (``info[k]`` is the view ``signals[..., c]`` of key ``signal_keys[c]``)."""
 
 
 class FormationSim:
@@ -113,6 +120,9 @@ class FormationSim:
             the plant is on).
         produced_wrench: ``(B, N, 4)`` the wrench the actuators gave at the end of the last
             control sample (``actuated`` only).
+        sample_times, sample_effort, sample_torque_peak: ``(B, M)`` per control sample of the
+            last agent step: its start time (s), the mean over agents of ``|applied action|^2``
+            and the largest commanded ``|tau_k|`` (N m; wrench and residual modes).
     """
 
     def __init__(
@@ -222,6 +232,9 @@ class FormationSim:
         self._thresholds = np.array([c.collision_distance, c.sensing_range, self.cos_tilt_limit])
         w = scenario.reward
         self._weights = np.array([w.formation, w.target, w.control, w.cost, w.alive])
+        self._term_cols = np.array([CONSTRAINT_NAMES.index(k) for k in self.terminate_on], dtype=np.int64)
+        self.signal_keys = SIGNAL_KEYS + (("safety_intervened", "safety_amount") if action_mode in RESIDUAL_MODES
+                                          else ())
 
         self._setup_realism()
 
@@ -238,6 +251,7 @@ class FormationSim:
             self._safety_am = np.zeros((b, n))
         elif safety is not None:
             raise ValueError(f"safety applies to the residual modes {RESIDUAL_MODES}, not {action_mode!r}")
+        self._fused_arguments()
 
     # ------------------------------------------------------------------ realism
     def _setup_realism(self) -> None:
@@ -405,60 +419,112 @@ class FormationSim:
         want = (self.num_swarms, self.n, self.action_dim)
         if a.shape != want:
             raise ValueError(f"actions must have shape {want}, got {a.shape}")
-        bad = ~np.isfinite(a).all(-1)
-        if bad.any():
-            bi, i = np.argwhere(bad)[0]
+        out = np.empty(want)
+        bad = clip_actions(a, out)
+        if bad >= 0:
+            bi, i = divmod(bad, self.n)
             raise ValueError(f"action of agent quad_{i} (swarm {bi}) is not finite: {a[bi, i].tolist()}")
-        return np.clip(a, -1.0, 1.0)
+        return out
 
     def step(self, actions: np.ndarray) -> StepResult:
         """Advance every swarm by one agent step.
 
         Swarms already done are stepped too (their results are meaningless until reset);
         the views reset them. ``actions`` is validated first; nothing changes if it fails.
+        The ``M`` control samples run in one compiled call (:func:`envs.fused.advance`); the
+        Python work per step does not grow with ``M``, ``B`` or ``N`` beyond the vectorised
+        evaluation of the disturbance and target tables.
         """
         a = self.check_actions(actions)
+        sc, b, n, m = self.scenario, self.num_swarms, self.n, self.samples_per_step
         if self.expert is not None:
             self._safety_it[:] = 0.0
             self._safety_am[:] = 0.0
-        for k in range(self.samples_per_step):
-            if self.expert is None:
-                applied = a
-            elif self.action_mode == "residual":
-                applied = np.clip(self.expert.last_action + self._safe_residual(a), -1.0, 1.0)
-            else:  # residual_velocity: the offset enters the expert's next sample; it flies its own command now
-                self.expert.v_offset[...] = self._safe_residual(a)
-                applied = self.expert.last_action
-            cmd = self.command(applied)
-            if self.expert is not None:
-                self.expert.applied = cmd
-            self._integrate(cmd, accumulate=k > 0)
-            if self._gusts:
-                advance_gusts(self._gust, self._wind_mean, self._air, self.keys, self._wind_counters, self._gust_a,
-                              self._gust_s, not self.wind.per_vehicle)
-            self.t += self.scenario.control_dt
-            self._observe(None)
-            if self.expert is not None:
-                self.expert.command(self.obs)
+        tk = np.empty((b, m + 1))
+        times = np.empty((b, m, len(self._tstage)))
+        clock_table(self.t, self.phase, sc.control_dt, self._tstage, tk, times)
+        dist = np.ascontiguousarray(sc.disturbance(times.reshape(b, -1), n), dtype=np.float64).reshape(
+            b, m, times.shape[2], n, 6)
+        tpos = np.ascontiguousarray(sc.target.position(tk[:, 1:]), dtype=np.float64)
+        sig = np.empty((b, n, len(self.signal_keys)))
+        reward = np.empty((b, n))
+        icpt = np.empty(b)
+        code = np.empty(b, dtype=np.int64)
+        effort = np.empty((b, m, 2))
+        advance(a, *self._fused_head, dist, tpos, *self._fused_tail, sig, reward, icpt, code, effort)
+        self._target_pos = tpos[:, -1]
+        self.sample_times, self.sample_effort, self.sample_torque_peak = tk[:, :m], effort[..., 0], effort[..., 1]
         self.steps += 1
-        return self._finish(a)
+        terminated = code != 0
+        truncated = (self.steps >= self.max_steps) & ~terminated
+        self.done = terminated | truncated
+        info = {k: sig[..., c] for c, k in enumerate(self.signal_keys)}
+        info["interception_error"] = icpt
+        info["termination_reason"] = _REASONS[code]
+        info["time"] = self.t.copy()
+        if self.expert is not None:
+            info["expert_flags"] = self.expert.flags.copy()
+        return StepResult(self.obs, reward, terminated, truncated, info, sig)
 
-    def _safe_residual(self, a: np.ndarray) -> np.ndarray:
-        """The residual in its units (action units or m/s), limited by the safety layer."""
-        if self.action_mode == "residual":
-            res = self.residual_scale * a
+    def _fused_arguments(self) -> None:
+        """The arrays :func:`envs.fused.advance` works on, gathered once (all are updated in
+        place and never rebound), with small placeholders for the parts that are off."""
+        sc, b, n = self.scenario, self.num_swarms, self.n
+        p, c = self.params, sc.constraints
+        kind = ACTION_KINDS[self.action_mode]
+        z = np.zeros
+        ex, sf = self.expert, self.safety
+        if ex is not None:
+            safety_param = sf.h_ref if self.action_mode == "residual" else sf.tau
+            safety = (bool(sf.enabled), float(safety_param), float(c.collision_distance), float(c.sensing_range),
+                      self._safety_it, self._safety_am, z((b, n)), z((b, n)))
         else:
-            res = np.ascontiguousarray(self.residual_scale * a[..., :3])
-        sf = self.safety
-        if sf.enabled:
-            it, am = np.zeros_like(self._safety_it), np.zeros_like(self._safety_am)
-            c = self.scenario.constraints
-            rule = scale_wrench_residual if self.action_mode == "residual" else limit_velocity_residual
-            rule(self.obs, res, self.max_degree, sf.h_ref if self.action_mode == "residual" else sf.tau,
-                 c.collision_distance, c.sensing_range, it, am)
-            self._safety_it += it / self.samples_per_step
-            self._safety_am += am / self.samples_per_step
-        return res
+            safety = (False, 0.0, 0.0, 0.0, z((b, n)), z((b, n)), z((b, n)), z((b, n)))
+        act = self.actuated
+        max_rate = self._max_rate if act else z(3)
+        c_hi_cmd = self._c_hi if act else z((b, n, 4))
+        self._action_map = (p["f_max"], p["tau_max"], max_rate, c_hi_cmd)
+        self._fused_head = (
+            kind, self.samples_per_step, float(sc.control_dt), self.residual_scale, *safety, *self._action_map,
+            z((b, n, 4)), z((b, n, 4)), z((b, n, 4)),
+            self.x, self.t,
+        )
+        pl = self.plant
+        phys = (pl["mass"], pl["inertia"], pl["inertia_inv"], float(sc.sim_dt), int(sc.substeps), self.edges,
+                self.edge_d, self.funnel, self.limits, self._min_pair, self._max_edge, self._funnel_m, self._min_b3z,
+                self._status)
+        if act:
+            actuation = (True, int(self._mode), bool(self.motors), self._alloc, pl["mix"], self._c_lo, self._c_hi,
+                         self._lag_half, self._c_state, self._ring, self._ring_pos, self._rate_kp, p["inertia"],
+                         pl["drag_k"], self._air, self._ext_force, self.produced_wrench)
+        else:
+            actuation = (False, 0, False, z((b, n, 4, 4)), z((b, n, 4, 4)), z((b, n, 4)), z((b, n, 4)), z((b, n)),
+                         z((b, n, 4)), z((b, n, 0, 4)), z(b, dtype=np.int64), z(3), z((b, n, 3, 3)), z((b, n)),
+                         z((b, n, 3)), z((b, n, 3)), z((b, n, 4)))
+        if self._gusts:
+            gusts = (True, self._gust, self._wind_mean, self._wind_counters, float(self._gust_a),
+                     np.asarray(self._gust_s, dtype=np.float64), not self.wind.per_vehicle)
+        else:
+            gusts = (False, z((b, n, 3)), z((b, n, 3)), z(b, dtype=np.uint64), 0.0, z(3), False)
+        sense = (self.keys, self.counters, self.noise, self.slot_nbr, self.slot_d, int(sc.leader), self.obs)
+        if self._sensing_on:
+            sense += (True, self._sense_ring, self._sense_pos, float(self.sensing.dropout))
+        else:
+            sense += (False, z((b, 0, n, 1), dtype=np.float32), z(b, dtype=np.int64), 0.0)
+        sense += (int(self.max_degree), np.ones(b, dtype=bool), np.zeros(b, dtype=bool))
+        if ex is not None:
+            ea = ex.sample_args(self.obs)
+            # expert_sample's arguments less obs, funnel and the action limits (the core's own)
+            expert = (True, ea[1], ea[2], ea[3], ea[4], ea[5], ea[6], ea[7], ea[8], ea[9], ea[11], float(ea[12]),
+                      *ea[15:21])
+        else:
+            ew = ol.obs_dim(self.max_degree)
+            expert = (False, z((b, n, 4)), z((0, 0, 4)), z((0, 0, 3)), z((b, n, EXPERT_STATE_SIZE)),
+                      z(b, dtype=bool), z((b, n)), z((b, n, 3, 3)), z((b, n)), z((b, n, 3)), z(NGAINS), 0.0,
+                      z((b, n, ew)), z((b, n, 4)), z((b, n, 4)), z((b, n), dtype=np.int64), z((b, n, NDIAG)),
+                      z((b, n, 4)))
+        signals = (self._thresholds, self._weights, self._term_cols)
+        self._fused_tail = phys + actuation + gusts + sense + expert + signals
 
     def command(self, applied: np.ndarray) -> np.ndarray:
         """The setpoint ``(B, N, 4)`` of clipped actions ``applied`` in the action mode's units.
@@ -466,53 +532,11 @@ class FormationSim:
         ``wrench``/``residual``: ``[f, tau]`` (N, N m); ``ctbr``: ``[f, Omega_des]`` (N, rad/s);
         ``rotor``: squared rotor speeds (rad^2/s^2). The maps use the nominal limits.
         """
-        p = self.params
-        if self.action_mode in ("wrench",) + RESIDUAL_MODES:
-            return action_to_wrench(applied, p["f_max"], p["tau_max"])
-        if self.action_mode == "ctbr":
-            out = np.empty(applied.shape)
-            out[..., 0] = 0.5 * (applied[..., 0] + 1.0) * p["f_max"]
-            out[..., 1:] = applied[..., 1:] * self._max_rate
-            return out
-        return 0.5 * (applied + 1.0) * self._c_hi
-
-    def _integrate(self, cmd: np.ndarray, accumulate: bool = False) -> None:
-        sc = self.scenario
-        times = (self.t + self.phase)[:, None] + self._tstage[None, :]
-        dist = np.ascontiguousarray(sc.disturbance(times, self.n))
-        p = self.plant
-        if not self.actuated:
-            integrate(
-                self.x,
-                np.ascontiguousarray(cmd),
-                p["mass"],
-                p["inertia"],
-                p["inertia_inv"],
-                dist,
-                self.t,
-                sc.sim_dt,
-                sc.substeps,
-                self.edges,
-                self.edge_d,
-                self.funnel,
-                self.limits,
-                self._min_pair,
-                self._max_edge,
-                self._funnel_m,
-                self._min_b3z,
-                self._status,
-                accumulate,
-            )
-            return
-        nom = self.params
-        integrate_actuated(
-            self.x, np.ascontiguousarray(cmd, dtype=np.float64), self._mode, p["mass"], p["inertia"],
-            p["inertia_inv"], dist, self.t, sc.sim_dt, sc.substeps, self.edges, self.edge_d, self.funnel, self.limits,
-            self._min_pair, self._max_edge, self._funnel_m, self._min_b3z, self._status, accumulate, self.motors,
-            self._alloc, p["mix"], self._c_lo, self._c_hi, self._lag_half, self._c_state, self._ring, self._ring_pos,
-            self._rate_kp, nom["inertia"], nom["tau_max"], p["drag_k"], self._air, self._ext_force,
-            self.produced_wrench,
-        )
+        out = np.empty(np.shape(applied)[:2] + (4,))
+        a = np.zeros(out.shape)
+        a[..., : np.shape(applied)[-1]] = applied
+        setpoint(ACTION_KINDS[self.action_mode], a, *self._action_map, out)
+        return out
 
     def hover_action(self) -> np.ndarray:
         """``(B, N, 4)`` actions that hold the *nominal* vehicles at hover in this action mode.
@@ -551,45 +575,6 @@ class FormationSim:
             fill = np.zeros(self.num_swarms, dtype=bool) if mask is None else mask
             degrade(self.obs, rows, fill, self._sense_ring, self._sense_pos, self.keys, self.counters,
                     float(self.sensing.dropout), self.max_degree)
-
-    def _finish(self, a: np.ndarray) -> StepResult:
-        b, n = self.num_swarms, self.n
-        cost = np.empty((b, n, 4))
-        margin = np.empty((b, n, 4))
-        terms = np.empty((b, n, N_TERMS))
-        reward = np.empty((b, n))
-        icpt = np.empty(b)
-        step_signals(self.x, self._min_pair, self._max_edge, self._funnel_m, self._min_b3z, self._status,
-                     self.edges, self.edge_d, self._thresholds, self.scenario.leader,
-                     self._target_pos, a, self._weights, cost, margin, terms, reward, icpt)
-        status = self._status
-        # Termination (swarm level): numerical failure first, then the configured constraints.
-        reason = np.full(b, "", dtype=object)
-        for name in reversed(self.terminate_on):
-            reason[cost[:, :, CONSTRAINT_NAMES.index(name)].any(-1)] = name
-        reason[status == STATUS_DIVERGED] = "diverged"
-        reason[status == STATUS_NONFINITE] = "non_finite"
-        terminated = reason != ""
-        truncated = (self.steps >= self.max_steps) & ~terminated
-        self.done = terminated | truncated
-        info = {
-            "cost": cost.sum(-1),
-            **{f"cost_{k}": cost[..., c] for c, k in enumerate(CONSTRAINT_NAMES)},
-            **{f"margin_{k}": margin[..., c] for c, k in enumerate(CONSTRAINT_NAMES)},
-            "reward_formation": terms[..., R_FORMATION],
-            "reward_target": terms[..., R_TARGET],
-            "reward_control": terms[..., R_CONTROL],
-            "reward_cost": terms[..., R_COST],
-            "formation_error": terms[..., FORMATION_ERROR],
-            "interception_error": icpt,
-            "termination_reason": reason,
-            "time": self.t.copy(),
-        }
-        if self.expert is not None:
-            info["expert_flags"] = self.expert.flags.copy()
-            info["safety_intervened"] = self._safety_it.copy()
-            info["safety_amount"] = self._safety_am.copy()
-        return StepResult(self.obs, reward, terminated, truncated, info)
 
     # ------------------------------------------------------------------ state
     def state(self) -> np.ndarray:

@@ -32,10 +32,26 @@ SWARM_INFO_KEYS = ("interception_error", "termination_reason", "time")
 """Info entries that are per swarm (the same in every agent's dict)."""
 
 
-def agent_infos(info: dict[str, np.ndarray], row: int, agents: list[str]) -> dict[str, dict]:
-    """Per-agent info dicts (Python scalars) for swarm ``row`` from the core's batched arrays."""
+def agent_infos(info: dict[str, np.ndarray], row: int, agents: list[str], signals: np.ndarray | None = None,
+                keys: tuple[str, ...] = ()) -> dict[str, dict]:
+    """Per-agent info dicts (Python scalars) for swarm ``row`` from the core's batched arrays.
+
+    ``signals``/``keys`` (``StepResult.signals``, ``FormationSim.signal_keys``), when given,
+    supply the per-agent float entries in one conversion instead of one per key.
+    """
     swarm = {k: (info[k][row].item() if hasattr(info[k][row], "item") else info[k][row])
              for k in SWARM_INFO_KEYS if k in info}
+    if signals is not None:
+        rows = signals[row].tolist()
+        rest = {k: v[row].tolist() for k, v in info.items() if k not in SWARM_INFO_KEYS and k not in keys}
+        out = {}
+        for i, name in enumerate(agents):
+            d = dict(zip(keys, rows[i], strict=True))
+            for k, v in rest.items():
+                d[k] = v[i]
+            d.update(swarm)
+            out[name] = d
+        return out
     per_agent = {k: v[row].tolist() for k, v in info.items() if k not in SWARM_INFO_KEYS}
     return {name: {**{k: v[i] for k, v in per_agent.items()}, **swarm} for i, name in enumerate(agents)}
 
@@ -144,13 +160,13 @@ class FormationParallelEnv(ParallelEnv):
         """
         if not isinstance(actions, dict):
             raise ValueError(f"actions must be a dict agent -> action, got {type(actions).__name__}")
-        missing = [a for a in self.agents if a not in actions]
-        unknown = [a for a in actions if a not in self.agents]
-        if missing or unknown:
+        if len(actions) != len(self.agents) or any(a not in actions for a in self.agents):
+            missing = [a for a in self.agents if a not in actions]
+            unknown = [a for a in actions if a not in self.agents]
             raise ValueError(f"actions must have one entry per live agent: missing {missing}, unknown {unknown}")
-        try:  # fast path; the per-agent loop below only runs to name what is wrong
+        try:  # fast path (the core checks finiteness and names the agent); the loop below names what is wrong
             out = np.array([actions[a] for a in self.agents], dtype=np.float64)
-            if out.shape == (len(self.agents), self.core.action_dim) and np.isfinite(out).all():
+            if out.shape == (len(self.agents), self.core.action_dim):
                 return out[None]
         except (TypeError, ValueError):
             pass
@@ -175,7 +191,7 @@ class FormationParallelEnv(ParallelEnv):
         rewards = {a: float(res.reward[0, i]) for i, a in enumerate(agents)}
         terminations = {a: term for a in agents}
         truncations = {a: trunc for a in agents}
-        infos = agent_infos(res.info, 0, agents)
+        infos = agent_infos(res.info, 0, agents, res.signals, self.core.signal_keys)
         if term or trunc:
             self.agents = []
         if self._renderer is not None:

@@ -22,7 +22,7 @@ NOISE_CHANNELS = 5
 """Gaussian triples per vehicle per sample: position, velocity, attitude, rate, target."""
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, error_model="numpy")
 def observe(x, target_pos, t, keys, counters, noise, slot_nbr, slot_d, leader, funnel, out):
     """Build every agent's observation (``obs_layout``) at one control sample.
 
@@ -124,7 +124,7 @@ slots are measurements, delayed by :func:`degrade`; time, funnel bounds and the 
 are the agent's own clock and configuration and are never delayed."""
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, error_model="numpy")
 def degrade(obs, rows, fill, ring, pos, keys, counters, dropout, n_slots):
     """Measurement delay and neighbour dropout, applied in place to the observation rows.
 

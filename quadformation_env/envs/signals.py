@@ -16,9 +16,9 @@ R_FORMATION, R_TARGET, R_CONTROL, R_COST, FORMATION_ERROR = 0, 1, 2, 3, 4
 N_TERMS = 5
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, error_model="numpy")
 def step_signals(x, min_pair, max_edge, funnel_m, min_b3z, status, edges, edge_d, thresholds, leader,
-                 target_pos, actions, weights, cost, margin, terms, reward, icpt):
+                 target_pos, actions, weights, cost, margin, terms, reward, icpt, cost_total, term_cols, reason):
     """Constraint signals and reward of every agent.
 
     Args:
@@ -34,6 +34,11 @@ def step_signals(x, min_pair, max_edge, funnel_m, min_b3z, status, edges, edge_d
         margin: ``(B, N, 4)`` out, signed margins (positive = satisfied): m, m, m, unitless.
         terms: ``(B, N, 5)`` out: reward terms and the formation error (mean incident |e_ij|, m).
         reward: ``(B, N)`` out. icpt: ``(B,)`` out: leader interception error, m.
+        cost_total: ``(B, N)`` out: the sum of ``cost`` over the constraints.
+        term_cols: ``(T,)`` int64 columns of the constraints that end an episode, by priority.
+        reason: ``(B,)`` int64 out: index into ``core.TERMINATION_REASONS``: 0 running,
+            ``1 + c`` the first of ``term_cols`` violated by any agent, ``5`` a non-finite
+            state, ``6`` a diverged one (status codes 1, 2 of the integrator).
     """
     nb_, n = x.shape[0], x.shape[1]
     ne = edges.shape[0]
@@ -80,3 +85,17 @@ def step_signals(x, min_pair, max_edge, funnel_m, min_b3z, status, edges, edge_d
             terms[b, i, R_COST] = -weights[3] * total
             reward[b, i] = (terms[b, i, R_FORMATION] + terms[b, i, R_TARGET] + terms[b, i, R_CONTROL]
                             + terms[b, i, R_COST] + weights[4])
+            cost_total[b, i] = total
+        reason[b] = 0
+        if status[b] == 1:
+            reason[b] = 5
+        elif status[b] == 2:
+            reason[b] = 6
+        else:
+            for c in term_cols:
+                hit = False
+                for i in range(n):
+                    hit = hit or cost[b, i, c] > 0.0
+                if hit:
+                    reason[b] = 1 + c
+                    break

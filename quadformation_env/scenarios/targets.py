@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba as nb
 import numpy as np
 
 TARGET_KINDS = ("eq69", "circle", "figure8", "stationary")
@@ -56,26 +57,39 @@ class Target:
 
     def position(self, t: np.ndarray) -> np.ndarray:
         """``p_T(t)``, shape ``(...) -> (..., 3)``, m."""
-        t = np.asarray(t, dtype=np.float64)
-        p = np.zeros(t.shape + (3,))
-        if self.kind != "stationary":
-            r, w = self.radius, self.omega
-            p[..., 0] = r * np.sin(w * t)
-            p[..., 1] = r * (1.0 - np.cos(w * t)) if self.kind != "figure8" else 0.5 * r * np.sin(2 * w * t)
-            p[..., 2] = self.height * (1.0 - np.exp(-self.climb_rate * t)) + self.vertical_amp * np.sin(
-                self.vertical_omega * t
-            )
-        return p + np.asarray(self.center, dtype=np.float64)
+        return self._evaluate(t, 0)
 
     def velocity(self, t: np.ndarray) -> np.ndarray:
         """``d p_T / dt``, shape ``(...) -> (..., 3)``, m/s."""
+        return self._evaluate(t, 1)
+
+    def _evaluate(self, t, derivative: int) -> np.ndarray:
         t = np.asarray(t, dtype=np.float64)
-        v = np.zeros(t.shape + (3,))
-        if self.kind != "stationary":
-            r, w = self.radius, self.omega
-            v[..., 0] = r * w * np.cos(w * t)
-            v[..., 1] = r * w * np.sin(w * t) if self.kind != "figure8" else r * w * np.cos(2 * w * t)
-            v[..., 2] = self.height * self.climb_rate * np.exp(-self.climb_rate * t) + (
-                self.vertical_amp * self.vertical_omega * np.cos(self.vertical_omega * t)
-            )
-        return v
+        out = np.empty(t.shape + (3,))
+        prm = np.array([self.radius, self.omega, self.height, self.climb_rate, self.vertical_amp,
+                        self.vertical_omega, *self.center])
+        _target(TARGET_KINDS.index(self.kind), derivative, prm, np.ascontiguousarray(t).reshape(-1),
+                out.reshape(-1, 3))
+        return out
+
+
+@nb.njit(cache=True, error_model="numpy")
+def _target(kind, derivative, prm, t, out):
+    """Position (``derivative = 0``) or velocity (1) of a target of kind ``TARGET_KINDS[kind]``
+    at the times ``t`` (K,), into ``out`` (K, 3); ``prm`` = (r, w, h, lam, A_z, w_z, c_x, c_y, c_z)."""
+    r, w, h, lam, az, wz = prm[0], prm[1], prm[2], prm[3], prm[4], prm[5]
+    for k in range(t.shape[0]):
+        tk = t[k]
+        if kind == 3:  # stationary
+            for c in range(3):
+                out[k, c] = prm[6 + c] if derivative == 0 else 0.0
+            continue
+        if derivative == 0:
+            out[k, 0] = r * np.sin(w * tk) + prm[6]
+            y = 0.5 * r * np.sin(2 * w * tk) if kind == 2 else r * (1.0 - np.cos(w * tk))
+            out[k, 1] = y + prm[7]
+            out[k, 2] = h * (1.0 - np.exp(-lam * tk)) + az * np.sin(wz * tk) + prm[8]
+        else:
+            out[k, 0] = r * w * np.cos(w * tk)
+            out[k, 1] = r * w * np.cos(2 * w * tk) if kind == 2 else r * w * np.sin(w * tk)
+            out[k, 2] = h * lam * np.exp(-lam * tk) + az * wz * np.cos(wz * tk)

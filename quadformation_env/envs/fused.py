@@ -1,0 +1,224 @@
+"""One agent step of every swarm in one compiled call: the core's hot path.
+
+:func:`advance` runs the ``M`` control samples of an agent step. Per sample, for the whole
+batch: the action map (with the hosted expert and the safety layer in the residual modes),
+the RK4 physics steps with the constraint checks (:func:`dynamics.integrate` or
+:func:`dynamics.integrate_actuated`), the gust update, the clock, the noisy observation
+(:func:`envs.sensors.observe`), sensing delay and dropout (:func:`envs.sensors.degrade`) and
+the expert's next command (:func:`control.hosted.expert_sample`). Each of these is the one
+implementation of its part; this function only sequences them, so a fused step gives the
+same numbers, bit for bit, as calling the parts one by one from Python (what the core did
+before this kernel existed; ``tests/test_performance.py`` checks it against a recorded
+fixture).
+
+What stays in Python, once per agent step whatever ``M``, ``B`` or ``N``: validating the
+actions, evaluating the disturbance and the target for all ``M`` samples in one vectorised
+call each (they are user-replaceable numpy functions of time), and assembling the outputs.
+"""
+
+from __future__ import annotations
+
+import numba as nb
+import numpy as np
+
+from ..control.hosted import expert_sample
+from ..control.safety import limit_velocity_residual, scale_wrench_residual
+from ..dynamics.rigid_body import integrate, integrate_actuated
+from ..dynamics.wind import advance_gusts
+from .sensors import degrade, observe
+from .signals import step_signals
+
+KIND_WRENCH = 0
+KIND_RESIDUAL = 1
+KIND_RESIDUAL_VELOCITY = 2
+KIND_CTBR = 3
+KIND_ROTOR = 4
+ACTION_KINDS = {"wrench": KIND_WRENCH, "residual": KIND_RESIDUAL, "residual_velocity": KIND_RESIDUAL_VELOCITY,
+                "ctbr": KIND_CTBR, "rotor": KIND_ROTOR}
+
+
+@nb.njit(cache=True, error_model="numpy")
+def setpoint(kind, applied, f_nom, tau_nom, max_rate, c_hi, out):
+    """The action map: clipped actions ``applied`` (B, N, 4) -> setpoint ``out`` (B, N, 4).
+
+    ``f = (a_0 + 1) / 2 f_max`` (N) and ``tau_k = a_k tau_max_k`` (N m) with the nominal
+    limits, the rates ``a_k max_rate_k`` (rad/s) instead of torques for ``KIND_CTBR``, and
+    ``(a_k + 1) / 2 c_hi_k`` (squared rotor speeds) for ``KIND_ROTOR``.
+    """
+    for b in range(out.shape[0]):
+        for i in range(out.shape[1]):
+            if kind == KIND_ROTOR:
+                for c in range(4):
+                    out[b, i, c] = 0.5 * (applied[b, i, c] + 1.0) * c_hi[b, i, c]
+                continue
+            out[b, i, 0] = 0.5 * (applied[b, i, 0] + 1.0) * f_nom[b, i]
+            for c in range(3):
+                if kind == KIND_CTBR:
+                    out[b, i, 1 + c] = applied[b, i, 1 + c] * max_rate[c]
+                else:
+                    out[b, i, 1 + c] = applied[b, i, 1 + c] * tau_nom[b, i, c]
+
+
+@nb.njit(cache=True, error_model="numpy")
+def advance(
+    a, kind, samples, control_dt, residual_scale, safety_on, safety_param, d_c, r_c, safety_it, safety_am, sf_it,
+    sf_am, f_nom, tau_nom, max_rate, c_hi_cmd, res, applied, cmd,
+    x, t, dist, tpos, mass, inertia, inertia_inv, sim_dt, n_sub, edges, edge_d, funnel, limits,
+    min_pair, max_edge, funnel_m, min_b3z, status,
+    actuated, act_mode, motors, alloc, mix, c_lo, c_hi, lag_half, c_state, ring, ring_pos, rate_kp, j_nom, drag_k,
+    air, ext_force, produced,
+    gusts, gust, wind_mean, wind_counters, gust_a, gust_s, gust_shared,
+    keys, counters, noise, slot_nbr, slot_d, leader, obs,
+    sensing, sense_ring, sense_pos, dropout, n_slots, rows_all, rows_none,
+    expert, ex_applied, ex_mu, ex_offset, ex_state, ex_init, ex_mass, ex_inertia, ex_fmax, ex_taumax, ex_gains,
+    ex_dt, ex_obs64, ex_scaled, ex_wrench, ex_flags, ex_diag, ex_action,
+    thresholds, weights, term_cols, sig, reward, icpt, reason, effort,
+):  # fmt: skip
+    """Advance every swarm by one agent step of ``samples`` control samples, in place.
+
+    Args (shapes with leading ``(B, N)`` unless stated; the attribute of ``FormationSim`` in
+    brackets):
+        a: ``(B, N, A)`` clipped actions, float64. kind: ``KIND_*`` of the action mode.
+        samples: ``M``. control_dt: s. residual_scale: residual gain (residual kinds).
+        safety_on, safety_param: the safety layer and its ``h_ref`` (``residual``) or ``tau``
+            (``residual_velocity``). d_c, r_c: collision distance and sensing range, m.
+        safety_it, safety_am: ``(B, N)`` the layer's intervention flag and amount, each
+            sample's added divided by ``M`` (the caller zeroes them). sf_it, sf_am: scratch.
+        f_nom, tau_nom: nominal action-map limits. max_rate: ``(3,)`` (``ctbr``).
+        c_hi_cmd: ``(B, N, 4)`` rotor-channel maxima (``rotor``).
+        res, applied, cmd: ``(B, N, 4)`` scratch: residual, applied action, setpoint.
+        x, t: the batch state ``(B, N, 13)`` and clocks ``(B,)``.
+        dist: ``(B, M, 2 n_sub + 1, N, 6)`` disturbance at the RK4 stage times of every sample.
+        tpos: ``(B, M, 3)`` target position at the end of every sample, m.
+        mass ... status: the plant and the constraint outputs of :func:`dynamics.integrate`.
+        actuated ... produced: :func:`dynamics.integrate_actuated`'s extra arguments, used
+            when ``actuated``.
+        gusts ... gust_shared: :func:`dynamics.wind.advance_gusts`, used when ``gusts``.
+        keys ... obs: :func:`envs.sensors.observe`.
+        sensing ... rows_none: :func:`envs.sensors.degrade`, used when ``sensing``
+            (``rows_all`` all True, ``rows_none`` all False, ``(B,)``).
+        expert, ex_*: the hosted expert (:func:`control.hosted.expert_sample`'s arguments,
+            ``ex_offset`` the ``residual_velocity`` offset), used when ``expert``.
+        thresholds ... reason: :func:`envs.signals.step_signals` after the last sample, with
+            ``sig`` ``(B, N, S)`` out: total cost, the 4 costs, the 4 margins, the 5 reward
+            terms (``FormationSim.signal_keys``) and, with the expert, the safety layer's two
+            numbers.
+        effort: ``(B, M, 2)`` out, per sample: the mean over agents of ``|applied|^2`` (action
+            units) and the largest ``|setpoint_k|``, k = 1..3 (the torques, N m, in the wrench
+            and residual modes).
+    """
+    nb_, n, na = a.shape
+    for k in range(samples):
+        # action map: the setpoint of this sample
+        if kind == KIND_RESIDUAL or kind == KIND_RESIDUAL_VELOCITY:
+            nr = 4 if kind == KIND_RESIDUAL else 3
+            r = res[:, :, :nr]
+            for b in range(nb_):
+                for i in range(n):
+                    for c in range(nr):
+                        r[b, i, c] = residual_scale * a[b, i, c]
+            if safety_on:
+                if kind == KIND_RESIDUAL:
+                    scale_wrench_residual(obs, r, n_slots, safety_param, d_c, r_c, sf_it, sf_am)
+                else:
+                    limit_velocity_residual(obs, r, n_slots, safety_param, d_c, r_c, sf_it, sf_am)
+                for b in range(nb_):
+                    for i in range(n):
+                        safety_it[b, i] += sf_it[b, i] / samples
+                        safety_am[b, i] += sf_am[b, i] / samples
+            for b in range(nb_):
+                for i in range(n):
+                    for c in range(4):
+                        if kind == KIND_RESIDUAL:
+                            applied[b, i, c] = min(max(ex_action[b, i, c] + r[b, i, c], -1.0), 1.0)
+                        else:
+                            applied[b, i, c] = ex_action[b, i, c]
+                    if kind == KIND_RESIDUAL_VELOCITY:
+                        for c in range(3):
+                            ex_offset[b, i, c] = r[b, i, c]
+        else:
+            for b in range(nb_):
+                for i in range(n):
+                    for c in range(na):
+                        applied[b, i, c] = a[b, i, c]
+        setpoint(kind, applied, f_nom, tau_nom, max_rate, c_hi_cmd, cmd)
+        for b in range(nb_):
+            sq = 0.0
+            peak = 0.0
+            for i in range(n):
+                q = 0.0
+                for c in range(4):
+                    q += applied[b, i, c] * applied[b, i, c]
+                sq += q
+                for c in range(1, 4):
+                    peak = max(peak, abs(cmd[b, i, c]))
+            effort[b, k, 0] = sq / n
+            effort[b, k, 1] = peak
+        if expert:
+            ex_applied[:] = cmd
+        # physics: n_sub RK4 steps with the constraint checks
+        dk = dist[:, k]
+        if actuated:
+            integrate_actuated(x, cmd, act_mode, mass, inertia, inertia_inv, dk, t, sim_dt, n_sub, edges, edge_d,
+                               funnel, limits, min_pair, max_edge, funnel_m, min_b3z, status, k > 0, motors, alloc,
+                               mix, c_lo, c_hi, lag_half, c_state, ring, ring_pos, rate_kp, j_nom, tau_nom, drag_k,
+                               air, ext_force, produced)
+        else:
+            integrate(x, cmd, mass, inertia, inertia_inv, dk, t, sim_dt, n_sub, edges, edge_d, funnel, limits,
+                      min_pair, max_edge, funnel_m, min_b3z, status, k > 0)
+        if gusts:
+            advance_gusts(gust, wind_mean, air, keys, wind_counters, gust_a, gust_s, gust_shared)
+        for b in range(nb_):
+            t[b] += control_dt
+        # measurement and the expert's next command
+        observe(x, tpos[:, k], t, keys, counters, noise, slot_nbr, slot_d, leader, funnel, obs)
+        if sensing:
+            degrade(obs, rows_all, rows_none, sense_ring, sense_pos, keys, counters, dropout, n_slots)
+        if expert:
+            expert_sample(obs, ex_applied, ex_mu, ex_offset, ex_state, ex_init, ex_mass, ex_inertia, ex_fmax,
+                          ex_taumax, funnel, ex_gains, ex_dt, f_nom, tau_nom, ex_obs64, ex_scaled, ex_wrench,
+                          ex_flags, ex_diag, ex_action)
+            d = obs.shape[2]
+            for b in range(nb_):
+                for i in range(n):
+                    for c in range(4):
+                        obs[b, i, d - 4 + c] = ex_action[b, i, c]
+    # constraint signals, rewards and termination of the agent step
+    step_signals(x, min_pair, max_edge, funnel_m, min_b3z, status, edges, edge_d, thresholds, leader,
+                 tpos[:, samples - 1], a, weights, sig[:, :, 1:5], sig[:, :, 5:9], sig[:, :, 9:14], reward, icpt,
+                 sig[:, :, 0], term_cols, reason)
+    if expert:
+        for b in range(nb_):
+            for i in range(n):
+                sig[b, i, 14] = safety_it[b, i]
+                sig[b, i, 15] = safety_am[b, i]
+
+
+@nb.njit(cache=True, error_model="numpy")
+def clock_table(t, phase, control_dt, tstage, tk, times):
+    """Sample clocks of one agent step: ``tk (B, M + 1)`` the times at the sample boundaries
+    (``t``, then repeated additions of ``control_dt``, exactly as :func:`advance` advances
+    ``t``) and ``times (B, M, T)`` the disturbance clock ``tk + phase + tstage`` at the RK4
+    stages of every sample."""
+    for b in range(t.shape[0]):
+        tk[b, 0] = t[b]
+        for k in range(1, tk.shape[1]):
+            tk[b, k] = tk[b, k - 1] + control_dt
+        for k in range(times.shape[1]):
+            base = tk[b, k] + phase[b]
+            for s in range(times.shape[2]):
+                times[b, k, s] = base + tstage[s]
+
+
+@nb.njit(cache=True, error_model="numpy")
+def clip_actions(a, out):
+    """``out = clip(a, -1, 1)`` for finite ``a`` (B, N, A); returns the flat index ``b * N + i``
+    of the first agent with a non-finite entry, or -1 (then ``out`` is complete)."""
+    for b in range(a.shape[0]):
+        for i in range(a.shape[1]):
+            for c in range(a.shape[2]):
+                v = a[b, i, c]
+                if not np.isfinite(v):
+                    return b * a.shape[1] + i
+                out[b, i, c] = min(max(v, -1.0), 1.0)
+    return -1

@@ -1,0 +1,136 @@
+"""The fused step kernel (``envs.fused.advance``) against its parts called one by one.
+
+``FormationSim.step`` runs the ``M`` control samples of an agent step in one compiled call.
+Before that kernel existed the core called the same parts from Python, sample by sample
+(``_stepwise`` below is that code, kept as the reference): the two must agree bit for bit in
+every action mode, with and without actuators, wind gusts, sensing delay and dropout,
+including partial resets. The speed itself is measured by ``benchmarks/``, not here.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import quadformation_env as qf
+from quadformation_env.control.safety import limit_velocity_residual, scale_wrench_residual
+from quadformation_env.dynamics import integrate
+from quadformation_env.dynamics.rigid_body import integrate_actuated
+from quadformation_env.dynamics.wind import advance_gusts
+from quadformation_env.envs import FormationSim
+from quadformation_env.envs.fused import clip_actions, clock_table
+
+
+def _stepwise(core: FormationSim, actions: np.ndarray):
+    """One agent step of ``core`` by the per-sample Python sequence (the pre-kernel core)."""
+    a = core.check_actions(actions)
+    sc = core.scenario
+    it_acc = np.zeros((core.num_swarms, core.n))
+    am_acc = np.zeros((core.num_swarms, core.n))
+    for k in range(core.samples_per_step):
+        ex = core.expert
+        if ex is None:
+            applied = a
+        else:
+            res = core.residual_scale * (a if core.action_mode == "residual" else a[..., :3])
+            res = np.ascontiguousarray(res)
+            if core.safety.enabled:
+                it, am = np.zeros_like(it_acc), np.zeros_like(am_acc)
+                c = sc.constraints
+                if core.action_mode == "residual":
+                    scale_wrench_residual(core.obs, res, core.max_degree, core.safety.h_ref, c.collision_distance,
+                                          c.sensing_range, it, am)
+                else:
+                    limit_velocity_residual(core.obs, res, core.max_degree, core.safety.tau, c.collision_distance,
+                                            c.sensing_range, it, am)
+                it_acc += it / core.samples_per_step
+                am_acc += am / core.samples_per_step
+            if core.action_mode == "residual":
+                applied = np.clip(ex.action + res, -1.0, 1.0)
+            else:
+                ex.v_offset[...] = res
+                applied = ex.action.copy()
+        cmd = core.command(applied)
+        if ex is not None:
+            ex.applied[...] = cmd
+        times = (core.t + core.phase)[:, None] + core._tstage[None, :]
+        dist = np.ascontiguousarray(sc.disturbance(times, core.n))
+        p = core.plant
+        args = (core.t, sc.sim_dt, sc.substeps, core.edges, core.edge_d, core.funnel, core.limits, core._min_pair,
+                core._max_edge, core._funnel_m, core._min_b3z, core._status, k > 0)
+        if not core.actuated:
+            integrate(core.x, cmd, p["mass"], p["inertia"], p["inertia_inv"], dist, *args)
+        else:
+            nom = core.params
+            integrate_actuated(core.x, cmd, core._mode, p["mass"], p["inertia"], p["inertia_inv"], dist, *args,
+                               core.motors, core._alloc, p["mix"], core._c_lo, core._c_hi, core._lag_half,
+                               core._c_state, core._ring, core._ring_pos, core._rate_kp, nom["inertia"],
+                               nom["tau_max"], p["drag_k"], core._air, core._ext_force, core.produced_wrench)
+        if core._gusts:
+            advance_gusts(core._gust, core._wind_mean, core._air, core.keys, core._wind_counters, core._gust_a,
+                          core._gust_s, not core.wind.per_vehicle)
+        core.t += sc.control_dt
+        core._observe(None)
+        if ex is not None:
+            ex.command(core.obs)
+    core.steps += 1
+    return core.x.copy(), core.obs.copy(), it_acc, am_acc
+
+
+CASES = [
+    ("paper", "wrench"), ("paper", "residual"), ("paper", "residual_velocity"),
+    ("combined_mismatch", "residual_velocity"), ("degraded_sensing", "residual"), ("gusty_wind", "wrench"),
+    ("crazyflie", "ctbr"), ("crazyflie", "rotor"), ("crazyflie", "residual"), ("push", "residual"),
+    ("tetrahedron", "residual_velocity"),
+]
+
+
+@pytest.mark.parametrize(("name", "mode"), CASES)
+def test_fused_step_equals_the_parts_called_one_by_one(name, mode):
+    b = 3
+    sc = qf.make_scenario(name)
+    fused, ref = FormationSim(sc, b, action_mode=mode), FormationSim(sc, b, action_mode=mode)
+    for core in (fused, ref):
+        core.reset([np.random.default_rng(100 + k) for k in range(b)])
+    g = np.random.default_rng(7)
+    for step in range(25):
+        a = g.uniform(-1.2, 1.2, (b, sc.n, fused.action_dim))
+        if step == 12:  # a partial reset in the middle
+            mask = np.array([True, False, True])
+            for core in (fused, ref):
+                core.reset([np.random.default_rng(200 + k) for k in range(b)], mask)
+        res = fused.step(a)
+        x_ref, obs_ref, it_ref, am_ref = _stepwise(ref, a)
+        np.testing.assert_array_equal(fused.x, x_ref, err_msg=f"state, step {step}")
+        np.testing.assert_array_equal(res.obs, obs_ref, err_msg=f"obs, step {step}")
+        np.testing.assert_array_equal(fused.t, ref.t)
+        if fused.expert is not None:
+            np.testing.assert_array_equal(fused.expert.state, ref.expert.state)
+            np.testing.assert_array_equal(res.info["safety_intervened"], it_ref)
+            np.testing.assert_array_equal(res.info["safety_amount"], am_ref)
+        if fused.actuated:
+            np.testing.assert_array_equal(fused.produced_wrench, ref.produced_wrench)
+
+
+def test_clock_table_is_the_repeated_addition_of_the_step():
+    t = np.array([0.0, 0.37, 12.345678])
+    phase = np.array([0.0, 0.5, 1.25])
+    tstage = np.arange(5) * 0.0005
+    tk, times = np.empty((3, 11)), np.empty((3, 10, 5))
+    clock_table(t, phase, 0.002, tstage, tk, times)
+    want = t.copy()
+    for k in range(10):
+        np.testing.assert_array_equal(tk[:, k], want)
+        np.testing.assert_array_equal(times[:, k], (want + phase)[:, None] + tstage)
+        want = want + 0.002
+    np.testing.assert_array_equal(tk[:, 10], want)
+
+
+def test_clip_actions_clips_and_finds_the_first_non_finite_agent():
+    a = np.array([[[2.0, -3.0, 0.5, 0.0], [0.1, 0.2, 0.3, 0.4]], [[0.0, 0.0, 0.0, 0.0], [0.0, np.nan, 0.0, 0.0]]])
+    out = np.empty_like(a)
+    assert clip_actions(a, out) == 3
+    ok = a[:1]
+    out = np.empty_like(ok)
+    assert clip_actions(ok, out) == -1
+    np.testing.assert_array_equal(out, np.clip(ok, -1.0, 1.0))
