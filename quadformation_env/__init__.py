@@ -5,11 +5,17 @@
 >>> obs, infos = env.reset(seed=0)
 """
 
-from . import obs_layout
-from .control.gains import ExpertGains
-from .control.policy import ExpertPolicy
-from .envs import FormationParallelEnv, FormationSim, FormationVectorEnv, env, parallel_env, vector_env
-from .scenarios import SCENARIOS, Scenario, make_scenario
+import os as _os
+
+from . import _kernel_cache
+
+_kernel_cache.refresh(_os.path.dirname(_os.path.abspath(__file__)))
+
+from . import obs_layout  # noqa: E402
+from .control.gains import ExpertGains  # noqa: E402
+from .control.policy import ExpertPolicy  # noqa: E402
+from .envs import FormationParallelEnv, FormationSim, FormationVectorEnv, env, parallel_env, vector_env  # noqa: E402
+from .scenarios import SCENARIOS, Scenario, make_scenario  # noqa: E402
 
 __version__ = "0.1.0"
 

@@ -134,3 +134,20 @@ def test_clip_actions_clips_and_finds_the_first_non_finite_agent():
     out = np.empty_like(ok)
     assert clip_actions(ok, out) == -1
     np.testing.assert_array_equal(out, np.clip(ok, -1.0, 1.0))
+
+
+def test_kernel_cache_is_dropped_when_any_source_changes(tmp_path):
+    from quadformation_env import _kernel_cache
+
+    pkg = tmp_path / "pkg"
+    (pkg / "sub" / "__pycache__").mkdir(parents=True)
+    (pkg / "a.py").write_text("x = 1\n")
+    (pkg / "sub" / "b.py").write_text("y = 2\n")
+    cached = pkg / "sub" / "__pycache__" / "b.f-1.py311.nbi"
+    cached.write_text("index")
+    assert _kernel_cache.refresh(str(pkg))  # first sight: no stamp, the cache is not trusted
+    assert not cached.exists()
+    cached.write_text("index")
+    assert not _kernel_cache.refresh(str(pkg)) and cached.exists()  # unchanged sources keep it
+    (pkg / "a.py").write_text("x = 3\n")  # a change in another module than the cached kernel's
+    assert _kernel_cache.refresh(str(pkg)) and not cached.exists()

@@ -468,7 +468,8 @@ class FormationSim:
 
     def _fused_arguments(self) -> None:
         """The arrays :func:`envs.fused.advance` works on, gathered once (all are updated in
-        place and never rebound), with small placeholders for the parts that are off."""
+        place and never rebound), with empty placeholders of the right dtype and rank for the
+        parts that are off (the kernel never indexes them)."""
         sc, b, n = self.scenario, self.num_swarms, self.n
         p, c = self.params, sc.constraints
         kind = ACTION_KINDS[self.action_mode]
@@ -498,19 +499,19 @@ class FormationSim:
                          self._lag_half, self._c_state, self._ring, self._ring_pos, self._rate_kp, p["inertia"],
                          pl["drag_k"], self._air, self._ext_force, self.produced_wrench)
         else:
-            actuation = (False, 0, False, z((b, n, 4, 4)), z((b, n, 4, 4)), z((b, n, 4)), z((b, n, 4)), z((b, n)),
-                         z((b, n, 4)), z((b, n, 0, 4)), z(b, dtype=np.int64), z(3), z((b, n, 3, 3)), z((b, n)),
-                         z((b, n, 3)), z((b, n, 3)), z((b, n, 4)))
+            actuation = (False, 0, False, z((0, 0, 4, 4)), z((0, 0, 4, 4)), z((0, 0, 4)), z((0, 0, 4)), z((0, 0)),
+                         z((0, 0, 4)), z((0, 0, 0, 4)), z(0, dtype=np.int64), z(3), z((0, 0, 3, 3)), z((0, 0)),
+                         z((0, 0, 3)), z((0, 0, 3)), z((0, 0, 4)))
         if self._gusts:
             gusts = (True, self._gust, self._wind_mean, self._wind_counters, float(self._gust_a),
                      np.asarray(self._gust_s, dtype=np.float64), not self.wind.per_vehicle)
         else:
-            gusts = (False, z((b, n, 3)), z((b, n, 3)), z(b, dtype=np.uint64), 0.0, z(3), False)
+            gusts = (False, z((0, 0, 3)), z((0, 0, 3)), z(0, dtype=np.uint64), 0.0, z(3), False)
         sense = (self.keys, self.counters, self.noise, self.slot_nbr, self.slot_d, int(sc.leader), self.obs)
         if self._sensing_on:
             sense += (True, self._sense_ring, self._sense_pos, float(self.sensing.dropout))
         else:
-            sense += (False, z((b, 0, n, 1), dtype=np.float32), z(b, dtype=np.int64), 0.0)
+            sense += (False, z((0, 0, 0, 1), dtype=np.float32), z(0, dtype=np.int64), 0.0)
         sense += (int(self.max_degree), np.ones(b, dtype=bool), np.zeros(b, dtype=bool))
         if ex is not None:
             ea = ex.sample_args(self.obs)
@@ -518,11 +519,10 @@ class FormationSim:
             expert = (True, ea[1], ea[2], ea[3], ea[4], ea[5], ea[6], ea[7], ea[8], ea[9], ea[11], float(ea[12]),
                       *ea[15:21])
         else:
-            ew = ol.obs_dim(self.max_degree)
-            expert = (False, z((b, n, 4)), z((0, 0, 4)), z((0, 0, 3)), z((b, n, EXPERT_STATE_SIZE)),
-                      z(b, dtype=bool), z((b, n)), z((b, n, 3, 3)), z((b, n)), z((b, n, 3)), z(NGAINS), 0.0,
-                      z((b, n, ew)), z((b, n, 4)), z((b, n, 4)), z((b, n), dtype=np.int64), z((b, n, NDIAG)),
-                      z((b, n, 4)))
+            expert = (False, z((0, 0, 4)), z((0, 0, 4)), z((0, 0, 3)), z((0, 0, EXPERT_STATE_SIZE)),
+                      z(0, dtype=bool), z((0, 0)), z((0, 0, 3, 3)), z((0, 0)), z((0, 0, 3)), z(NGAINS), 0.0,
+                      z((0, 0, 1)), z((0, 0, 4)), z((0, 0, 4)), z((0, 0), dtype=np.int64), z((0, 0, NDIAG)),
+                      z((0, 0, 4)))
         signals = (self._thresholds, self._weights, self._term_cols)
         self._fused_tail = phys + actuation + gusts + sense + expert + signals
 

@@ -21,6 +21,7 @@ from .registry import (
     make_scenario,
     paper_euler,
     paper_type_vehicle,
+    rigid_swarm_scenario,
 )
 from .targets import TARGET_KINDS, Target
 
@@ -45,4 +46,5 @@ __all__ = [
     "clip_tilt",
     "make_scenario",
     "paper_euler",
+    "rigid_swarm_scenario",
 ]

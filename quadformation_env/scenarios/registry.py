@@ -114,17 +114,29 @@ def octahedron() -> Scenario:
 def swarm9() -> Scenario:
     """Nine paper vehicles in ``shapes.rigid_swarm(9)`` (a 3-layer triangular-prism column, 27 edges).
 
-    Initial positions: the reference shape scaled by 3, offset to ``(2, -1, 4)`` m and
-    perturbed by a fixed uniform draw in ``[-0.75, 0.75]^3`` m (seed 9), so every edge starts
-    1.5-7.5 m long, inside the funnel (``L(0), U(0)`` allow ``sqrt(d^2 - 0.91)`` to
-    ``sqrt(d^2 + 399)``), and no pair starts closer than 1 m. Attitudes as the paper's
-    formula for ``i = 1..9`` (vehicle 2 clipped to 80 degrees).
+    ``rigid_swarm_scenario(9)``: initial positions the reference shape scaled by 3, offset to
+    ``(2, -1, 4)`` m and perturbed by a fixed uniform draw in ``[-0.75, 0.75]^3`` m (seed 9),
+    so every edge starts 1.5-7.5 m long, inside the funnel (``L(0), U(0)`` allow
+    ``sqrt(d^2 - 0.91)`` to ``sqrt(d^2 + 399)``), and no pair starts closer than 1 m.
+    Attitudes as the paper's formula for ``i = 1..9`` (vehicle 2 clipped to 80 degrees).
     """
-    graph = shapes.rigid_swarm(9)
+    return rigid_swarm_scenario(9)
+
+
+def rigid_swarm_scenario(n: int, name: str | None = None) -> Scenario:
+    """``n`` paper vehicles in ``shapes.rigid_swarm(n)`` (triangular-prism column, ``E < 4 n``).
+
+    Built like ``swarm9`` (which is ``n = 9``): the reference shape scaled by 3, offset to
+    ``(2, -1, 4)`` m, perturbed by a uniform draw in ``[-0.75, 0.75]^3`` m (seed ``n``); the
+    last vehicle leads. Any size, for scaling studies (``benchmarks/bench_perf.py``); the
+    expert is not tuned for long columns (their rigidity margin falls like ``1/n^2``, see
+    ``shapes.rigid_swarm``), so expect funnel exits beyond a few layers.
+    """
+    graph = shapes.rigid_swarm(n)
     ref = _reference_points(graph)
-    rng = np.random.default_rng(9)
+    rng = np.random.default_rng(n)
     pos = 3.0 * ref + np.array([2.0, -1.0, 4.0]) + rng.uniform(-0.75, 0.75, ref.shape)
-    return _paper_family("swarm9", graph, positions=tuple(map(tuple, pos.round(3).tolist())))
+    return _paper_family(name or f"swarm{n}", graph, positions=tuple(map(tuple, pos.round(3).tolist())))
 
 
 def _reference_points(graph) -> np.ndarray:
