@@ -41,6 +41,8 @@ class Args:
     """agent step in s (None: 20 ms)"""
     duration: float | None = D.duration
     """training episode length in s (None: the scenario's)"""
+    reward_target: float | None = D.reward_target
+    """weight of the interception term in the training reward (None: the scenario's RewardWeights.target)"""
     out: str = "runs/residual_ppo"
     """run folder (model, normaliser statistics, config, logs, best/, checkpoints/)"""
     resume: bool = False
@@ -87,7 +89,8 @@ def config_from_args(args: Args) -> TrainConfig:
     return TrainConfig(
         scenario=args.scenario, timesteps=args.timesteps, num_envs=args.num_envs, seed=args.seed,
         action_mode=args.residual_mode, residual_scale=args.residual_scale, agent_dt=args.agent_dt,
-        duration=args.duration, n_steps=args.n_steps, batch_size=args.batch_size, learning_rate=args.learning_rate,
+        duration=args.duration, reward_target=args.reward_target, n_steps=args.n_steps, batch_size=args.batch_size,
+        learning_rate=args.learning_rate,
         gamma=args.gamma, gae_lambda=args.gae_lambda, ent_coef=args.ent_coef, clip_range=args.clip_range,
         n_epochs=args.n_epochs, net_arch=args.net_arch, log_std_init=args.log_std_init, eval_every=args.eval_every,
         eval_seeds=args.eval_seeds, eval_duration=args.eval_duration, checkpoint_every=args.checkpoint_every,

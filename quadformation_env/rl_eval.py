@@ -520,8 +520,26 @@ class EvalResult:
         return paths
 
 
+def common_metric_dt(specs) -> float:
+    """The metric grid for ``specs``: :data:`METRIC_DT`, or the coarsest agent step among them
+    when that is coarser (every agent step must divide it).
+
+    Raises:
+        ValueError: an agent step does not divide the coarsest one.
+    """
+    steps = [float(s.agent_dt) for s in specs if getattr(s, "agent_dt", None)]
+    dt = max([METRIC_DT, *steps])
+    for h in [METRIC_DT, *steps]:
+        r = dt / h
+        if abs(r - round(r)) > 1e-9 * r:
+            raise ValueError(f"agent steps {sorted(set(steps))} s and the {METRIC_DT} s metric grid have no common "
+                             f"grid at {dt} s; evaluate these policies separately")
+    return dt
+
+
 def evaluate(policies: Mapping[str, PolicySpec] | Sequence[PolicySpec], scenario="paper",
-             seeds: Sequence[int] = SELECTION_SEEDS, duration: float | None = None, *, metric_dt: float = METRIC_DT,
+             seeds: Sequence[int] = SELECTION_SEEDS, duration: float | None = None, *,
+             metric_dt: float | None = None,
              steady_window: float = STEADY_WINDOW, keep_example: bool = True,
              progress: Callable[[str, PolicyEval], None] | None = None, **scenario_overrides) -> EvalResult:
     """Run every policy on the same ``seeds`` and measure it (module docstring).
@@ -530,7 +548,8 @@ def evaluate(policies: Mapping[str, PolicySpec] | Sequence[PolicySpec], scenario
         policies: ``{name: PolicySpec}`` (or a sequence; names are the specs' labels).
         scenario: Registered name or ``Scenario``. seeds: One episode per seed.
         duration: Episode length, s (default: the scenario's).
-        metric_dt: Grid of the time-series metrics, s; a multiple of every policy's agent step.
+        metric_dt: Grid of the time-series metrics, s; a multiple of every policy's agent step
+            (default :func:`common_metric_dt`: 20 ms, or the coarsest agent step).
         steady_window: Final window of the steady-state metrics, s.
         keep_example: Keep the first seed's trajectory (for :func:`plot_trajectories`).
         progress: Called as ``progress(name, policy_eval)`` after each policy.
@@ -543,6 +562,8 @@ def evaluate(policies: Mapping[str, PolicySpec] | Sequence[PolicySpec], scenario
             raise ValueError("policy labels must be distinct; pass a dict name -> spec")
     if not policies:
         raise ValueError("no policies to evaluate")
+    if metric_dt is None:
+        metric_dt = common_metric_dt(policies.values())
     seeds = tuple(int(s) for s in seeds)
     sc = make_scenario(scenario, **({"duration": float(duration)} if duration is not None else {}),
                        **scenario_overrides)

@@ -82,7 +82,8 @@ import numpy as np
 from .benchmark_policies import CONFIG_FILE, MODEL_FILE, VECNORM_FILE, ObsNormalizer, PolicySpec
 from .envs import ACTION_MODES
 from .evaluation import write_json
-from .rl_eval import SELECTION_SEEDS, run_policy, selection_key
+from .rl_eval import METRIC_DT, SELECTION_SEEDS, run_policy, selection_key
+from .scenarios import make_scenario
 
 __all__ = [
     "CheckpointError",
@@ -130,6 +131,10 @@ class TrainConfig:
     """Registered scenario name."""
     duration: float | None = None
     """Training episode length, s (``None``: the scenario's)."""
+    reward_target: float | None = None
+    """Weight of the leader-interception term in the *training* reward
+    (``RewardWeights.target``; ``None``: the scenario's). Evaluation is unaffected: it measures
+    the physical errors, and its return uses the scenario's own weights."""
     timesteps: int = 2_000_000
     """Total agent-steps (SB3 timesteps: rows x vector steps)."""
     num_envs: int = 32
@@ -231,6 +236,8 @@ class TrainConfig:
             kw["residual_scale"] = float(self.residual_scale)
         if self.duration is not None:
             kw["duration"] = float(self.duration)
+        if self.reward_target is not None:
+            kw["reward"] = dataclasses.replace(make_scenario(self.scenario).reward, target=float(self.reward_target))
         return kw
 
     def policy_spec(self, model=None, model_dir: str | None = None, label: str = "policy") -> PolicySpec:
@@ -631,7 +638,9 @@ class _Trainer:
         t, tc = time.perf_counter(), time.thread_time()
         spec = c.policy_spec(model=(model, ObsNormalizer.from_vecnormalize(self.vn)), label="selection")
         duration = c.eval_duration if c.eval_duration is not None else c.duration
-        pe = run_policy(spec, c.scenario, c.eval_seeds, duration)
+        # metrics on the agent's own step when it is coarser than the harness's 20 ms grid
+        metric_dt = max(METRIC_DT, float(c.agent_dt)) if c.agent_dt else METRIC_DT
+        pe = run_policy(spec, c.scenario, c.eval_seeds, duration, metric_dt=metric_dt)
         key = selection_key(pe)
         s = pe.summary()
         row = {"timesteps": steps, "selection_key": list(key), "failed_episodes": key[0],

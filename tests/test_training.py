@@ -261,3 +261,31 @@ def test_killed_run_resumes_from_its_last_complete_checkpoint(tmp_path):
     with open(os.path.join(latest_checkpoint(out), "vecnormalize.pkl"), "rb") as fh:
         after = pickle.load(fh).obs_rms
     assert saved.count + 1536 <= after.count <= saved.count + 1536 + 12
+
+
+def test_reward_target_changes_only_the_training_reward():
+    import quadformation_env as qf
+    from quadformation_env.envs import FormationSim
+
+    base = TrainConfig(scenario="combined_mismatch", action_mode="residual_velocity", out_dir="unused")
+    cfg = dataclasses.replace(base, reward_target=1.0)
+    assert "reward" not in base.env_kwargs()
+    w = cfg.env_kwargs()["reward"]
+    sc = qf.make_scenario("combined_mismatch")
+    assert w == dataclasses.replace(sc.reward, target=1.0) and w.formation == sc.reward.formation
+    assert cfg.policy_spec(model_dir="run").core_kwargs() == base.policy_spec(model_dir="run").core_kwargs()
+    kw = {k: v for k, v in cfg.env_kwargs().items() if k != "action_mode"}
+    core = FormationSim(qf.make_scenario("combined_mismatch", **{k: v for k, v in kw.items() if k == "reward"}), 1,
+                        action_mode="residual_velocity")
+    assert core._weights[1] == 1.0
+
+
+def test_common_metric_dt():
+    from quadformation_env.benchmark_policies import PolicySpec
+    from quadformation_env.rl_eval import METRIC_DT, common_metric_dt
+
+    assert common_metric_dt([PolicySpec("expert", action_mode="wrench")]) == METRIC_DT
+    specs = [PolicySpec("expert", action_mode="wrench"), PolicySpec("hover", action_mode="wrench", agent_dt=0.2)]
+    assert common_metric_dt(specs) == 0.2
+    with pytest.raises(ValueError, match="no common grid"):
+        common_metric_dt([PolicySpec("hover", action_mode="wrench", agent_dt=0.03)])
