@@ -151,3 +151,22 @@ def test_kernel_cache_is_dropped_when_any_source_changes(tmp_path):
     assert not _kernel_cache.refresh(str(pkg)) and cached.exists()  # unchanged sources keep it
     (pkg / "a.py").write_text("x = 3\n")  # a change in another module than the cached kernel's
     assert _kernel_cache.refresh(str(pkg)) and not cached.exists()
+
+
+def test_changing_residual_scale_or_safety_after_construction_takes_effect():
+    from quadformation_env.control.safety import SafetyLayer
+
+    sc = qf.make_scenario("paper")
+    a = np.full((1, 3, 3), 0.7)
+    ref = FormationSim(sc, 1, action_mode="residual_velocity", residual_scale=0.2, safety=SafetyLayer(enabled=False))
+    core = FormationSim(sc, 1, action_mode="residual_velocity")
+    core.residual_scale = 0.2
+    core.safety = SafetyLayer(enabled=False)
+    for c in (ref, core):
+        c.reset([np.random.default_rng(0)])
+    for _ in range(5):
+        np.testing.assert_array_equal(core.step(a).obs, ref.step(a).obs)
+    with pytest.raises(ValueError, match="non-negative"):
+        core.residual_scale = -1.0
+    with pytest.raises(ValueError, match="residual modes"):
+        FormationSim(sc, 1).safety = SafetyLayer()

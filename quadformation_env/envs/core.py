@@ -167,7 +167,7 @@ class FormationSim:
                               else DEFAULT_RESIDUAL_SCALE)
         if not (np.isfinite(residual_scale) and residual_scale >= 0):
             raise ValueError(f"residual_scale must be a non-negative number, got {residual_scale!r}")
-        self.residual_scale = float(residual_scale)
+        self._residual_scale = float(residual_scale)
 
         # Vehicle parameters, (B, N, ...). params: nominal (the expert's and the action map's);
         # plant: the simulated vehicles', rewritten at reset under a Randomization.
@@ -221,6 +221,8 @@ class FormationSim:
         self.counters = np.zeros(b, dtype=np.uint64)
         self.obs = np.zeros((b, n, self.obs_dim), dtype=np.float32)
         self.done = np.zeros(b, dtype=bool)
+        m = self.samples_per_step
+        self.sample_times, self.sample_effort, self.sample_torque_peak = (np.zeros((b, m)) for _ in range(3))
         # Scratch for the integrator's constraint outputs.
         ne = len(self.edges)
         self._min_pair = np.zeros((b, n))
@@ -239,18 +241,44 @@ class FormationSim:
         self._setup_realism()
 
         self.expert = None
-        self.safety = None
+        self._safety = None
         if action_mode in RESIDUAL_MODES:
             self.expert = HostedExpert(self, expert_gains)
             if action_mode == "residual_velocity":
                 self.expert.v_offset = np.zeros((b, n, 3))
-            self.safety = SafetyLayer() if safety is None else safety
-            if not isinstance(self.safety, SafetyLayer):
-                raise TypeError(f"safety must be a SafetyLayer, got {type(self.safety).__name__}")
+            self._safety = SafetyLayer() if safety is None else safety
+            if not isinstance(self._safety, SafetyLayer):
+                raise TypeError(f"safety must be a SafetyLayer, got {type(self._safety).__name__}")
             self._safety_it = np.zeros((b, n))
             self._safety_am = np.zeros((b, n))
         elif safety is not None:
             raise ValueError(f"safety applies to the residual modes {RESIDUAL_MODES}, not {action_mode!r}")
+        self._fused_arguments()
+
+    @property
+    def residual_scale(self) -> float:
+        """Residual gain of the residual modes (settable: the compiled step's arguments follow)."""
+        return self._residual_scale
+
+    @residual_scale.setter
+    def residual_scale(self, value: float) -> None:
+        if not (isinstance(value, (int, float, np.floating, np.integer)) and np.isfinite(value) and value >= 0):
+            raise ValueError(f"residual_scale must be a non-negative number, got {value!r}")
+        self._residual_scale = float(value)
+        self._fused_arguments()
+
+    @property
+    def safety(self) -> SafetyLayer | None:
+        """The residual modes' :class:`SafetyLayer`, else None (settable in the residual modes)."""
+        return self._safety
+
+    @safety.setter
+    def safety(self, value: SafetyLayer) -> None:
+        if self.expert is None:
+            raise ValueError(f"safety applies to the residual modes {RESIDUAL_MODES}, not {self.action_mode!r}")
+        if not isinstance(value, SafetyLayer):
+            raise TypeError(f"safety must be a SafetyLayer, got {type(value).__name__}")
+        self._safety = value
         self._fused_arguments()
 
     # ------------------------------------------------------------------ realism
