@@ -221,8 +221,7 @@ class FormationSim:
         self.counters = np.zeros(b, dtype=np.uint64)
         self.obs = np.zeros((b, n, self.obs_dim), dtype=np.float32)
         self.done = np.zeros(b, dtype=bool)
-        m = self.samples_per_step
-        self.sample_times, self.sample_effort, self.sample_torque_peak = (np.zeros((b, m)) for _ in range(3))
+        self._samples = (np.zeros((b, self.samples_per_step + 1)), np.zeros((b, self.samples_per_step, 2)))
         # Scratch for the integrator's constraint outputs.
         ne = len(self.edges)
         self._min_pair = np.zeros((b, n))
@@ -254,6 +253,21 @@ class FormationSim:
         elif safety is not None:
             raise ValueError(f"safety applies to the residual modes {RESIDUAL_MODES}, not {action_mode!r}")
         self._fused_arguments()
+
+    @property
+    def sample_times(self) -> np.ndarray:
+        """``(B, M)`` start time of every control sample of the last agent step, s."""
+        return self._samples[0][:, :-1]
+
+    @property
+    def sample_effort(self) -> np.ndarray:
+        """``(B, M)`` mean over agents of ``|applied action|^2`` at every control sample of the last step."""
+        return self._samples[1][..., 0]
+
+    @property
+    def sample_torque_peak(self) -> np.ndarray:
+        """``(B, M)`` largest commanded ``|tau_k|`` (N m) at every control sample of the last step."""
+        return self._samples[1][..., 1]
 
     @property
     def residual_scale(self) -> float:
@@ -479,14 +493,12 @@ class FormationSim:
         icpt = np.empty(b)
         code = np.empty(b, dtype=np.int64)
         effort = np.empty((b, m, 2))
-        advance(a, *self._fused_head, dist, tpos, *self._fused_tail, sig, reward, icpt, code, effort)
+        terminated, truncated = np.empty(b, dtype=bool), np.empty(b, dtype=bool)
+        advance(a, *self._fused_head, dist, tpos, *self._fused_tail, sig, reward, icpt, code, effort, self.steps,
+                self.max_steps, terminated, truncated, self.done)
         self._target_pos = tpos[:, -1]
-        self.sample_times, self.sample_effort, self.sample_torque_peak = tk[:, :m], effort[..., 0], effort[..., 1]
-        self.steps += 1
-        terminated = code != 0
-        truncated = (self.steps >= self.max_steps) & ~terminated
-        self.done = terminated | truncated
-        info = {k: sig[..., c] for c, k in enumerate(self.signal_keys)}
+        self._samples = (tk, effort)
+        info = dict(zip(self.signal_keys, np.moveaxis(sig, -1, 0), strict=True))
         info["interception_error"] = icpt
         info["termination_reason"] = _REASONS[code]
         info["time"] = self.t.copy()

@@ -72,7 +72,8 @@ def advance(
     sensing, sense_ring, sense_pos, dropout, n_slots, rows_all, rows_none,
     expert, ex_applied, ex_mu, ex_offset, ex_state, ex_init, ex_mass, ex_inertia, ex_fmax, ex_taumax, ex_gains,
     ex_dt, ex_obs64, ex_scaled, ex_wrench, ex_flags, ex_diag, ex_action,
-    thresholds, weights, term_cols, sig, reward, icpt, reason, effort,
+    thresholds, weights, term_cols, sig, reward, icpt, reason, effort, steps, max_steps, terminated, truncated,
+    done,
 ):  # fmt: skip
     """Advance every swarm by one agent step of ``samples`` control samples, in place.
 
@@ -106,6 +107,9 @@ def advance(
         effort: ``(B, M, 2)`` out, per sample: the mean over agents of ``|applied|^2`` (action
             units) and the largest ``|setpoint_k|``, k = 1..3 (the torques, N m, in the wrench
             and residual modes).
+        steps: ``(B,)`` int64 agent-step counters, incremented. max_steps: truncation length.
+        terminated, truncated, done: ``(B,)`` bool out: ``reason != 0``; ``steps >= max_steps``
+            and not terminated; either.
     """
     nb_, n, na = a.shape
     for k in range(samples):
@@ -187,11 +191,15 @@ def advance(
     step_signals(x, min_pair, max_edge, funnel_m, min_b3z, status, edges, edge_d, thresholds, leader,
                  tpos[:, samples - 1], a, weights, sig[:, :, 1:5], sig[:, :, 5:9], sig[:, :, 9:14], reward, icpt,
                  sig[:, :, 0], term_cols, reason)
-    if expert:
-        for b in range(nb_):
+    for b in range(nb_):
+        if expert:
             for i in range(n):
                 sig[b, i, 14] = safety_it[b, i]
                 sig[b, i, 15] = safety_am[b, i]
+        steps[b] += 1
+        terminated[b] = reason[b] != 0
+        truncated[b] = steps[b] >= max_steps and not terminated[b]
+        done[b] = terminated[b] or truncated[b]
 
 
 @nb.njit(cache=True, error_model="numpy")

@@ -54,6 +54,10 @@ class Target:
             raise ValueError("Target.radius and Target.climb_rate must be non-negative")
         if len(self.center) != 3:
             raise ValueError("Target.center needs 3 coordinates")
+        object.__setattr__(self, "_code", TARGET_KINDS.index(self.kind))
+        object.__setattr__(self, "_prm", np.array([self.radius, self.omega, self.height, self.climb_rate,
+                                                   self.vertical_amp, self.vertical_omega, *self.center],
+                                                  dtype=np.float64))
 
     def position(self, t: np.ndarray) -> np.ndarray:
         """``p_T(t)``, shape ``(...) -> (..., 3)``, m."""
@@ -66,10 +70,7 @@ class Target:
     def _evaluate(self, t, derivative: int) -> np.ndarray:
         t = np.asarray(t, dtype=np.float64)
         out = np.empty(t.shape + (3,))
-        prm = np.array([self.radius, self.omega, self.height, self.climb_rate, self.vertical_amp,
-                        self.vertical_omega, *self.center])
-        _target(TARGET_KINDS.index(self.kind), derivative, prm, np.ascontiguousarray(t).reshape(-1),
-                out.reshape(-1, 3))
+        _target(self._code, derivative, self._prm, np.ascontiguousarray(t).reshape(-1), out.reshape(-1, 3))
         return out
 
 
