@@ -178,8 +178,7 @@ def main(args: Args) -> rl_eval.EvalResult:
     def progress(name, pe):
         print(f"  {name}: {pe.episodes} episodes in {pe.wall_time:.1f} s")
 
-    metric_dt = rl_eval.common_metric_dt(specs.values())
-    result = rl_eval.evaluate(specs, args.scenario, seeds, args.duration, metric_dt=metric_dt, progress=progress)
+    result = rl_eval.evaluate(specs, args.scenario, seeds, args.duration, progress=progress)
     for off in (False, True):
         residual = [k for k in specs if k.startswith("residual_ppo[") and k.endswith("[safety off]") == off]
         if len(residual) > 1:

@@ -19,7 +19,6 @@ Everything runs on one thread (numba compiles serial kernels; no ``prange``).
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
 import time
@@ -30,55 +29,58 @@ import quadformation_env as qf
 from quadformation_env.control.hosted import BatchedExpert
 from quadformation_env.dynamics import integrate
 from quadformation_env.envs import FormationSim
+from quadformation_env.evaluation import atomic_write, write_json
 
 
-def _timeit(fn, min_time: float) -> tuple[float, int]:
-    fn()  # warm-up / compile
+def rate(fn, min_time: float) -> float:
+    """Calls per second of ``fn`` over at least ``min_time`` s, after one warm-up call (compilation excluded)."""
+    fn()
     calls, t0 = 0, time.perf_counter()
     while True:
         fn()
         calls += 1
         dt = time.perf_counter() - t0
         if dt >= min_time:
-            return dt, calls
+            return calls / dt
 
 
-def bench_physics(b: int, n: int, min_time: float) -> float:
-    sc = qf.make_scenario("tetrahedron" if n == 4 else "paper", disturbance=None)
+def _scenario(n: int, **overrides):
+    return qf.make_scenario("tetrahedron" if n == 4 else "paper", **overrides)
+
+
+def bench_physics(b: int, n: int, min_time: float, scenario=None) -> float:
+    """Vehicle-physics-steps/s of ``dynamics.integrate`` alone (hover wrench, no disturbance)."""
+    sc = qf.make_scenario(_scenario(n) if scenario is None else scenario, disturbance=None)
     core = FormationSim(sc, b)
     core.reset([np.random.default_rng(k) for k in range(b)])
     p = core.params
-    wrench = np.zeros((b, n, 4))
+    wrench = np.zeros((b, sc.n, 4))
     wrench[..., 0] = p["mass"] * qf.dynamics.GRAVITY
-    dist = np.zeros((b, 2 * sc.substeps + 1, n, 6))
+    dist = np.zeros((b, 2 * sc.substeps + 1, sc.n, 6))
 
     def call():
         integrate(core.x, wrench, p["mass"], p["inertia"], p["inertia_inv"], dist, core.t, sc.sim_dt, sc.substeps,
                   core.edges, core.edge_d, core.funnel, core.limits, core._min_pair, core._max_edge, core._funnel_m,
                   core._min_b3z, core._status, False)
 
-    dt, calls = _timeit(call, min_time)
-    return calls * sc.substeps * b * n / dt
+    return rate(call, min_time) * sc.substeps * b * sc.n
 
 
 def bench_core_step(b: int, n: int, min_time: float) -> float:
-    sc = qf.make_scenario("tetrahedron" if n == 4 else "paper")
+    sc = _scenario(n)
     core = FormationSim(sc, b)
     core.reset([np.random.default_rng(k) for k in range(b)])
     act = np.zeros((b, n, 4))
-    dt, calls = _timeit(lambda: core.step(act), min_time)
-    return calls * sc.substeps * b * n / dt
+    return rate(lambda: core.step(act), min_time) * sc.substeps * b * n
 
 
 def bench_expert(b: int, n: int, min_time: float) -> float:
-    sc = qf.make_scenario("tetrahedron" if n == 4 else "paper")
+    sc = _scenario(n)
     core = FormationSim(sc, b)
     obs = core.reset([np.random.default_rng(k) for k in range(b)]).copy()
     p = core.params
     ex = BatchedExpert(b, n, core.max_degree, p, (p["f_max"], p["tau_max"]), core.funnel, sc.control_dt)
-    ex(obs)
-    dt, calls = _timeit(lambda: ex(obs), min_time)
-    return dt / calls / (b * n) * 1e6
+    return 1e6 / rate(lambda: ex(obs), min_time) / (b * n)
 
 
 def bench_parallel_env(min_time: float) -> float:
@@ -91,20 +93,21 @@ def bench_parallel_env(min_time: float) -> float:
             env.reset()
         env.step(act)
 
-    dt, calls = _timeit(call, min_time)
-    return calls / dt
+    return rate(call, min_time)
 
 
-def paper_run_wall() -> float:
-    env = qf.parallel_env("paper")
+def paper_run_wall(mode: str = "wrench") -> tuple[float, int]:
+    """Wall time and ``step`` calls of the 60 s paper run with ``ExpertPolicy`` through the ParallelEnv."""
+    env = qf.parallel_env("paper", action_mode=mode)
     obs, _ = env.reset(seed=0)
     pol = qf.ExpertPolicy(env)
-    pol(obs)  # compile outside the timing
+    env.step(pol(obs))  # compile / load outside the timing
     obs, _ = env.reset(seed=0)
-    t0 = time.perf_counter()
+    steps, t0 = 0, time.perf_counter()
     while env.agents:
         obs, *_ = env.step(pol(obs))
-    return time.perf_counter() - t0
+        steps += 1
+    return time.perf_counter() - t0, steps
 
 
 def main() -> None:
@@ -126,7 +129,7 @@ def main() -> None:
                    f"Python {platform.python_version()}",
         "rows": rows,
         "parallel_env_steps_per_s": bench_parallel_env(mt),
-        "paper_60s_wall_s": None if args.quick else paper_run_wall(),
+        "paper_60s_wall_s": None if args.quick else paper_run_wall()[0],
     }
     lines = [
         "| B x N | physics kernel (vehicle-physics-steps/s) | FormationSim.step (vehicle-physics-steps/s) "
@@ -142,12 +145,8 @@ def main() -> None:
         lines.append(f"60 s paper scenario, ExpertPolicy through the ParallelEnv: {res['paper_60s_wall_s']:.2f} s wall")
     md = "\n".join(lines)
     print(md)
-    os.makedirs(args.out, exist_ok=True)
-    for name, text in (("core.md", md + "\n"), ("core.json", json.dumps(res, indent=2))):
-        tmp = os.path.join(args.out, name + ".tmp")
-        with open(tmp, "w") as f:
-            f.write(text)
-        os.replace(tmp, os.path.join(args.out, name))
+    atomic_write(os.path.join(args.out, "core.md"), lambda fh: fh.write(md + "\n"))
+    write_json(res, os.path.join(args.out, "core.json"))
 
 
 if __name__ == "__main__":

@@ -43,25 +43,14 @@ import time
 import tracemalloc
 
 import numpy as np
+from bench_core import bench_physics, paper_run_wall, rate  # the same timing and workloads as bench_core
 
 import quadformation_env as qf
-from quadformation_env.dynamics import GRAVITY, integrate
 from quadformation_env.envs import FormationSim
+from quadformation_env.evaluation import atomic_write, write_json
 from quadformation_env.scenarios import rigid_swarm_scenario
 
 TARGETS = {"expert_loop_vps": 3e6, "physics_vps": 1e7, "paper_60s_wall_s": 1.0}
-
-
-def _rate(fn, min_time: float) -> float:
-    """Calls per second of ``fn`` after one warm-up call (compilation excluded)."""
-    fn()
-    calls, t0 = 0, time.perf_counter()
-    while True:
-        fn()
-        calls += 1
-        dt = time.perf_counter() - t0
-        if dt >= min_time:
-            return calls / dt
 
 
 def _scenario(n: int, noise: bool = True):
@@ -76,39 +65,14 @@ def _core(sc, b: int, mode: str) -> FormationSim:
 
 
 def physics_vps(n: int, b: int, min_time: float) -> float:
-    sc = qf.make_scenario(_scenario(n), disturbance=None)
-    core = _core(sc, b, "wrench")
-    p = core.params
-    wrench = np.zeros((b, n, 4))
-    wrench[..., 0] = p["mass"] * GRAVITY
-    dist = np.zeros((b, 2 * sc.substeps + 1, n, 6))
-
-    def call():
-        integrate(core.x, wrench, p["mass"], p["inertia"], p["inertia_inv"], dist, core.t, sc.sim_dt, sc.substeps,
-                  core.edges, core.edge_d, core.funnel, core.limits, core._min_pair, core._max_edge, core._funnel_m,
-                  core._min_b3z, core._status, False)
-
-    return _rate(call, min_time) * sc.substeps * b * n
+    return bench_physics(b, n, min_time, scenario=_scenario(n))
 
 
 def core_vps(n: int, b: int, mode: str, min_time: float, noise: bool = True) -> float:
     sc = _scenario(n, noise)
     core = _core(sc, b, mode)
     act = core.hover_action() if mode == "wrench" else np.zeros((b, n, core.action_dim))
-    return _rate(lambda: core.step(act), min_time) * core.samples_per_step * sc.substeps * b * n
-
-
-def paper_run_wall(mode: str) -> tuple[float, int]:
-    env = qf.parallel_env("paper", action_mode=mode)
-    obs, _ = env.reset(seed=0)
-    pol = qf.ExpertPolicy(env)
-    env.step(pol(obs))  # compile / load outside the timing
-    obs, _ = env.reset(seed=0)
-    steps, t0 = 0, time.perf_counter()
-    while env.agents:
-        obs, *_ = env.step(pol(obs))
-        steps += 1
-    return time.perf_counter() - t0, steps
+    return rate(lambda: core.step(act), min_time) * core.samples_per_step * sc.substeps * b * n
 
 
 def _arrays(obj, seen: dict, depth: int = 0) -> None:
@@ -199,13 +163,6 @@ def _figure(scaling: dict, path: str) -> None:
     plt.close(fig)
 
 
-def _write(path: str, text: str) -> None:
-    tmp = path + ".tmp"
-    with open(tmp, "w") as f:
-        f.write(text)
-    os.replace(tmp, path)
-
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true", help="short timings and fewer sizes (smoke test)")
@@ -271,9 +228,8 @@ def main() -> None:
                       f"{w['wrench_first_step_s']:.2f} s and {w['residual_first_step_s']:.2f} s from the cache."]
     md = "\n".join(lines)
     print(md)
-    os.makedirs(args.out, exist_ok=True)
-    _write(os.path.join(args.out, "perf.md"), md + "\n")
-    _write(os.path.join(args.out, "perf.json"), json.dumps(res, indent=2))
+    atomic_write(os.path.join(args.out, "perf.md"), lambda fh: fh.write(md + "\n"))
+    write_json(res, os.path.join(args.out, "perf.json"))
     _figure(scaling, os.path.join(args.out, "perf_scaling.png"))
 
 

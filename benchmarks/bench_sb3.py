@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import argparse
 import cProfile
-import json
 import os
 import platform
 import pstats
@@ -29,6 +28,7 @@ import time
 
 import numpy as np
 
+from quadformation_env.evaluation import atomic_write, write_json
 from quadformation_env.wrappers.sb3 import SB3VecEnv
 
 TARGET = 1e4
@@ -100,15 +100,6 @@ def profile(b: int, mode: str, steps: int, top: int = 25) -> str:
     return f"## cProfile: {mode}, {b} swarms, {steps} steps\n\n" + buf.getvalue()
 
 
-def _write_atomic(path: str, text: str) -> None:
-    tmp = f"{path}.tmp.{os.getpid()}"
-    with open(tmp, "w") as f:
-        f.write(text)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true", help="short timings (smoke test)")
@@ -154,8 +145,8 @@ def main() -> None:
         "rows": rows,
     }
     os.makedirs(args.out, exist_ok=True)
-    _write_atomic(os.path.join(args.out, "sb3.md"), md + "\n")
-    _write_atomic(os.path.join(args.out, "sb3.json"), json.dumps(res, indent=2) + "\n")
+    atomic_write(os.path.join(args.out, "sb3.md"), lambda fh: fh.write(md + "\n"))
+    write_json(res, os.path.join(args.out, "sb3.json"))
 
 
 if __name__ == "__main__":

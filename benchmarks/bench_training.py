@@ -12,10 +12,10 @@ Prints a markdown table and writes ``benchmarks/results/training.json``.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import tempfile
 
+from quadformation_env.evaluation import write_json
 from quadformation_env.training import TrainConfig, train
 
 
@@ -45,11 +45,7 @@ def main() -> None:
             r = rows[-1]
             print(f"| {swarms} | {threads} | {r['steps_per_s']:.0f} | {100 * r['env_share']:.0f} % "
                   f"| {100 * r['env_share_cpu']:.0f} % |", flush=True)
-    os.makedirs(args.out, exist_ok=True)
-    tmp = os.path.join(args.out, f"{args.name}.json.tmp")
-    with open(tmp, "w") as f:
-        json.dump(rows, f, indent=2)
-    os.replace(tmp, os.path.join(args.out, f"{args.name}.json"))
+    write_json(rows, os.path.join(args.out, f"{args.name}.json"))
 
 
 if __name__ == "__main__":

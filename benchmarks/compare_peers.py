@@ -530,12 +530,10 @@ def main(argv=None) -> None:
         "peer_versions": {n: p.get("versions") for n, p in peers.items()},
         "note": "provisional: figures depend on the machine and on concurrent load",
     }
-    os.makedirs(args.out, exist_ok=True)
-    for fname, text in (("compare_peers.md", md + "\n"), ("compare_peers.json", json.dumps(res, indent=2) + "\n")):
-        tmp = os.path.join(args.out, fname + ".tmp")
-        with open(tmp, "w") as f:
-            f.write(text)
-        os.replace(tmp, os.path.join(args.out, fname))
+    from quadformation_env.evaluation import atomic_write, write_json  # the parent only: workers run in peer venvs
+
+    atomic_write(os.path.join(args.out, "compare_peers.md"), lambda fh: fh.write(md + "\n"))
+    write_json(res, os.path.join(args.out, "compare_peers.json"))
 
 
 if __name__ == "__main__":

@@ -9,9 +9,9 @@ that the step time does not drift; prints a table and writes ``soak.json``.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 
+from quadformation_env.evaluation import write_json
 from quadformation_env.reliability import soak
 
 
@@ -27,11 +27,7 @@ def main() -> None:
     print("|" + "---|" * len(keys))
     for r in rows:
         print("| " + " | ".join(f"{r[k]:.4g}" if isinstance(r[k], float) else str(r[k]) for k in keys) + " |")
-    os.makedirs(args.out, exist_ok=True)
-    tmp = os.path.join(args.out, "soak.json.tmp")
-    with open(tmp, "w") as f:
-        json.dump(rows, f, indent=2)
-    os.replace(tmp, os.path.join(args.out, "soak.json"))
+    write_json(rows, os.path.join(args.out, "soak.json"))
 
 
 if __name__ == "__main__":

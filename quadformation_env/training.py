@@ -82,7 +82,7 @@ import numpy as np
 from .benchmark_policies import CONFIG_FILE, MODEL_FILE, VECNORM_FILE, ObsNormalizer, PolicySpec
 from .envs import ACTION_MODES
 from .evaluation import write_json
-from .rl_eval import METRIC_DT, SELECTION_SEEDS, run_policy, selection_key
+from .rl_eval import SELECTION_SEEDS, common_metric_dt, run_policy, selection_key
 from .scenarios import make_scenario
 
 __all__ = [
@@ -638,9 +638,7 @@ class _Trainer:
         t, tc = time.perf_counter(), time.thread_time()
         spec = c.policy_spec(model=(model, ObsNormalizer.from_vecnormalize(self.vn)), label="selection")
         duration = c.eval_duration if c.eval_duration is not None else c.duration
-        # metrics on the agent's own step when it is coarser than the harness's 20 ms grid
-        metric_dt = max(METRIC_DT, float(c.agent_dt)) if c.agent_dt else METRIC_DT
-        pe = run_policy(spec, c.scenario, c.eval_seeds, duration, metric_dt=metric_dt)
+        pe = run_policy(spec, c.scenario, c.eval_seeds, duration, metric_dt=common_metric_dt([spec]))
         key = selection_key(pe)
         s = pe.summary()
         row = {"timesteps": steps, "selection_key": list(key), "failed_episodes": key[0],

@@ -133,18 +133,18 @@ class BatchedExpert:
             expert_sample(*self.sample_args(obs))
             return self.action
         idx = np.flatnonzero(rows)
-        args = list(self.sample_args(obs))
-        for k in _PER_SWARM:
-            if args[k].shape[0]:  # empty: no offset / no scale
+        args = dict(zip(SAMPLE_ARGS, self.sample_args(obs), strict=True))
+        for k in SAMPLE_ARGS:
+            if k not in _SHARED and args[k].shape[0]:  # empty: no offset / no scale
                 args[k] = np.ascontiguousarray(args[k][idx])
-        expert_sample(*args)
-        for k, name in _SAMPLE_OUTPUTS:
-            getattr(self, name)[idx] = args[k]
+        expert_sample(*args.values())
+        for k in _OUTPUTS:
+            getattr(self, k)[idx] = args[k]
         return self.action
 
     def sample_args(self, obs: np.ndarray) -> tuple:
-        """The arguments of :func:`expert_sample` for all ``B`` swarms on ``obs`` (for the fused
-        step kernel of the env, which calls it once per control sample)."""
+        """The arguments of :func:`expert_sample` (named in :data:`SAMPLE_ARGS`) for all ``B``
+        swarms on ``obs``; the fused step kernel of the env passes the same arrays."""
         rest = self._rest
         if rest is None or rest[0] is not self.v_offset:
             nm = self._kernel_params
@@ -161,10 +161,11 @@ class BatchedExpert:
 
 _NO_OFFSET = np.zeros((0, 0, 3))
 _NO_SCALE = np.zeros((0, 0, 4))
-# positions in sample_args of the per-swarm arrays (leading B), and of the arrays expert_sample writes
-_PER_SWARM = (0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 13, 14, 15, 16, 17, 18, 19, 20)
-_SAMPLE_OUTPUTS = ((1, "applied"), (4, "state"), (5, "needs_init"), (17, "wrench"), (18, "flags"), (19, "diag"),
-                   (20, "action"))
+SAMPLE_ARGS = ("obs", "applied", "mu", "v_offset", "state", "needs_init", "mass", "inertia", "f_max", "tau_max",
+               "funnel", "gains", "dt", "f_lim", "tau_lim", "obs64", "scaled", "wrench", "flags", "diag", "action")
+"""Names of :func:`expert_sample`'s arguments, in order (``BatchedExpert.sample_args``)."""
+_SHARED = frozenset(("funnel", "gains", "dt"))  # the rest lead with B
+_OUTPUTS = ("applied", "state", "needs_init", "wrench", "flags", "diag", "action")  # written; BatchedExpert attributes
 
 
 @nb.njit(cache=True, error_model="numpy")

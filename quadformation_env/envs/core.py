@@ -44,7 +44,7 @@ import numpy as np
 from .. import obs_layout as ol
 from ..control.expert import NDIAG, NGAINS
 from ..control.expert import STATE_SIZE as EXPERT_STATE_SIZE
-from ..control.hosted import HostedExpert
+from ..control.hosted import SAMPLE_ARGS, HostedExpert
 from ..control.safety import SafetyLayer
 from ..dynamics import (
     STATE_SIZE,
@@ -479,9 +479,6 @@ class FormationSim:
         """
         a = self.check_actions(actions)
         sc, b, n, m = self.scenario, self.num_swarms, self.n, self.samples_per_step
-        if self.expert is not None:
-            self._safety_it[:] = 0.0
-            self._safety_am[:] = 0.0
         tk = np.empty((b, m + 1))
         times = np.empty((b, m, len(self._tstage)))
         clock_table(self.t, self.phase, sc.control_dt, self._tstage, tk, times)
@@ -554,10 +551,11 @@ class FormationSim:
             sense += (False, z((0, 0, 0, 1), dtype=np.float32), z(0, dtype=np.int64), 0.0)
         sense += (int(self.max_degree), np.ones(b, dtype=bool), np.zeros(b, dtype=bool))
         if ex is not None:
-            ea = ex.sample_args(self.obs)
-            # expert_sample's arguments less obs, funnel and the action limits (the core's own)
-            expert = (True, ea[1], ea[2], ea[3], ea[4], ea[5], ea[6], ea[7], ea[8], ea[9], ea[11], float(ea[12]),
-                      *ea[15:21])
+            ea = dict(zip(SAMPLE_ARGS, ex.sample_args(self.obs), strict=True))
+            # expert_sample's arguments less obs, funnel and the action limits (advance passes the core's own)
+            expert = (True, *(ea[k] for k in ("applied", "mu", "v_offset", "state", "needs_init", "mass", "inertia",
+                                              "f_max", "tau_max", "gains")), float(ea["dt"]),
+                      *(ea[k] for k in ("obs64", "scaled", "wrench", "flags", "diag", "action")))
         else:
             expert = (False, z((0, 0, 4)), z((0, 0, 4)), z((0, 0, 3)), z((0, 0, EXPERT_STATE_SIZE)),
                       z(0, dtype=bool), z((0, 0)), z((0, 0, 3, 3)), z((0, 0)), z((0, 0, 3)), z(NGAINS), 0.0,

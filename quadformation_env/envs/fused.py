@@ -84,7 +84,7 @@ def advance(
         safety_on, safety_param: the safety layer and its ``h_ref`` (``residual``) or ``tau``
             (``residual_velocity``). d_c, r_c: collision distance and sensing range, m.
         safety_it, safety_am: ``(B, N)`` the layer's intervention flag and amount, each
-            sample's added divided by ``M`` (the caller zeroes them). sf_it, sf_am: scratch.
+            sample's added divided by ``M`` (zeroed first). sf_it, sf_am: scratch.
         f_nom, tau_nom: nominal action-map limits. max_rate: ``(3,)`` (``ctbr``).
         c_hi_cmd: ``(B, N, 4)`` rotor-channel maxima (``rotor``).
         res, applied, cmd: ``(B, N, 4)`` scratch: residual, applied action, setpoint.
@@ -112,6 +112,8 @@ def advance(
             and not terminated; either.
     """
     nb_, n, na = a.shape
+    safety_it[:] = 0.0
+    safety_am[:] = 0.0
     for k in range(samples):
         # action map: the setpoint of this sample
         if kind == KIND_RESIDUAL or kind == KIND_RESIDUAL_VELOCITY:

@@ -37,23 +37,21 @@ def agent_infos(info: dict[str, np.ndarray], row: int, agents: list[str], signal
     """Per-agent info dicts (Python scalars) for swarm ``row`` from the core's batched arrays.
 
     ``signals``/``keys`` (``StepResult.signals``, ``FormationSim.signal_keys``), when given,
-    supply the per-agent float entries in one conversion instead of one per key.
+    supply those per-agent float entries in one conversion instead of one per key.
     """
     swarm = {k: (info[k][row].item() if hasattr(info[k][row], "item") else info[k][row])
              for k in SWARM_INFO_KEYS if k in info}
-    if signals is not None:
-        rows = signals[row].tolist()
-        rest = {k: v[row].tolist() for k, v in info.items() if k not in SWARM_INFO_KEYS and k not in keys}
-        out = {}
-        for i, name in enumerate(agents):
-            d = dict(zip(keys, rows[i], strict=True))
-            for k, v in rest.items():
-                d[k] = v[i]
-            d.update(swarm)
-            out[name] = d
-        return out
-    per_agent = {k: v[row].tolist() for k, v in info.items() if k not in SWARM_INFO_KEYS}
-    return {name: {**{k: v[i] for k, v in per_agent.items()}, **swarm} for i, name in enumerate(agents)}
+    skip = set(SWARM_INFO_KEYS) | (set(keys) if signals is not None else set())
+    rest = {k: v[row].tolist() for k, v in info.items() if k not in skip}
+    rows = signals[row].tolist() if signals is not None else None
+    out = {}
+    for i, name in enumerate(agents):
+        d = dict(zip(keys, rows[i], strict=True)) if rows is not None else {}
+        for k, v in rest.items():
+            d[k] = v[i]
+        d.update(swarm)
+        out[name] = d
+    return out
 
 
 class FormationParallelEnv(ParallelEnv):

@@ -384,7 +384,8 @@ class SingleAgentView(gym.Env):
         terminated, truncated = bool(res.terminated[0]), bool(res.truncated[0])
         if terminated or truncated:
             self._running = False
-        info = agent_infos(res.info, 0, [f"quad_{i}" for i in range(self.core.n)])[self.agent_name]
+        info = agent_infos(res.info, 0, [f"quad_{i}" for i in range(self.core.n)], res.signals,
+                           self.core.signal_keys)[self.agent_name]
         return res.obs[0, self.agent].copy(), float(res.reward[0, self.agent]), terminated, truncated, info
 
     def close(self) -> None:
