@@ -58,7 +58,7 @@ from ..dynamics.actuators import MODE_CTBR, MODE_ROTOR, MODE_WRENCH
 from ..dynamics.vehicle import GRAVITY
 from ..dynamics.wind import AIR_DENSITY
 from ..scenarios import CONSTRAINT_NAMES, Scenario
-from .fused import ACTION_KINDS, advance, clip_actions, clock_table, setpoint
+from .fused import ACTION_KINDS, STEP_FIELDS, advance_packed, clip_actions, clock_table, pack_step_args, setpoint
 from .sensors import MEASURED_END, degrade, observe
 
 ACTION_MODES = ("wrench", "residual", "residual_velocity", "ctbr", "rotor")
@@ -491,8 +491,7 @@ class FormationSim:
         code = np.empty(b, dtype=np.int64)
         effort = np.empty((b, m, 2))
         terminated, truncated = np.empty(b, dtype=bool), np.empty(b, dtype=bool)
-        advance(a, *self._fused_head, dist, tpos, *self._fused_tail, sig, reward, icpt, code, effort, self.steps,
-                self.max_steps, terminated, truncated, self.done)
+        advance_packed(self._step_args, a, dist, tpos, sig, reward, icpt, code, effort, terminated, truncated)
         self._target_pos = tpos[:, -1]
         self._samples = (tk, effort)
         info = dict(zip(self.signal_keys, np.moveaxis(sig, -1, 0), strict=True))
@@ -503,10 +502,20 @@ class FormationSim:
             info["expert_flags"] = self.expert.flags.copy()
         return StepResult(self.obs, reward, terminated, truncated, info, sig)
 
+    def __getstate__(self) -> dict:
+        state = self.__dict__.copy()
+        del state["_step_args"]  # a compiled object over this instance's arrays: packed again on load
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self._fused_arguments()
+
     def _fused_arguments(self) -> None:
-        """The arrays :func:`envs.fused.advance` works on, gathered once (all are updated in
-        place and never rebound), with empty placeholders of the right dtype and rank for the
-        parts that are off (the kernel never indexes them)."""
+        """The persistent arguments of :func:`envs.fused.advance`, packed once into a
+        :class:`~envs.fused.StepArgs` (the arrays are updated in place and never rebound), with
+        empty placeholders of the right dtype and rank for the parts that are off (the kernel
+        never indexes them)."""
         sc, b, n = self.scenario, self.num_swarms, self.n
         p, c = self.params, sc.constraints
         kind = ACTION_KINDS[self.action_mode]
@@ -522,7 +531,7 @@ class FormationSim:
         max_rate = self._max_rate if act else z(3)
         c_hi_cmd = self._c_hi if act else z((b, n, 4))
         self._action_map = (p["f_max"], p["tau_max"], max_rate, c_hi_cmd)
-        self._fused_head = (
+        head = (
             kind, self.samples_per_step, float(sc.control_dt), self.residual_scale, *safety, *self._action_map,
             z((b, n, 4)), z((b, n, 4)), z((b, n, 4)),
             self.x, self.t,
@@ -562,7 +571,8 @@ class FormationSim:
                       z((0, 0, 1)), z((0, 0, 4)), z((0, 0, 4)), z((0, 0), dtype=np.int64), z((0, 0, NDIAG)),
                       z((0, 0, 4)))
         signals = (self._thresholds, self._weights, self._term_cols)
-        self._fused_tail = phys + actuation + gusts + sense + expert + signals
+        values = head + phys + actuation + gusts + sense + expert + signals + (self.steps, self.max_steps, self.done)
+        self._step_args = pack_step_args(dict(zip(STEP_FIELDS, values, strict=True)))
 
     def command(self, applied: np.ndarray) -> np.ndarray:
         """The setpoint ``(B, N, 4)`` of clipped actions ``applied`` in the action mode's units.

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import numba as nb
 import numpy as np
+from numba.experimental import structref
 
 from ..control.hosted import expert_sample
 from ..control.safety import limit_velocity_residual, scale_wrench_residual
@@ -232,3 +233,95 @@ def clip_actions(a, out):
                     return b * a.shape[1] + i
                 out[b, i, c] = min(max(v, -1.0), 1.0)
     return -1
+
+
+# ---------------------------------------------------------------------------------------------
+# The persistent arguments of advance, packed once
+# ---------------------------------------------------------------------------------------------
+STEP_FIELDS = (
+    "kind", "samples", "control_dt", "residual_scale", "safety_on", "safety_param", "d_c", "r_c", "safety_it",
+    "safety_am", "sf_it", "sf_am", "f_nom", "tau_nom", "max_rate", "c_hi_cmd", "res", "applied", "cmd", "x", "t",
+    "mass", "inertia", "inertia_inv", "sim_dt", "n_sub", "edges", "edge_d", "funnel", "limits", "min_pair",
+    "max_edge", "funnel_m", "min_b3z", "status",
+    "actuated", "act_mode", "motors", "alloc", "mix", "c_lo", "c_hi", "lag_half", "c_state", "ring", "ring_pos",
+    "rate_kp", "j_nom", "drag_k", "air", "ext_force", "produced",
+    "gusts", "gust", "wind_mean", "wind_counters", "gust_a", "gust_s", "gust_shared",
+    "keys", "counters", "noise", "slot_nbr", "slot_d", "leader", "obs",
+    "sensing", "sense_ring", "sense_pos", "dropout", "n_slots", "rows_all", "rows_none",
+    "expert", "ex_applied", "ex_mu", "ex_offset", "ex_state", "ex_init", "ex_mass", "ex_inertia", "ex_fmax",
+    "ex_taumax", "ex_gains", "ex_dt", "ex_obs64", "ex_scaled", "ex_wrench", "ex_flags", "ex_diag", "ex_action",
+    "thresholds", "weights", "term_cols", "steps", "max_steps", "done",
+)  # fmt: skip
+"""The arguments of :func:`advance` that persist across agent steps, in order: the fields of
+:class:`StepArgs`. The others (``a``, ``dist``, ``tpos`` and the per-step outputs) are passed
+to :func:`advance_packed` at every call."""
+
+READ_ONLY_FIELDS = frozenset((
+    "f_nom", "tau_nom", "max_rate", "c_hi_cmd", "mass", "inertia", "inertia_inv", "edges", "edge_d", "funnel",
+    "limits", "alloc", "mix", "c_lo", "c_hi", "lag_half", "rate_kp", "j_nom", "drag_k", "gust_s", "noise", "slot_nbr",
+    "slot_d", "rows_all", "rows_none", "ex_mu", "ex_mass", "ex_inertia", "ex_fmax", "ex_taumax", "ex_gains",
+    "thresholds", "weights", "term_cols",
+))  # fmt: skip
+"""Parameters :func:`advance` only reads. They are packed as read-only views whatever the
+source array's flag, so that a scenario with writable parameters and one with frozen ones
+share one compiled signature."""
+
+
+@structref.register
+class StepArgsType(nb.types.StructRef):
+    """Numba type of :class:`StepArgs`."""
+
+    def preprocess_fields(self, fields):
+        return tuple((name, nb.types.unliteral(typ)) for name, typ in fields)
+
+
+class StepArgs(structref.StructRefProxy):
+    """:data:`STEP_FIELDS` in one compiled object (build with :func:`pack_step_args`).
+
+    It holds references to the core's arrays, which the kernel updates in place; passing it
+    costs one unboxing instead of one per array (about 85 ns each, ~8 us per call for ~100).
+    Scalars are copied in, so changing one (``residual_scale``, the safety layer) means
+    packing again.
+    """
+
+
+structref.define_proxy(StepArgs, StepArgsType, list(STEP_FIELDS))
+
+
+@nb.njit(cache=True)
+def _pack(args):
+    return StepArgs(*args)
+
+
+def pack_step_args(values: dict) -> StepArgs:
+    """A :class:`StepArgs` of ``values`` (every name of :data:`STEP_FIELDS`; no other)."""
+    if set(values) != set(STEP_FIELDS):
+        raise ValueError(f"pack_step_args: missing {sorted(set(STEP_FIELDS) - set(values))}, "
+                         f"unknown {sorted(set(values) - set(STEP_FIELDS))}")
+    return _pack(tuple(_read_only(values[k]) if k in READ_ONLY_FIELDS else values[k] for k in STEP_FIELDS))
+
+
+def _read_only(a: np.ndarray) -> np.ndarray:
+    v = a.view()
+    v.flags.writeable = False
+    return v
+
+
+@nb.njit(cache=True, error_model="numpy")
+def advance_packed(s, a, dist, tpos, sig, reward, icpt, reason, effort, terminated, truncated):
+    """:func:`advance` with its persistent arguments from ``s`` (:class:`StepArgs`)."""
+    advance(
+        a, s.kind, s.samples, s.control_dt, s.residual_scale, s.safety_on, s.safety_param, s.d_c, s.r_c,
+        s.safety_it, s.safety_am, s.sf_it, s.sf_am, s.f_nom, s.tau_nom, s.max_rate, s.c_hi_cmd, s.res, s.applied,
+        s.cmd, s.x, s.t, dist, tpos, s.mass, s.inertia, s.inertia_inv, s.sim_dt, s.n_sub, s.edges, s.edge_d,
+        s.funnel, s.limits, s.min_pair, s.max_edge, s.funnel_m, s.min_b3z, s.status,
+        s.actuated, s.act_mode, s.motors, s.alloc, s.mix, s.c_lo, s.c_hi, s.lag_half, s.c_state, s.ring,
+        s.ring_pos, s.rate_kp, s.j_nom, s.drag_k, s.air, s.ext_force, s.produced,
+        s.gusts, s.gust, s.wind_mean, s.wind_counters, s.gust_a, s.gust_s, s.gust_shared,
+        s.keys, s.counters, s.noise, s.slot_nbr, s.slot_d, s.leader, s.obs,
+        s.sensing, s.sense_ring, s.sense_pos, s.dropout, s.n_slots, s.rows_all, s.rows_none,
+        s.expert, s.ex_applied, s.ex_mu, s.ex_offset, s.ex_state, s.ex_init, s.ex_mass, s.ex_inertia, s.ex_fmax,
+        s.ex_taumax, s.ex_gains, s.ex_dt, s.ex_obs64, s.ex_scaled, s.ex_wrench, s.ex_flags, s.ex_diag,
+        s.ex_action, s.thresholds, s.weights, s.term_cols, sig, reward, icpt, reason, effort, s.steps,
+        s.max_steps, terminated, truncated, s.done,
+    )  # fmt: skip
