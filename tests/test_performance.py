@@ -112,6 +112,37 @@ def test_fused_step_equals_the_parts_called_one_by_one(name, mode):
             np.testing.assert_array_equal(fused.produced_wrench, ref.produced_wrench)
 
 
+class _TabulatedTarget(qf.scenarios.Target):
+    """A Target the step kernel does not evaluate itself (the core tabulates it)."""
+
+    def compiled(self):
+        return None
+
+
+def test_compiled_disturbance_and_target_equal_their_tables():
+    """The kernel's own evaluation of a sinusoidal disturbance and a ``Target`` gives the same
+    trajectory, bit for bit, as the tables the core fills for any other kind."""
+    from quadformation_env.dynamics.disturbances import FunctionDisturbance
+
+    sc = qf.make_scenario("paper", disturbance_phase_range=3.0)
+    wind = sc.disturbance
+    tabulated = qf.make_scenario("paper", disturbance_phase_range=3.0, target=_TabulatedTarget(),
+                                 disturbance=FunctionDisturbance(lambda t: wind(t, 1)))
+    cores = [FormationSim(s, 2, action_mode="residual") for s in (sc, tabulated)]
+    assert not cores[0]._tables and cores[1]._tables
+    for core in cores:
+        core.reset([np.random.default_rng(5 + k) for k in range(2)])
+    g = np.random.default_rng(3)
+    for _ in range(20):
+        a = g.uniform(-1.0, 1.0, (2, sc.n, 4))
+        r0, r1 = cores[0].step(a), cores[1].step(a)
+        np.testing.assert_array_equal(cores[0].x, cores[1].x)
+        np.testing.assert_array_equal(r0.obs, r1.obs)
+        np.testing.assert_array_equal(cores[0]._dist, cores[1]._dist)
+        np.testing.assert_array_equal(cores[0]._tpos, cores[1]._tpos)
+    assert np.any(cores[0]._dist != 0.0) and np.any(cores[0].phase != 0.0)
+
+
 def test_clock_table_is_the_repeated_addition_of_the_step():
     t = np.array([0.0, 0.37, 12.345678])
     phase = np.array([0.0, 0.5, 1.25])

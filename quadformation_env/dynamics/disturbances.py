@@ -43,6 +43,12 @@ class Disturbance:
         """Upper bound on ``|component|`` over all time, shape ``(6,)`` (Assumption of boundedness)."""
         raise NotImplementedError
 
+    def sinusoids(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
+        """``(bias (6,), freqs (M,), cos_amp (M, 6), sin_amp (M, 6))`` when this disturbance
+        is :func:`sinusoids_into` of these arrays, bit for bit, so that the env's compiled step
+        can evaluate it itself; None (the default) when it is not (the env then calls it)."""
+        return None
+
     def __add__(self, other: Disturbance) -> CompositeDisturbance:
         if not isinstance(other, Disturbance):
             return NotImplemented
@@ -59,6 +65,9 @@ class ZeroDisturbance(Disturbance):
 
     def bound(self) -> np.ndarray:
         return np.zeros(6)
+
+    def sinusoids(self):
+        return np.zeros(6), np.zeros(0), np.zeros((0, 6)), np.zeros((0, 6))
 
 
 NO_DISTURBANCE = ZeroDisturbance()
@@ -98,8 +107,11 @@ class SinusoidalDisturbance(Disturbance):
     def __call__(self, t: np.ndarray, n: int) -> np.ndarray:
         t = np.asarray(t, dtype=np.float64)
         out = np.empty(t.shape + (n, 6))
-        _sinusoids(t.reshape(-1), self._bias, self._freqs, self._cos_amp, self._sin_amp, out.reshape(-1, n, 6))
+        sinusoids_into(t.reshape(-1), self._bias, self._freqs, self._cos_amp, self._sin_amp, out.reshape(-1, n, 6))
         return out
+
+    def sinusoids(self):
+        return self._bias, self._freqs, self._cos_amp, self._sin_amp
 
     def bound(self) -> np.ndarray:
         b = np.abs(np.asarray(self.bias, dtype=np.float64))
@@ -109,7 +121,7 @@ class SinusoidalDisturbance(Disturbance):
 
 
 @nb.njit(cache=True, error_model="numpy")
-def _sinusoids(t, bias, freqs, cos_amp, sin_amp, out):
+def sinusoids_into(t, bias, freqs, cos_amp, sin_amp, out):
     """``out[k, i] = bias + sum_m cos_amp[m] cos(freqs[m] t_k) + sin_amp[m] sin(freqs[m] t_k)`` for every vehicle i."""
     for k in range(t.shape[0]):
         for c in range(6):

@@ -57,7 +57,7 @@ from ..dynamics import (
 from ..dynamics.actuators import MODE_CTBR, MODE_ROTOR, MODE_WRENCH
 from ..dynamics.vehicle import GRAVITY
 from ..dynamics.wind import AIR_DENSITY
-from ..scenarios import CONSTRAINT_NAMES, Scenario
+from ..scenarios import CONSTRAINT_NAMES, Scenario, Target
 from .fused import ACTION_KINDS, STEP_FIELDS, advance_packed, clip_actions, clock_table, pack_step_args, setpoint
 from .sensors import MEASURED_END, degrade, observe
 
@@ -93,7 +93,8 @@ class StepResult:
     info: dict[str, np.ndarray]
     signals: np.ndarray | None = None
     """``(B, N, len(FormationSim.signal_keys))`` the per-agent float entries of ``info`` as
-    one array (``info[k]`` is the view ``signals[..., c]`` of key ``signal_keys[c]``)."""
+    one array (``info[k]`` is the view ``signals[..., c]`` of key ``signal_keys[c]``; the
+    array is that transposed view of a ``(S, B, N)`` block, so each ``info[k]`` is contiguous)."""
 
 
 class FormationSim:
@@ -230,6 +231,15 @@ class FormationSim:
         self._min_b3z = np.zeros((b, n))
         self._status = np.zeros(b, dtype=np.int64)
         self._tstage = np.arange(2 * scenario.substeps + 1) * (0.5 * scenario.sim_dt)
+        m, ts = self.samples_per_step, len(self._tstage)
+        self._times = np.zeros((b, m, ts))  # disturbance clock of the RK4 stages of every sample
+        self._dist = np.zeros((b, m, ts, n, 6))  # disturbance at those times
+        self._tpos = np.zeros((b, m, 3))  # target position at the end of every sample
+        sinusoids = scenario.disturbance.sinusoids()
+        self._dist_sinusoids = None if sinusoids is None else tuple(
+            np.ascontiguousarray(v, dtype=np.float64) for v in sinusoids)
+        self._target_compiled = scenario.target.compiled() if isinstance(scenario.target, Target) else None
+        self._tables = self._dist_sinusoids is None or self._target_compiled is None
         self._thresholds = np.array([c.collision_distance, c.sensing_range, self.cos_tilt_limit])
         w = scenario.reward
         self._weights = np.array([w.formation, w.target, w.control, w.cost, w.alive])
@@ -480,21 +490,23 @@ class FormationSim:
         a = self.check_actions(actions)
         sc, b, n, m = self.scenario, self.num_swarms, self.n, self.samples_per_step
         tk = np.empty((b, m + 1))
-        times = np.empty((b, m, len(self._tstage)))
-        clock_table(self.t, self.phase, sc.control_dt, self._tstage, tk, times)
-        dist = np.ascontiguousarray(sc.disturbance(times.reshape(b, -1), n), dtype=np.float64).reshape(
-            b, m, times.shape[2], n, 6)
-        tpos = np.ascontiguousarray(sc.target.position(tk[:, 1:]), dtype=np.float64)
-        sig = np.empty((b, n, len(self.signal_keys)))
+        if self._tables:  # a disturbance or target the kernel cannot evaluate: tabulate it here
+            times = self._times
+            clock_table(self.t, self.phase, sc.control_dt, self._tstage, tk, times)
+            if self._dist_sinusoids is None:
+                self._dist[...] = sc.disturbance(times.reshape(b, -1), n).reshape(self._dist.shape)
+            if self._target_compiled is None:
+                self._tpos[...] = sc.target.position(tk[:, 1:])
+        block = np.empty((len(self.signal_keys), b, n))  # info[k] = block[c], contiguous
+        sig = block.transpose(1, 2, 0)
         reward = np.empty((b, n))
         icpt = np.empty(b)
         code = np.empty(b, dtype=np.int64)
         effort = np.empty((b, m, 2))
         terminated, truncated = np.empty(b, dtype=bool), np.empty(b, dtype=bool)
-        advance_packed(self._step_args, a, dist, tpos, sig, reward, icpt, code, effort, terminated, truncated)
-        self._target_pos = tpos[:, -1]
+        advance_packed(self._step_args, a, tk, sig, reward, icpt, code, effort, terminated, truncated)
         self._samples = (tk, effort)
-        info = dict(zip(self.signal_keys, np.moveaxis(sig, -1, 0), strict=True))
+        info = dict(zip(self.signal_keys, block, strict=True))
         info["interception_error"] = icpt
         info["termination_reason"] = _REASONS[code]
         info["time"] = self.t.copy()
@@ -534,7 +546,8 @@ class FormationSim:
         head = (
             kind, self.samples_per_step, float(sc.control_dt), self.residual_scale, *safety, *self._action_map,
             z((b, n, 4)), z((b, n, 4)), z((b, n, 4)),
-            self.x, self.t,
+            self.x, self.t, self._dist, self._tpos, self.phase, self._tstage, self._times,
+            *self._table_args(),
         )
         pl = self.plant
         phys = (pl["mass"], pl["inertia"], pl["inertia_inv"], float(sc.sim_dt), int(sc.substeps), self.edges,
@@ -574,6 +587,16 @@ class FormationSim:
         values = head + phys + actuation + gusts + sense + expert + signals + (self.steps, self.max_steps, self.done)
         self._step_args = pack_step_args(dict(zip(STEP_FIELDS, values, strict=True)))
 
+    def _table_args(self) -> tuple:
+        """:func:`envs.fused.advance`'s ``dist_compiled ... target_prm``: the disturbance and
+        target the kernel evaluates itself (placeholders for a table the step fills)."""
+        z = np.zeros
+        sn = self._dist_sinusoids
+        dist = (False, z(6), z(0), z((0, 6)), z((0, 6))) if sn is None else (True, *sn)
+        tg = self._target_compiled
+        target = (False, 0, z(9)) if tg is None else (True, int(tg[0]), np.ascontiguousarray(tg[1], dtype=np.float64))
+        return dist + target
+
     def command(self, applied: np.ndarray) -> np.ndarray:
         """The setpoint ``(B, N, 4)`` of clipped actions ``applied`` in the action mode's units.
 
@@ -607,7 +630,7 @@ class FormationSim:
         return np.sqrt(np.maximum(self._c_state, 0.0))
 
     def _observe(self, mask: np.ndarray | None) -> None:
-        tp = self._target_pos = self.scenario.target.position(self.t)
+        tp = self.scenario.target.position(self.t)
         if mask is None:
             observe(self.x, tp, self.t, self.keys, self.counters, self.noise, self.slot_nbr, self.slot_d,
                     self.scenario.leader, self.funnel, self.obs)

@@ -11,9 +11,14 @@ same numbers, bit for bit, as calling the parts one by one from Python (what the
 before this kernel existed; ``tests/test_performance.py`` checks it against a recorded
 fixture).
 
-What stays in Python, once per agent step whatever ``M``, ``B`` or ``N``: validating the
-actions, evaluating the disturbance and the target for all ``M`` samples in one vectorised
-call each (they are user-replaceable numpy functions of time), and assembling the outputs.
+The kernel also evaluates the disturbance and the target at every sample when they are of a
+compiled kind (sinusoids: ``Disturbance.sinusoids``; a ``scenarios.Target``). What stays in
+Python, once per agent step whatever ``M``, ``B`` or ``N``: validating the actions, tabulating
+a disturbance or target of any other kind (a user-replaceable numpy function of time) for all
+``M`` samples in one vectorised call, and assembling the outputs.
+
+The persistent arguments travel in one :class:`StepArgs` structure (:func:`advance_packed`):
+a call from Python then unboxes about ten objects instead of about a hundred.
 """
 
 from __future__ import annotations
@@ -24,8 +29,10 @@ from numba.experimental import structref
 
 from ..control.hosted import expert_sample
 from ..control.safety import limit_velocity_residual, scale_wrench_residual
+from ..dynamics.disturbances import sinusoids_into
 from ..dynamics.rigid_body import integrate, integrate_actuated
 from ..dynamics.wind import advance_gusts
+from ..scenarios.targets import target_into
 from .sensors import degrade, observe
 from .signals import step_signals
 
@@ -64,7 +71,8 @@ def setpoint(kind, applied, f_nom, tau_nom, max_rate, c_hi, out):
 def advance(
     a, kind, samples, control_dt, residual_scale, safety_on, safety_param, d_c, r_c, safety_it, safety_am, sf_it,
     sf_am, f_nom, tau_nom, max_rate, c_hi_cmd, res, applied, cmd,
-    x, t, dist, tpos, mass, inertia, inertia_inv, sim_dt, n_sub, edges, edge_d, funnel, limits,
+    x, t, dist, tpos, tk, phase, tstage, times, dist_compiled, dist_bias, dist_freqs, dist_cos, dist_sin,
+    target_compiled, target_code, target_prm, mass, inertia, inertia_inv, sim_dt, n_sub, edges, edge_d, funnel, limits,
     min_pair, max_edge, funnel_m, min_b3z, status,
     actuated, act_mode, motors, alloc, mix, c_lo, c_hi, lag_half, c_state, ring, ring_pos, rate_kp, j_nom, drag_k,
     air, ext_force, produced,
@@ -92,6 +100,13 @@ def advance(
         x, t: the batch state ``(B, N, 13)`` and clocks ``(B,)``.
         dist: ``(B, M, 2 n_sub + 1, N, 6)`` disturbance at the RK4 stage times of every sample.
         tpos: ``(B, M, 3)`` target position at the end of every sample, m.
+        tk: ``(B, M + 1)`` out: the sample boundary times; times: ``(B, M, 2 n_sub + 1)``
+            scratch: the disturbance clock (both by :func:`clock_table` of ``t``, ``phase``,
+            ``tstage``).
+        dist_compiled, dist_bias ... dist_sin: when set, ``dist`` is filled here by
+            :func:`dynamics.disturbances.sinusoids_into` of these arrays; otherwise it holds the
+            table the caller evaluated. target_compiled, target_code, target_prm: the same for
+            ``tpos`` and :func:`scenarios.targets.target_into`.
         mass ... status: the plant and the constraint outputs of :func:`dynamics.integrate`.
         actuated ... produced: :func:`dynamics.integrate_actuated`'s extra arguments, used
             when ``actuated``.
@@ -113,6 +128,13 @@ def advance(
             and not terminated; either.
     """
     nb_, n, na = a.shape
+    clock_table(t, phase, control_dt, tstage, tk, times)
+    if dist_compiled:
+        sinusoids_into(times.reshape(-1), dist_bias, dist_freqs, dist_cos, dist_sin,
+                       dist.reshape((-1, n, dist.shape[4])))
+    if target_compiled:
+        for b in range(nb_):
+            target_into(target_code, 0, target_prm, tk[b, 1:], tpos[b])
     safety_it[:] = 0.0
     safety_am[:] = 0.0
     for k in range(samples):
@@ -241,26 +263,27 @@ def clip_actions(a, out):
 STEP_FIELDS = (
     "kind", "samples", "control_dt", "residual_scale", "safety_on", "safety_param", "d_c", "r_c", "safety_it",
     "safety_am", "sf_it", "sf_am", "f_nom", "tau_nom", "max_rate", "c_hi_cmd", "res", "applied", "cmd", "x", "t",
-    "mass", "inertia", "inertia_inv", "sim_dt", "n_sub", "edges", "edge_d", "funnel", "limits", "min_pair",
-    "max_edge", "funnel_m", "min_b3z", "status",
-    "actuated", "act_mode", "motors", "alloc", "mix", "c_lo", "c_hi", "lag_half", "c_state", "ring", "ring_pos",
-    "rate_kp", "j_nom", "drag_k", "air", "ext_force", "produced",
-    "gusts", "gust", "wind_mean", "wind_counters", "gust_a", "gust_s", "gust_shared",
-    "keys", "counters", "noise", "slot_nbr", "slot_d", "leader", "obs",
-    "sensing", "sense_ring", "sense_pos", "dropout", "n_slots", "rows_all", "rows_none",
-    "expert", "ex_applied", "ex_mu", "ex_offset", "ex_state", "ex_init", "ex_mass", "ex_inertia", "ex_fmax",
-    "ex_taumax", "ex_gains", "ex_dt", "ex_obs64", "ex_scaled", "ex_wrench", "ex_flags", "ex_diag", "ex_action",
-    "thresholds", "weights", "term_cols", "steps", "max_steps", "done",
+    "dist", "tpos", "phase", "tstage", "times", "dist_compiled", "dist_bias", "dist_freqs", "dist_cos", "dist_sin",
+    "target_compiled", "target_code", "target_prm", "mass", "inertia", "inertia_inv", "sim_dt", "n_sub", "edges",
+    "edge_d", "funnel", "limits", "min_pair", "max_edge", "funnel_m", "min_b3z", "status", "actuated", "act_mode",
+    "motors", "alloc", "mix", "c_lo", "c_hi", "lag_half", "c_state", "ring", "ring_pos", "rate_kp", "j_nom", "drag_k",
+    "air", "ext_force", "produced", "gusts", "gust", "wind_mean", "wind_counters", "gust_a", "gust_s", "gust_shared",
+    "keys", "counters", "noise", "slot_nbr", "slot_d", "leader", "obs", "sensing", "sense_ring", "sense_pos",
+    "dropout", "n_slots", "rows_all", "rows_none", "expert", "ex_applied", "ex_mu", "ex_offset", "ex_state",
+    "ex_init", "ex_mass", "ex_inertia", "ex_fmax", "ex_taumax", "ex_gains", "ex_dt", "ex_obs64", "ex_scaled",
+    "ex_wrench", "ex_flags", "ex_diag", "ex_action", "thresholds", "weights", "term_cols", "steps", "max_steps",
+    "done",
 )  # fmt: skip
 """The arguments of :func:`advance` that persist across agent steps, in order: the fields of
-:class:`StepArgs`. The others (``a``, ``dist``, ``tpos`` and the per-step outputs) are passed
-to :func:`advance_packed` at every call."""
+:class:`StepArgs`. The others (``a`` and the per-step outputs) are passed to
+:func:`advance_packed` at every call."""
 
 READ_ONLY_FIELDS = frozenset((
     "f_nom", "tau_nom", "max_rate", "c_hi_cmd", "mass", "inertia", "inertia_inv", "edges", "edge_d", "funnel",
-    "limits", "alloc", "mix", "c_lo", "c_hi", "lag_half", "rate_kp", "j_nom", "drag_k", "gust_s", "noise", "slot_nbr",
-    "slot_d", "rows_all", "rows_none", "ex_mu", "ex_mass", "ex_inertia", "ex_fmax", "ex_taumax", "ex_gains",
-    "thresholds", "weights", "term_cols",
+    "limits", "tstage", "dist_bias", "dist_freqs", "dist_cos", "dist_sin", "target_prm", "alloc", "mix", "c_lo",
+    "c_hi", "lag_half", "rate_kp", "j_nom", "drag_k", "gust_s", "noise", "slot_nbr", "slot_d", "rows_all",
+    "rows_none", "ex_mu", "ex_mass", "ex_inertia", "ex_fmax", "ex_taumax", "ex_gains", "thresholds", "weights",
+    "term_cols",
 ))  # fmt: skip
 """Parameters :func:`advance` only reads. They are packed as read-only views whatever the
 source array's flag, so that a scenario with writable parameters and one with frozen ones
@@ -308,20 +331,19 @@ def _read_only(a: np.ndarray) -> np.ndarray:
 
 
 @nb.njit(cache=True, error_model="numpy")
-def advance_packed(s, a, dist, tpos, sig, reward, icpt, reason, effort, terminated, truncated):
+def advance_packed(s, a, tk, sig, reward, icpt, reason, effort, terminated, truncated):
     """:func:`advance` with its persistent arguments from ``s`` (:class:`StepArgs`)."""
     advance(
-        a, s.kind, s.samples, s.control_dt, s.residual_scale, s.safety_on, s.safety_param, s.d_c, s.r_c,
-        s.safety_it, s.safety_am, s.sf_it, s.sf_am, s.f_nom, s.tau_nom, s.max_rate, s.c_hi_cmd, s.res, s.applied,
-        s.cmd, s.x, s.t, dist, tpos, s.mass, s.inertia, s.inertia_inv, s.sim_dt, s.n_sub, s.edges, s.edge_d,
-        s.funnel, s.limits, s.min_pair, s.max_edge, s.funnel_m, s.min_b3z, s.status,
-        s.actuated, s.act_mode, s.motors, s.alloc, s.mix, s.c_lo, s.c_hi, s.lag_half, s.c_state, s.ring,
-        s.ring_pos, s.rate_kp, s.j_nom, s.drag_k, s.air, s.ext_force, s.produced,
-        s.gusts, s.gust, s.wind_mean, s.wind_counters, s.gust_a, s.gust_s, s.gust_shared,
-        s.keys, s.counters, s.noise, s.slot_nbr, s.slot_d, s.leader, s.obs,
-        s.sensing, s.sense_ring, s.sense_pos, s.dropout, s.n_slots, s.rows_all, s.rows_none,
-        s.expert, s.ex_applied, s.ex_mu, s.ex_offset, s.ex_state, s.ex_init, s.ex_mass, s.ex_inertia, s.ex_fmax,
-        s.ex_taumax, s.ex_gains, s.ex_dt, s.ex_obs64, s.ex_scaled, s.ex_wrench, s.ex_flags, s.ex_diag,
-        s.ex_action, s.thresholds, s.weights, s.term_cols, sig, reward, icpt, reason, effort, s.steps,
-        s.max_steps, terminated, truncated, s.done,
+        a, s.kind, s.samples, s.control_dt, s.residual_scale, s.safety_on, s.safety_param, s.d_c, s.r_c, s.safety_it,
+        s.safety_am, s.sf_it, s.sf_am, s.f_nom, s.tau_nom, s.max_rate, s.c_hi_cmd, s.res, s.applied, s.cmd, s.x, s.t,
+        s.dist, s.tpos, tk, s.phase, s.tstage, s.times, s.dist_compiled, s.dist_bias, s.dist_freqs, s.dist_cos,
+        s.dist_sin, s.target_compiled, s.target_code, s.target_prm, s.mass, s.inertia, s.inertia_inv, s.sim_dt,
+        s.n_sub, s.edges, s.edge_d, s.funnel, s.limits, s.min_pair, s.max_edge, s.funnel_m, s.min_b3z, s.status,
+        s.actuated, s.act_mode, s.motors, s.alloc, s.mix, s.c_lo, s.c_hi, s.lag_half, s.c_state, s.ring, s.ring_pos,
+        s.rate_kp, s.j_nom, s.drag_k, s.air, s.ext_force, s.produced, s.gusts, s.gust, s.wind_mean, s.wind_counters,
+        s.gust_a, s.gust_s, s.gust_shared, s.keys, s.counters, s.noise, s.slot_nbr, s.slot_d, s.leader, s.obs,
+        s.sensing, s.sense_ring, s.sense_pos, s.dropout, s.n_slots, s.rows_all, s.rows_none, s.expert, s.ex_applied,
+        s.ex_mu, s.ex_offset, s.ex_state, s.ex_init, s.ex_mass, s.ex_inertia, s.ex_fmax, s.ex_taumax, s.ex_gains,
+        s.ex_dt, s.ex_obs64, s.ex_scaled, s.ex_wrench, s.ex_flags, s.ex_diag, s.ex_action, s.thresholds, s.weights,
+        s.term_cols, sig, reward, icpt, reason, effort, s.steps, s.max_steps, terminated, truncated, s.done,
     )  # fmt: skip

@@ -39,15 +39,20 @@ def agent_infos(info: dict[str, np.ndarray], row: int, agents: list[str], signal
     ``signals``/``keys`` (``StepResult.signals``, ``FormationSim.signal_keys``), when given,
     supply those per-agent float entries in one conversion instead of one per key.
     """
-    swarm = {k: (info[k][row].item() if hasattr(info[k][row], "item") else info[k][row])
-             for k in SWARM_INFO_KEYS if k in info}
-    skip = set(SWARM_INFO_KEYS) | (set(keys) if signals is not None else set())
-    rest = {k: v[row].tolist() for k, v in info.items() if k not in skip}
-    rows = signals[row].tolist() if signals is not None else None
+    swarm = {}
+    for k in SWARM_INFO_KEYS:
+        if k in info:
+            v = info[k][row]
+            swarm[k] = v.item() if isinstance(v, np.generic) else v
+    if signals is None:
+        keys = ()
+    covered = frozenset(keys).union(swarm)
+    rest = [(k, v[row].tolist()) for k, v in info.items() if k not in covered]
+    rows = signals[row].tolist() if signals is not None else [()] * len(agents)
     out = {}
     for i, name in enumerate(agents):
-        d = dict(zip(keys, rows[i], strict=True)) if rows is not None else {}
-        for k, v in rest.items():
+        d = dict(zip(keys, rows[i], strict=True))
+        for k, v in rest:
             d[k] = v[i]
         d.update(swarm)
         out[name] = d

@@ -70,12 +70,17 @@ class Target:
     def _evaluate(self, t, derivative: int) -> np.ndarray:
         t = np.asarray(t, dtype=np.float64)
         out = np.empty(t.shape + (3,))
-        _target(self._code, derivative, self._prm, np.ascontiguousarray(t).reshape(-1), out.reshape(-1, 3))
+        target_into(self._code, derivative, self._prm, np.ascontiguousarray(t).reshape(-1), out.reshape(-1, 3))
         return out
+
+    def compiled(self) -> tuple[int, np.ndarray]:
+        """``(kind code, parameters)``: :meth:`position` is ``target_into(code, 0, parameters, t, out)``
+        (what the env's compiled step evaluates)."""
+        return self._code, self._prm
 
 
 @nb.njit(cache=True, error_model="numpy")
-def _target(kind, derivative, prm, t, out):
+def target_into(kind, derivative, prm, t, out):
     """Position (``derivative = 0``) or velocity (1) of a target of kind ``TARGET_KINDS[kind]``
     at the times ``t`` (K,), into ``out`` (K, 3); ``prm`` = (r, w, h, lam, A_z, w_z, c_x, c_y, c_z)."""
     r, w, h, lam, az, wz = prm[0], prm[1], prm[2], prm[3], prm[4], prm[5]
