@@ -49,8 +49,7 @@ class SwarmPolicy:
     def __call__(self, observations):
         if isinstance(observations, dict):
             obs = np.array([observations[a] for a in self.agents])[None]
-            act = self.act(obs)[0]
-            return {a: act[i] for i, a in enumerate(self.agents) if a in observations}
+            return dict(zip(self.agents, self.act(obs)[0], strict=True))
         return self.act(np.asarray(observations))
 
     def act(self, obs: np.ndarray) -> np.ndarray:  # pragma: no cover - interface
@@ -108,8 +107,9 @@ class ExpertPolicy(SwarmPolicy):
         if obs.shape[:2] != self.expert.state.shape[:2]:
             raise ValueError(f"observations of shape {obs.shape} do not match the env's (B, N) = "
                              f"{self.expert.state.shape[:2]}")
-        fresh = obs[:, 0, ol.TIME] == 0.0
-        if fresh.any():
+        clock = obs[:, 0, ol.TIME]
+        if not clock.all():  # some swarm at t = 0: a new episode
+            fresh = clock == 0.0
             self.check_funnel(obs[fresh])
             self.expert.reset(fresh)
         if self.mode != "wrench":

@@ -19,6 +19,8 @@ Reward, costs and termination: see :class:`quadformation_env.scenarios.RewardWei
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 from gymnasium import spaces
 from gymnasium.utils import seeding
@@ -39,24 +41,28 @@ def agent_infos(info: dict[str, np.ndarray], row: int, agents: list[str], signal
     ``signals``/``keys`` (``StepResult.signals``, ``FormationSim.signal_keys``), when given,
     supply those per-agent float entries in one conversion instead of one per key.
     """
-    swarm = {}
-    for k in SWARM_INFO_KEYS:
-        if k in info:
-            v = info[k][row]
-            swarm[k] = v.item() if isinstance(v, np.generic) else v
     if signals is None:
         keys = ()
-    covered = frozenset(keys).union(swarm)
-    rest = [(k, v[row].tolist()) for k, v in info.items() if k not in covered]
-    rows = signals[row].tolist() if signals is not None else [()] * len(agents)
+    all_keys, swarm_keys, rest_keys = _info_layout(keys, tuple(info))
+    swarm = [info[k][row] for k in swarm_keys]
+    swarm = [v.item() if isinstance(v, np.generic) else v for v in swarm]
+    rest = [info[k][row].tolist() for k in rest_keys]
+    rows = signals[row].tolist() if signals is not None else [[]] * len(agents)
     out = {}
     for i, name in enumerate(agents):
-        d = dict(zip(keys, rows[i], strict=True))
-        for k, v in rest:
+        d = dict(zip(all_keys, rows[i] + swarm, strict=False))  # equal lengths by construction
+        for k, v in zip(rest_keys, rest, strict=True):
             d[k] = v[i]
-        d.update(swarm)
         out[name] = d
     return out
+
+
+@functools.lru_cache(maxsize=64)
+def _info_layout(keys: tuple[str, ...], info_keys: tuple[str, ...]) -> tuple[tuple, tuple, tuple]:
+    """``(signal and swarm keys, swarm keys, other per-agent keys)`` of an info dict."""
+    swarm_keys = tuple(k for k in SWARM_INFO_KEYS if k in info_keys)
+    covered = set(keys) | set(swarm_keys)
+    return (*keys, *swarm_keys), swarm_keys, tuple(k for k in info_keys if k not in covered)
 
 
 class FormationParallelEnv(ParallelEnv):
@@ -163,16 +169,18 @@ class FormationParallelEnv(ParallelEnv):
         """
         if not isinstance(actions, dict):
             raise ValueError(f"actions must be a dict agent -> action, got {type(actions).__name__}")
-        if len(actions) != len(self.agents) or any(a not in actions for a in self.agents):
-            missing = [a for a in self.agents if a not in actions]
-            unknown = [a for a in actions if a not in self.agents]
-            raise ValueError(f"actions must have one entry per live agent: missing {missing}, unknown {unknown}")
+        agents = self.agents
         try:  # fast path (the core checks finiteness and names the agent); the loop below names what is wrong
-            out = np.array([actions[a] for a in self.agents], dtype=np.float64)
-            if out.shape == (len(self.agents), self.core.action_dim):
-                return out[None]
-        except (TypeError, ValueError):
+            if len(actions) == len(agents):  # and every live agent present: no unknown one either
+                out = np.array([actions[a] for a in agents], dtype=np.float64)
+                if out.shape == (len(agents), self.core.action_dim):
+                    return out[None]
+        except (KeyError, TypeError, ValueError):
             pass
+        if len(actions) != len(agents) or any(a not in actions for a in agents):
+            missing = [a for a in agents if a not in actions]
+            unknown = [a for a in actions if a not in agents]
+            raise ValueError(f"actions must have one entry per live agent: missing {missing}, unknown {unknown}")
         for name in self.agents:
             try:
                 a = np.asarray(actions[name], dtype=np.float64)
@@ -190,10 +198,10 @@ class FormationParallelEnv(ParallelEnv):
         res = self.core.step(self.stack_actions(actions))
         term, trunc = bool(res.terminated[0]), bool(res.truncated[0])
         agents = self.agents
-        observations = {a: res.obs[0, i].copy() for i, a in enumerate(agents)}
-        rewards = {a: float(res.reward[0, i]) for i, a in enumerate(agents)}
-        terminations = {a: term for a in agents}
-        truncations = {a: trunc for a in agents}
+        observations = dict(zip(agents, res.obs[0].copy(), strict=True))  # rows of one copy: the core reuses its buffer
+        rewards = dict(zip(agents, res.reward[0].tolist(), strict=True))
+        terminations = dict.fromkeys(agents, term)
+        truncations = dict.fromkeys(agents, trunc)
         infos = agent_infos(res.info, 0, agents, res.signals, self.core.signal_keys)
         if term or trunc:
             self.agents = []
