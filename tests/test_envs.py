@@ -343,6 +343,25 @@ def test_env_pickles_and_continues_identically():
         np.testing.assert_array_equal(o1[a], o2[a])
 
 
+@pytest.mark.parametrize("mode", ["wrench", "residual_velocity"])
+def test_env_and_expert_policy_pickle_mid_episode_and_fly_on_identically(mode):
+    """The compiled argument structures (the core's StepArgs, the expert's ExpertArgs) are
+    not pickled but packed again over the clone's own arrays."""
+    env = qf.parallel_env("paper", action_mode=mode)
+    obs, _ = env.reset(seed=4)
+    pol = qf.ExpertPolicy(env)
+    for _ in range(5):
+        obs, *_ = env.step(pol(obs))
+    env2, pol2, obs2 = pickle.loads(pickle.dumps((env, pol, obs)))
+    for _ in range(5):
+        obs, *_ = env.step(pol(obs))
+        obs2, *_ = env2.step(pol2(obs2))
+        for a in obs:
+            np.testing.assert_array_equal(obs[a], obs2[a])
+    np.testing.assert_array_equal(env.state(), env2.state())
+    assert env.core.x is not env2.core.x and env.core.x.base is not env2.core.x
+
+
 def test_rgb_array_render():
     pytest.importorskip("matplotlib")
     env = qf.parallel_env("paper", render_mode="rgb_array")

@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import numba as nb
 import numpy as np
+from numba.experimental import structref
 
 from .. import obs_layout as ol
 from .expert import NDIAG, STATE_SIZE, expert_kernel_offset
@@ -107,6 +108,7 @@ class BatchedExpert:
         self.v_offset: np.ndarray | None = None
         """``(B, N, 3)`` velocity offset added to the profile (``residual_velocity``), or None."""
         self._rest = None  # the arguments of expert_sample after obs (built at the first call)
+        self._packed = None  # the same packed in an ExpertArgs, with the v_offset it was built for
 
     def reset(self, mask: np.ndarray | None = None) -> None:
         """Re-initialise the swarms in ``mask`` (all if None) at their next call."""
@@ -130,7 +132,12 @@ class BatchedExpert:
         if applied_prev is not None:
             self.applied[...] = applied_prev
         if rows is None:
-            expert_sample(*self.sample_args(obs))
+            packed = self._packed
+            if packed is None or packed[0] is not self.v_offset:
+                args = dict(zip(SAMPLE_ARGS, self.sample_args(obs), strict=True))
+                packed = self._packed = (self.v_offset, _pack_expert(tuple(
+                    read_only_view(args[k]) if k in _READ_ONLY else args[k] for k in EXPERT_FIELDS)))
+            expert_sample_packed(packed[1], obs)
             return self.action
         idx = np.flatnonzero(rows)
         args = dict(zip(SAMPLE_ARGS, self.sample_args(obs), strict=True))
@@ -141,6 +148,11 @@ class BatchedExpert:
         for k in _OUTPUTS:
             getattr(self, k)[idx] = args[k]
         return self.action
+
+    def __getstate__(self) -> dict:
+        state = self.__dict__.copy()
+        state["_packed"] = None  # a compiled object over this instance's arrays: packed again when called
+        return state
 
     def sample_args(self, obs: np.ndarray) -> tuple:
         """The arguments of :func:`expert_sample` (named in :data:`SAMPLE_ARGS`) for all ``B``
@@ -165,6 +177,7 @@ SAMPLE_ARGS = ("obs", "applied", "mu", "v_offset", "state", "needs_init", "mass"
                "funnel", "gains", "dt", "f_lim", "tau_lim", "obs64", "scaled", "wrench", "flags", "diag", "action")
 """Names of :func:`expert_sample`'s arguments, in order (``BatchedExpert.sample_args``)."""
 _SHARED = frozenset(("funnel", "gains", "dt"))  # the rest lead with B
+_READ_ONLY = frozenset(("mu", "mass", "inertia", "f_max", "tau_max", "funnel", "gains", "f_lim", "tau_lim"))
 _OUTPUTS = ("applied", "state", "needs_init", "wrench", "flags", "diag", "action")  # written; BatchedExpert attributes
 
 
@@ -206,6 +219,49 @@ def expert_sample(obs, applied, mu, v_offset, state, needs_init, mass, inertia, 
                 ac = min(max(w[1 + c] / tau_lim[b, i, c], -1.0), 1.0)
                 action[b, i, 1 + c] = np.float64(np.float32(ac))
                 applied[b, i, 1 + c] = action[b, i, 1 + c] * tau_lim[b, i, c]
+
+
+def read_only_view(a):
+    """``a`` as a read-only view (scalars unchanged). Compiled-argument structures hold their
+    parameters this way, so that writable and frozen source arrays give one numba type."""
+    if not isinstance(a, np.ndarray):
+        return a
+    v = a.view()
+    v.flags.writeable = False
+    return v
+
+
+EXPERT_FIELDS = SAMPLE_ARGS[1:]
+"""The fields of :class:`ExpertArgs`: :func:`expert_sample`'s arguments after ``obs``."""
+
+
+@structref.register
+class ExpertArgsType(nb.types.StructRef):
+    """Numba type of :class:`ExpertArgs`."""
+
+    def preprocess_fields(self, fields):
+        return tuple((name, nb.types.unliteral(typ)) for name, typ in fields)
+
+
+class ExpertArgs(structref.StructRefProxy):
+    """:data:`EXPERT_FIELDS` in one compiled object: a call unboxes it once instead of 20
+    arrays (see ``envs.fused.StepArgs``)."""
+
+
+structref.define_proxy(ExpertArgs, ExpertArgsType, list(EXPERT_FIELDS))
+
+
+@nb.njit(cache=True)
+def _pack_expert(args):
+    return ExpertArgs(*args)
+
+
+@nb.njit(cache=True, error_model="numpy")
+def expert_sample_packed(e, obs):
+    """:func:`expert_sample` of ``obs`` with its other arguments from ``e`` (:class:`ExpertArgs`)."""
+    expert_sample(obs, e.applied, e.mu, e.v_offset, e.state, e.needs_init, e.mass, e.inertia, e.f_max, e.tau_max,
+                  e.funnel, e.gains, e.dt, e.f_lim, e.tau_lim, e.obs64, e.scaled, e.wrench, e.flags, e.diag,
+                  e.action)
 
 
 class HostedExpert(BatchedExpert):

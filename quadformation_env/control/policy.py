@@ -48,8 +48,8 @@ class SwarmPolicy:
 
     def __call__(self, observations):
         if isinstance(observations, dict):
-            obs = np.array([observations[a] for a in self.agents])[None]
-            return dict(zip(self.agents, self.act(obs)[0], strict=True))
+            act = self.act(np.array([observations[a] for a in self.agents])[None])[0]
+            return {a: act[i] for i, a in enumerate(self.agents)}
         return self.act(np.asarray(observations))
 
     def act(self, obs: np.ndarray) -> np.ndarray:  # pragma: no cover - interface

@@ -122,16 +122,24 @@ class SinusoidalDisturbance(Disturbance):
 
 @nb.njit(cache=True, error_model="numpy")
 def sinusoids_into(t, bias, freqs, cos_amp, sin_amp, out):
-    """``out[k, i] = bias + sum_m cos_amp[m] cos(freqs[m] t_k) + sin_amp[m] sin(freqs[m] t_k)`` for every vehicle i."""
+    """``out[k, i] = bias + sum_m cos_amp[m] cos(freqs[m] t_k) + sin_amp[m] sin(freqs[m] t_k)`` for every vehicle i.
+
+    Each component sums its cosine terms and its sine terms in the order of ``m``; the
+    cosine and sine of ``freqs[m] t_k`` are taken once for all six components."""
+    cs = np.empty(6)
+    sn = np.empty(6)
     for k in range(t.shape[0]):
+        cs[:] = 0.0
+        sn[:] = 0.0
+        for m in range(freqs.shape[0]):
+            wt = t[k] * freqs[m]
+            cw = np.cos(wt)
+            sw = np.sin(wt)
+            for c in range(6):
+                cs[c] += cw * cos_amp[m, c]
+                sn[c] += sw * sin_amp[m, c]
         for c in range(6):
-            cs = 0.0
-            sn = 0.0
-            for m in range(freqs.shape[0]):
-                wt = t[k] * freqs[m]
-                cs += np.cos(wt) * cos_amp[m, c]
-                sn += np.sin(wt) * sin_amp[m, c]
-            v = bias[c] + cs + sn if freqs.shape[0] else bias[c]
+            v = bias[c] + cs[c] + sn[c] if freqs.shape[0] else bias[c]
             for i in range(out.shape[1]):
                 out[k, i, c] = v
 

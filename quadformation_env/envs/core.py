@@ -506,7 +506,8 @@ class FormationSim:
         terminated, truncated = np.empty(b, dtype=bool), np.empty(b, dtype=bool)
         advance_packed(self._step_args, a, tk, sig, reward, icpt, code, effort, terminated, truncated)
         self._samples = (tk, effort)
-        info = dict(zip(self.signal_keys, block, strict=True))
+        # (one row per key by construction; strict=True costs ~1 us over a numpy array)
+        info = dict(zip(self.signal_keys, block))  # noqa: B905
         info["interception_error"] = icpt
         info["termination_reason"] = _REASONS[code]
         info["time"] = self.t.copy()

@@ -27,7 +27,7 @@ import numba as nb
 import numpy as np
 from numba.experimental import structref
 
-from ..control.hosted import expert_sample
+from ..control.hosted import expert_sample, read_only_view
 from ..control.safety import limit_velocity_residual, scale_wrench_residual
 from ..dynamics.disturbances import sinusoids_into
 from ..dynamics.rigid_body import integrate, integrate_actuated
@@ -321,13 +321,7 @@ def pack_step_args(values: dict) -> StepArgs:
     if set(values) != set(STEP_FIELDS):
         raise ValueError(f"pack_step_args: missing {sorted(set(STEP_FIELDS) - set(values))}, "
                          f"unknown {sorted(set(values) - set(STEP_FIELDS))}")
-    return _pack(tuple(_read_only(values[k]) if k in READ_ONLY_FIELDS else values[k] for k in STEP_FIELDS))
-
-
-def _read_only(a: np.ndarray) -> np.ndarray:
-    v = a.view()
-    v.flags.writeable = False
-    return v
+    return _pack(tuple(read_only_view(values[k]) if k in READ_ONLY_FIELDS else values[k] for k in STEP_FIELDS))
 
 
 @nb.njit(cache=True, error_model="numpy")

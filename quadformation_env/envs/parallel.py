@@ -198,7 +198,8 @@ class FormationParallelEnv(ParallelEnv):
         res = self.core.step(self.stack_actions(actions))
         term, trunc = bool(res.terminated[0]), bool(res.truncated[0])
         agents = self.agents
-        observations = dict(zip(agents, res.obs[0].copy(), strict=True))  # rows of one copy: the core reuses its buffer
+        obs = res.obs[0].copy()  # one copy: the core reuses its buffer
+        observations = {a: obs[i] for i, a in enumerate(agents)}
         rewards = dict(zip(agents, res.reward[0].tolist(), strict=True))
         terminations = dict.fromkeys(agents, term)
         truncations = dict.fromkeys(agents, trunc)
