@@ -201,3 +201,29 @@ def test_changing_residual_scale_or_safety_after_construction_takes_effect():
         core.residual_scale = -1.0
     with pytest.raises(ValueError, match="residual modes"):
         FormationSim(sc, 1).safety = SafetyLayer()
+
+
+def test_step_accepts_any_float_layout_and_rejects_non_finite_actions_before_any_change():
+    core = FormationSim(qf.make_scenario("paper"), 2)
+    core.reset([np.random.default_rng(k) for k in range(2)])
+    hover = core.hover_action()
+    x0, t0, obs0 = core.x.copy(), core.t.copy(), core.obs.copy()
+    bad = hover.copy()
+    bad[1, 2, 3] = np.nan
+    with pytest.raises(ValueError, match=r"quad_2 \(swarm 1\) is not finite"):
+        core.step(bad)
+    np.testing.assert_array_equal(core.x, x0)
+    np.testing.assert_array_equal(core.t, t0)
+    np.testing.assert_array_equal(core.obs, obs0)
+    assert (core.steps == 0).all()
+    # read-only and Fortran-ordered copies step identically (no second compiled layout); float32 is cast
+    twins = [FormationSim(qf.make_scenario("paper"), 2) for _ in range(3)]
+    for tw in twins:
+        tw.reset([np.random.default_rng(k) for k in range(2)])
+    ro = hover.copy()
+    ro.flags.writeable = False
+    for tw, a in zip(twins, (ro, np.asfortranarray(hover), hover.astype(np.float32)), strict=True):
+        tw.step(a)
+    core.step(hover)
+    for tw in twins[:2]:
+        np.testing.assert_array_equal(tw.x, core.x)

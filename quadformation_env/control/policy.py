@@ -95,6 +95,7 @@ class ExpertPolicy(SwarmPolicy):
             )
         p = core.params  # nominal: never the randomised plant's
         gains = scenario_gains(core.scenario) if gains is None else gains
+        self._batch = (core.num_swarms, core.n)
         self.expert = BatchedExpert(core.num_swarms, core.n, core.max_degree, p, (p["f_max"], p["tau_max"]),
                                     core.funnel, core.agent_dt, gains, similarity_scale(core.scenario, p))
 
@@ -104,11 +105,10 @@ class ExpertPolicy(SwarmPolicy):
 
     def act(self, obs: np.ndarray) -> np.ndarray:
         """Batched form: ``(B, N, D)`` observations -> ``(B, N, 4)`` float32 actions."""
-        if obs.shape[:2] != self.expert.state.shape[:2]:
-            raise ValueError(f"observations of shape {obs.shape} do not match the env's (B, N) = "
-                             f"{self.expert.state.shape[:2]}")
+        if obs.shape[:2] != self._batch:
+            raise ValueError(f"observations of shape {obs.shape} do not match the env's (B, N) = {self._batch}")
         clock = obs[:, 0, ol.TIME]
-        if not clock.all():  # some swarm at t = 0: a new episode
+        if np.count_nonzero(clock) != clock.size:  # some swarm at t = 0: a new episode
             fresh = clock == 0.0
             self.check_funnel(obs[fresh])
             self.expert.reset(fresh)

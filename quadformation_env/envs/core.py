@@ -464,6 +464,12 @@ class FormationSim:
             ValueError: wrong shape, a dtype that cannot be cast to float, NaN or inf; the
                 message names the swarm and agent.
         """
+        a = self._as_actions(actions)
+        out = np.empty(a.shape)
+        self._raise_if_not_finite(a, clip_actions(a, out))
+        return out
+
+    def _as_actions(self, actions) -> np.ndarray:
         try:
             a = np.asarray(actions, dtype=np.float64)
         except (TypeError, ValueError) as exc:
@@ -471,12 +477,14 @@ class FormationSim:
         want = (self.num_swarms, self.n, self.action_dim)
         if a.shape != want:
             raise ValueError(f"actions must have shape {want}, got {a.shape}")
-        out = np.empty(want)
-        bad = clip_actions(a, out)
+        if not (a.flags.c_contiguous and a.flags.writeable):  # the one layout the kernel is compiled for
+            a = np.array(a, order="C")
+        return a
+
+    def _raise_if_not_finite(self, a: np.ndarray, bad: int) -> None:
         if bad >= 0:
             bi, i = divmod(bad, self.n)
             raise ValueError(f"action of agent quad_{i} (swarm {bi}) is not finite: {a[bi, i].tolist()}")
-        return out
 
     def step(self, actions: np.ndarray) -> StepResult:
         """Advance every swarm by one agent step.
@@ -487,7 +495,7 @@ class FormationSim:
         Python work per step does not grow with ``M``, ``B`` or ``N`` beyond the vectorised
         evaluation of the disturbance and target tables.
         """
-        a = self.check_actions(actions)
+        a = self._as_actions(actions)  # clipped (and checked finite) by the kernel before anything changes
         sc, b, n, m = self.scenario, self.num_swarms, self.n, self.samples_per_step
         tk = np.empty((b, m + 1))
         if self._tables:  # a disturbance or target the kernel cannot evaluate: tabulate it here
@@ -504,7 +512,8 @@ class FormationSim:
         code = np.empty(b, dtype=np.int64)
         effort = np.empty((b, m, 2))
         terminated, truncated = np.empty(b, dtype=bool), np.empty(b, dtype=bool)
-        advance_packed(self._step_args, a, tk, sig, reward, icpt, code, effort, terminated, truncated)
+        self._raise_if_not_finite(a, advance_packed(self._step_args, a, tk, sig, reward, icpt, code, effort,
+                                                    terminated, truncated))
         self._samples = (tk, effort)
         # (one row per key by construction; strict=True costs ~1 us over a numpy array)
         info = dict(zip(self.signal_keys, block))  # noqa: B905
@@ -545,6 +554,7 @@ class FormationSim:
         c_hi_cmd = self._c_hi if act else z((b, n, 4))
         self._action_map = (p["f_max"], p["tau_max"], max_rate, c_hi_cmd)
         head = (
+            z((b, n, self.action_dim)),  # clipped actions
             kind, self.samples_per_step, float(sc.control_dt), self.residual_scale, *safety, *self._action_map,
             z((b, n, 4)), z((b, n, 4)), z((b, n, 4)),
             self.x, self.t, self._dist, self._tpos, self.phase, self._tstage, self._times,

@@ -261,6 +261,7 @@ def clip_actions(a, out):
 # The persistent arguments of advance, packed once
 # ---------------------------------------------------------------------------------------------
 STEP_FIELDS = (
+    "clipped",
     "kind", "samples", "control_dt", "residual_scale", "safety_on", "safety_param", "d_c", "r_c", "safety_it",
     "safety_am", "sf_it", "sf_am", "f_nom", "tau_nom", "max_rate", "c_hi_cmd", "res", "applied", "cmd", "x", "t",
     "dist", "tpos", "phase", "tstage", "times", "dist_compiled", "dist_bias", "dist_freqs", "dist_cos", "dist_sin",
@@ -274,9 +275,9 @@ STEP_FIELDS = (
     "ex_wrench", "ex_flags", "ex_diag", "ex_action", "thresholds", "weights", "term_cols", "steps", "max_steps",
     "done",
 )  # fmt: skip
-"""The arguments of :func:`advance` that persist across agent steps, in order: the fields of
-:class:`StepArgs`. The others (``a`` and the per-step outputs) are passed to
-:func:`advance_packed` at every call."""
+"""The arguments of :func:`advance` that persist across agent steps, in order, and the
+buffer ``clipped`` of the clipped actions ``a``: the fields of :class:`StepArgs`. The raw
+actions and the per-step outputs are passed to :func:`advance_packed` at every call."""
 
 READ_ONLY_FIELDS = frozenset((
     "f_nom", "tau_nom", "max_rate", "c_hi_cmd", "mass", "inertia", "inertia_inv", "edges", "edge_d", "funnel",
@@ -325,8 +326,17 @@ def pack_step_args(values: dict) -> StepArgs:
 
 
 @nb.njit(cache=True, error_model="numpy")
-def advance_packed(s, a, tk, sig, reward, icpt, reason, effort, terminated, truncated):
-    """:func:`advance` with its persistent arguments from ``s`` (:class:`StepArgs`)."""
+def advance_packed(s, actions, tk, sig, reward, icpt, reason, effort, terminated, truncated):
+    """:func:`advance` with its persistent arguments from ``s`` (:class:`StepArgs`), on
+    ``actions`` clipped by :func:`clip_actions` into ``s.clipped`` first.
+
+    Returns -1, or (changing nothing) :func:`clip_actions`' index of the first agent with a
+    non-finite action.
+    """
+    a = s.clipped
+    bad = clip_actions(actions, a)
+    if bad >= 0:
+        return bad
     advance(
         a, s.kind, s.samples, s.control_dt, s.residual_scale, s.safety_on, s.safety_param, s.d_c, s.r_c, s.safety_it,
         s.safety_am, s.sf_it, s.sf_am, s.f_nom, s.tau_nom, s.max_rate, s.c_hi_cmd, s.res, s.applied, s.cmd, s.x, s.t,
@@ -341,3 +351,4 @@ def advance_packed(s, a, tk, sig, reward, icpt, reason, effort, terminated, trun
         s.ex_dt, s.ex_obs64, s.ex_scaled, s.ex_wrench, s.ex_flags, s.ex_diag, s.ex_action, s.thresholds, s.weights,
         s.term_cols, sig, reward, icpt, reason, effort, s.steps, s.max_steps, terminated, truncated, s.done,
     )  # fmt: skip
+    return -1

@@ -44,8 +44,7 @@ def agent_infos(info: dict[str, np.ndarray], row: int, agents: list[str], signal
     if signals is None:
         keys = ()
     all_keys, swarm_keys, rest_keys = _info_layout(keys, tuple(info))
-    swarm = [info[k][row] for k in swarm_keys]
-    swarm = [v.item() if isinstance(v, np.generic) else v for v in swarm]
+    swarm = [info[k].item(row) if isinstance(info[k], np.ndarray) else info[k][row] for k in swarm_keys]
     rest = [info[k][row].tolist() for k in rest_keys]
     rows = signals[row].tolist() if signals is not None else [[]] * len(agents)
     out = {}
