@@ -96,18 +96,29 @@ def bench_parallel_env(min_time: float) -> float:
     return rate(call, min_time)
 
 
-def paper_run_wall(mode: str = "wrench") -> tuple[float, int]:
-    """Wall time and ``step`` calls of the 60 s paper run with ``ExpertPolicy`` through the ParallelEnv."""
+def paper_run_walls(mode: str = "wrench", repeats: int = 5) -> tuple[list[float], int]:
+    """Wall times of ``repeats`` 60 s paper runs (``ExpertPolicy`` through the ParallelEnv, same
+    seed, after one warm-up step) and the ``step`` calls of one run."""
     env = qf.parallel_env("paper", action_mode=mode)
     obs, _ = env.reset(seed=0)
     pol = qf.ExpertPolicy(env)
     env.step(pol(obs))  # compile / load outside the timing
-    obs, _ = env.reset(seed=0)
-    steps, t0 = 0, time.perf_counter()
-    while env.agents:
-        obs, *_ = env.step(pol(obs))
-        steps += 1
-    return time.perf_counter() - t0, steps
+    walls = []
+    for _ in range(repeats):
+        obs, _ = env.reset(seed=0)
+        steps, t0 = 0, time.perf_counter()
+        while env.agents:
+            obs, *_ = env.step(pol(obs))
+            steps += 1
+        walls.append(time.perf_counter() - t0)
+    return walls, steps
+
+
+def paper_run_wall(mode: str = "wrench", repeats: int = 5) -> tuple[float, int]:
+    """The fastest of :func:`paper_run_walls` (like ``timeit``: the other runs measure the host's
+    interruptions as well as the code) and the ``step`` calls of one run."""
+    walls, steps = paper_run_walls(mode, repeats)
+    return min(walls), steps
 
 
 def main() -> None:

@@ -21,7 +21,8 @@ Workloads (``paper`` vehicles; B x N = 4098 unless stated):
   step, RK4 at 1 ms, sensor noise on (and, second row, off);
 * ParallelEnv: the 60 s paper run through ``parallel_env("paper")`` with ``ExpertPolicy``
   (wrench mode, 2 ms agent step: 30 000 ``step`` calls) and in residual mode (the env hosts
-  the expert at 500 Hz, 3 000 ``step`` calls of 20 ms).
+  the expert at 500 Hz, 3 000 ``step`` calls of 20 ms); the fastest of 5 runs, as ``timeit``
+  reports (the median and every run are in ``perf.json``).
 
 Cost growth: the expert loop and the physics kernel versus N (``rigid_swarm_scenario(N)``,
 a sparse rigid column, B = 4096 // N) and versus B (the paper's N = 3). Memory: bytes per
@@ -43,7 +44,7 @@ import time
 import tracemalloc
 
 import numpy as np
-from bench_core import bench_physics, paper_run_wall, rate  # the same timing and workloads as bench_core
+from bench_core import bench_physics, paper_run_walls, rate  # the same timing and workloads as bench_core
 
 import quadformation_env as qf
 from quadformation_env.envs import FormationSim
@@ -183,10 +184,12 @@ def main() -> None:
     ]
     runs = {}
     for mode in ("wrench", "residual"):
-        wall, steps = (float("nan"), 0) if args.quick else paper_run_wall(mode)
-        runs[mode] = {"wall_s": wall, "step_calls": steps}
+        walls, steps = ([float("nan")], 0) if args.quick else paper_run_walls(mode)
+        wall = min(walls)
+        runs[mode] = {"wall_s": wall, "wall_s_median": float(np.median(walls)), "walls_s": walls, "step_calls": steps}
         table.append({"workload": f"ParallelEnv + ExpertPolicy, 60 s paper run, {mode} mode ({steps} step calls, "
-                                  f"{wall:.2f} s wall)", "B": 1, "N": 3, "vps": 60000 * 3 / wall,
+                                  f"{wall:.2f} s wall, fastest of {len(walls)}; median "
+                                  f"{np.median(walls):.2f} s)", "B": 1, "N": 3, "vps": 60000 * 3 / wall,
                       "wall_s": wall, "target_wall_s": TARGETS["paper_60s_wall_s"]})
     ns = (3, 10, 30) if args.quick else (3, 5, 10, 20, 50, 100)
     bs = (1, 64, 1024) if args.quick else (1, 4, 16, 64, 256, 1024, 4096, 16384)

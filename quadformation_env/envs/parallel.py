@@ -44,15 +44,17 @@ def agent_infos(info: dict[str, np.ndarray], row: int, agents: list[str], signal
     if signals is None:
         keys = ()
     all_keys, swarm_keys, rest_keys = _info_layout(keys, tuple(info))
-    swarm = [info[k].item(row) if isinstance(info[k], np.ndarray) else info[k][row] for k in swarm_keys]
-    rest = [info[k][row].tolist() for k in rest_keys]
+    swarm = []
+    for k in swarm_keys:
+        v = info[k]
+        swarm.append(v.item(row) if isinstance(v, np.ndarray) else v[row])
     rows = signals[row].tolist() if signals is not None else [[]] * len(agents)
-    out = {}
-    for i, name in enumerate(agents):
-        d = dict(zip(all_keys, rows[i] + swarm, strict=False))  # equal lengths by construction
-        for k, v in zip(rest_keys, rest, strict=True):
-            d[k] = v[i]
-        out[name] = d
+    # (equal lengths by construction; strict=True would cost a third of the time here)
+    out = {name: dict(zip(all_keys, rows[i] + swarm, strict=False)) for i, name in enumerate(agents)}
+    for k in rest_keys:
+        per_agent = info[k][row].tolist()
+        for i, name in enumerate(agents):
+            out[name][k] = per_agent[i]
     return out
 
 
