@@ -491,9 +491,10 @@ class FormationSim:
 
         Swarms already done are stepped too (their results are meaningless until reset);
         the views reset them. ``actions`` is validated first; nothing changes if it fails.
-        The ``M`` control samples run in one compiled call (:func:`envs.fused.advance`); the
-        Python work per step does not grow with ``M``, ``B`` or ``N`` beyond the vectorised
-        evaluation of the disturbance and target tables.
+        The ``M`` control samples run in one compiled call (:func:`envs.fused.advance_packed`),
+        which also evaluates sinusoidal disturbances and ``Target`` trajectories; the Python
+        work per step does not grow with ``M``, ``B`` or ``N`` beyond the vectorised tables of
+        a disturbance or target of another kind.
         """
         a = self._as_actions(actions)  # clipped (and checked finite) by the kernel before anything changes
         sc, b, n, m = self.scenario, self.num_swarms, self.n, self.samples_per_step

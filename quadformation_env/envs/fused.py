@@ -13,9 +13,10 @@ fixture).
 
 The kernel also evaluates the disturbance and the target at every sample when they are of a
 compiled kind (sinusoids: ``Disturbance.sinusoids``; a ``scenarios.Target``). What stays in
-Python, once per agent step whatever ``M``, ``B`` or ``N``: validating the actions, tabulating
-a disturbance or target of any other kind (a user-replaceable numpy function of time) for all
-``M`` samples in one vectorised call, and assembling the outputs.
+Python, once per agent step whatever ``M``, ``B`` or ``N``: checking the actions' shape and
+dtype (their clipping and finiteness check open the compiled call), tabulating a disturbance
+or target of any other kind (a user-replaceable numpy function of time) for all ``M``
+samples in one vectorised call, and assembling the outputs.
 
 The persistent arguments travel in one :class:`StepArgs` structure (:func:`advance_packed`):
 a call from Python then unboxes about ten objects instead of about a hundred.
