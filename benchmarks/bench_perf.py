@@ -22,7 +22,8 @@ Workloads (``paper`` vehicles; B x N = 4098 unless stated):
 * ParallelEnv: the 60 s paper run through ``parallel_env("paper")`` with ``ExpertPolicy``
   (wrench mode, 2 ms agent step: 30 000 ``step`` calls) and in residual mode (the env hosts
   the expert at 500 Hz, 3 000 ``step`` calls of 20 ms); the fastest of 5 runs, as ``timeit``
-  reports (the median and every run are in ``perf.json``).
+  reports (the median and every run are in ``perf.json``), measured first, before the
+  process has held the large batches.
 
 Cost growth: the expert loop and the physics kernel versus N (``rigid_swarm_scenario(N)``,
 a sparse rigid column, B = 4096 // N) and versus B (the paper's N = 3). Memory: bytes per
@@ -172,6 +173,16 @@ def main() -> None:
     args = ap.parse_args()
     mt = 0.2 if args.quick else 1.5
     big_b = 1366  # B x N = 4098
+    # the single-swarm runs first, in a process that has not yet held the large batches
+    runs, paper_rows = {}, []
+    for mode in ("wrench", "residual"):
+        walls, steps = ([float("nan")], 0) if args.quick else paper_run_walls(mode)
+        wall = min(walls)
+        runs[mode] = {"wall_s": wall, "wall_s_median": float(np.median(walls)), "walls_s": walls, "step_calls": steps}
+        paper_rows.append({"workload": f"ParallelEnv + ExpertPolicy, 60 s paper run, {mode} mode ({steps} step calls, "
+                                       f"{wall:.2f} s wall, fastest of {len(walls)}; median "
+                                       f"{np.median(walls):.2f} s)", "B": 1, "N": 3, "vps": 60000 * 3 / wall,
+                           "wall_s": wall, "target_wall_s": TARGETS["paper_60s_wall_s"]})
     table = [
         {"workload": "physics kernel alone: RK4 1 ms + constraint checks, hover", "B": big_b, "N": 3,
          "vps": physics_vps(3, big_b, mt), "target": TARGETS["physics_vps"]},
@@ -182,15 +193,7 @@ def main() -> None:
         {"workload": "expert in the loop at 500 Hz, sensor noise off", "B": big_b, "N": 3,
          "vps": core_vps(3, big_b, "residual", mt, noise=False)},
     ]
-    runs = {}
-    for mode in ("wrench", "residual"):
-        walls, steps = ([float("nan")], 0) if args.quick else paper_run_walls(mode)
-        wall = min(walls)
-        runs[mode] = {"wall_s": wall, "wall_s_median": float(np.median(walls)), "walls_s": walls, "step_calls": steps}
-        table.append({"workload": f"ParallelEnv + ExpertPolicy, 60 s paper run, {mode} mode ({steps} step calls, "
-                                  f"{wall:.2f} s wall, fastest of {len(walls)}; median "
-                                  f"{np.median(walls):.2f} s)", "B": 1, "N": 3, "vps": 60000 * 3 / wall,
-                      "wall_s": wall, "target_wall_s": TARGETS["paper_60s_wall_s"]})
+    table += paper_rows
     ns = (3, 10, 30) if args.quick else (3, 5, 10, 20, 50, 100)
     bs = (1, 64, 1024) if args.quick else (1, 4, 16, 64, 256, 1024, 4096, 16384)
     scaling = {

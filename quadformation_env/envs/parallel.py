@@ -35,15 +35,16 @@ SWARM_INFO_KEYS = ("interception_error", "termination_reason", "time")
 
 
 def agent_infos(info: dict[str, np.ndarray], row: int, agents: list[str], signals: np.ndarray | None = None,
-                keys: tuple[str, ...] = ()) -> dict[str, dict]:
+                keys: tuple[str, ...] = (), layout: tuple | None = None) -> dict[str, dict]:
     """Per-agent info dicts (Python scalars) for swarm ``row`` from the core's batched arrays.
 
     ``signals``/``keys`` (``StepResult.signals``, ``FormationSim.signal_keys``), when given,
     supply those per-agent float entries in one conversion instead of one per key.
+    ``layout`` is ``info_layout(keys, tuple(info))``, for a caller whose info keys never change.
     """
     if signals is None:
         keys = ()
-    all_keys, swarm_keys, rest_keys = _info_layout(keys, tuple(info))
+    all_keys, swarm_keys, rest_keys = info_layout(keys, tuple(info)) if layout is None else layout
     swarm = []
     for k in swarm_keys:
         v = info[k]
@@ -59,7 +60,7 @@ def agent_infos(info: dict[str, np.ndarray], row: int, agents: list[str], signal
 
 
 @functools.lru_cache(maxsize=64)
-def _info_layout(keys: tuple[str, ...], info_keys: tuple[str, ...]) -> tuple[tuple, tuple, tuple]:
+def info_layout(keys: tuple[str, ...], info_keys: tuple[str, ...]) -> tuple[tuple, tuple, tuple]:
     """``(signal and swarm keys, swarm keys, other per-agent keys)`` of an info dict."""
     swarm_keys = tuple(k for k in SWARM_INFO_KEYS if k in info_keys)
     covered = set(keys) | set(swarm_keys)
@@ -123,6 +124,7 @@ class FormationParallelEnv(ParallelEnv):
         self.np_random, self.np_random_seed = seeding.np_random(None)
         self._renderer = None
         self._closed = False
+        self._info_layout = None
 
     # PettingZoo wants the same space object on every call: all agents share these two.
     def observation_space(self, agent: str) -> spaces.Box:
@@ -204,7 +206,10 @@ class FormationParallelEnv(ParallelEnv):
         rewards = dict(zip(agents, res.reward[0].tolist(), strict=True))
         terminations = dict.fromkeys(agents, term)
         truncations = dict.fromkeys(agents, trunc)
-        infos = agent_infos(res.info, 0, agents, res.signals, self.core.signal_keys)
+        keys = self.core.signal_keys
+        if self._info_layout is None:  # the core's info keys are fixed at construction
+            self._info_layout = info_layout(keys, tuple(res.info))
+        infos = agent_infos(res.info, 0, agents, res.signals, keys, self._info_layout)
         if term or trunc:
             self.agents = []
         if self._renderer is not None:
