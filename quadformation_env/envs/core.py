@@ -58,7 +58,7 @@ from ..dynamics.actuators import MODE_CTBR, MODE_ROTOR, MODE_WRENCH
 from ..dynamics.vehicle import GRAVITY
 from ..dynamics.wind import AIR_DENSITY
 from ..scenarios import CONSTRAINT_NAMES, Scenario, Target
-from .fused import ACTION_KINDS, STEP_FIELDS, advance_packed, clip_actions, clock_table, pack_step_args, setpoint
+from .fused import ACTION_KINDS, STEP_FIELDS, advance, clip_actions, clock_table, pack_step_args, setpoint
 from .sensors import MEASURED_END, degrade, observe
 
 ACTION_MODES = ("wrench", "residual", "residual_velocity", "ctbr", "rotor")
@@ -491,7 +491,7 @@ class FormationSim:
 
         Swarms already done are stepped too (their results are meaningless until reset);
         the views reset them. ``actions`` is validated first; nothing changes if it fails.
-        The ``M`` control samples run in one compiled call (:func:`envs.fused.advance_packed`),
+        The ``M`` control samples run in one compiled call (:func:`envs.fused.advance`),
         which also evaluates sinusoidal disturbances and ``Target`` trajectories; the Python
         work per step does not grow with ``M``, ``B`` or ``N`` beyond the vectorised tables of
         a disturbance or target of another kind.
@@ -513,8 +513,8 @@ class FormationSim:
         code = np.empty(b, dtype=np.int64)
         effort = np.empty((b, m, 2))
         terminated, truncated = np.empty(b, dtype=bool), np.empty(b, dtype=bool)
-        self._raise_if_not_finite(a, advance_packed(self._step_args, a, tk, sig, reward, icpt, code, effort,
-                                                    terminated, truncated))
+        self._raise_if_not_finite(a, advance(self._step_args, a, tk, sig, reward, icpt, code, effort, terminated,
+                                             truncated))
         self._samples = (tk, effort)
         # (one row per key by construction; strict=True costs ~1 us over a numpy array)
         info = dict(zip(self.signal_keys, block))  # noqa: B905

@@ -18,8 +18,9 @@ dtype (their clipping and finiteness check open the compiled call), tabulating a
 or target of any other kind (a user-replaceable numpy function of time) for all ``M``
 samples in one vectorised call, and assembling the outputs.
 
-The persistent arguments travel in one :class:`StepArgs` structure (:func:`advance_packed`):
-a call from Python then unboxes about ten objects instead of about a hundred.
+The persistent arguments travel in one :class:`StepArgs` structure, which :func:`advance`
+takes and unpacks by name: a call from Python unboxes about ten objects instead of about a
+hundred.
 """
 
 from __future__ import annotations
@@ -69,27 +70,17 @@ def setpoint(kind, applied, f_nom, tau_nom, max_rate, c_hi, out):
 
 
 @nb.njit(cache=True, error_model="numpy")
-def advance(
-    a, kind, samples, control_dt, residual_scale, safety_on, safety_param, d_c, r_c, safety_it, safety_am, sf_it,
-    sf_am, f_nom, tau_nom, max_rate, c_hi_cmd, res, applied, cmd,
-    x, t, dist, tpos, tk, phase, tstage, times, dist_compiled, dist_bias, dist_freqs, dist_cos, dist_sin,
-    target_compiled, target_code, target_prm, mass, inertia, inertia_inv, sim_dt, n_sub, edges, edge_d, funnel, limits,
-    min_pair, max_edge, funnel_m, min_b3z, status,
-    actuated, act_mode, motors, alloc, mix, c_lo, c_hi, lag_half, c_state, ring, ring_pos, rate_kp, j_nom, drag_k,
-    air, ext_force, produced,
-    gusts, gust, wind_mean, wind_counters, gust_a, gust_s, gust_shared,
-    keys, counters, noise, slot_nbr, slot_d, leader, obs,
-    sensing, sense_ring, sense_pos, dropout, n_slots, rows_all, rows_none,
-    expert, ex_applied, ex_mu, ex_offset, ex_state, ex_init, ex_mass, ex_inertia, ex_fmax, ex_taumax, ex_gains,
-    ex_dt, ex_obs64, ex_scaled, ex_wrench, ex_flags, ex_diag, ex_action,
-    thresholds, weights, term_cols, sig, reward, icpt, reason, effort, steps, max_steps, terminated, truncated,
-    done,
-):  # fmt: skip
+def advance(s, actions, tk, sig, reward, icpt, reason, effort, terminated, truncated):
     """Advance every swarm by one agent step of ``samples`` control samples, in place.
 
-    Args (shapes with leading ``(B, N)`` unless stated; the attribute of ``FormationSim`` in
-    brackets):
-        a: ``(B, N, A)`` clipped actions, float64. kind: ``KIND_*`` of the action mode.
+    ``actions`` ``(B, N, A)`` float64 are clipped by :func:`clip_actions` into ``s.clipped``
+    first; a non-finite entry returns its agent's flat index ``b * N + i`` and changes
+    nothing. Otherwise returns -1. ``tk`` and ``sig ... truncated`` are this step's outputs;
+    every other argument is a field of ``s`` (:class:`StepArgs`, :data:`STEP_FIELDS`), unpacked
+    by name below.
+
+    Fields and outputs (shapes with leading ``(B, N)`` unless stated):
+        a (``clipped``): ``(B, N, A)`` clipped actions. kind: ``KIND_*`` of the action mode.
         samples: ``M``. control_dt: s. residual_scale: residual gain (residual kinds).
         safety_on, safety_param: the safety layer and its ``h_ref`` (``residual``) or ``tau``
             (``residual_velocity``). d_c, r_c: collision distance and sensing range, m.
@@ -128,6 +119,32 @@ def advance(
         terminated, truncated, done: ``(B,)`` bool out: ``reason != 0``; ``steps >= max_steps``
             and not terminated; either.
     """
+    a = s.clipped
+    bad = clip_actions(actions, a)
+    if bad >= 0:
+        return bad
+    kind, samples, control_dt, residual_scale = s.kind, s.samples, s.control_dt, s.residual_scale
+    safety_on, safety_param, d_c, r_c, safety_it = s.safety_on, s.safety_param, s.d_c, s.r_c, s.safety_it
+    safety_am, sf_it, sf_am, f_nom, tau_nom, max_rate = s.safety_am, s.sf_it, s.sf_am, s.f_nom, s.tau_nom, s.max_rate
+    c_hi_cmd, res, applied, cmd, x, t, dist, tpos = s.c_hi_cmd, s.res, s.applied, s.cmd, s.x, s.t, s.dist, s.tpos
+    phase, tstage, times, dist_compiled, dist_bias = s.phase, s.tstage, s.times, s.dist_compiled, s.dist_bias
+    dist_freqs, dist_cos, dist_sin, target_compiled = s.dist_freqs, s.dist_cos, s.dist_sin, s.target_compiled
+    target_code, target_prm, mass, inertia = s.target_code, s.target_prm, s.mass, s.inertia
+    inertia_inv, sim_dt, n_sub, edges, edge_d, funnel = s.inertia_inv, s.sim_dt, s.n_sub, s.edges, s.edge_d, s.funnel
+    limits, min_pair, max_edge, funnel_m, min_b3z = s.limits, s.min_pair, s.max_edge, s.funnel_m, s.min_b3z
+    status, actuated, act_mode, motors, alloc, mix = s.status, s.actuated, s.act_mode, s.motors, s.alloc, s.mix
+    c_lo, c_hi, lag_half, c_state, ring, ring_pos = s.c_lo, s.c_hi, s.lag_half, s.c_state, s.ring, s.ring_pos
+    rate_kp, j_nom, drag_k, air, ext_force, produced = s.rate_kp, s.j_nom, s.drag_k, s.air, s.ext_force, s.produced
+    gusts, gust, wind_mean, wind_counters, gust_a = s.gusts, s.gust, s.wind_mean, s.wind_counters, s.gust_a
+    gust_s, gust_shared, keys, counters, noise = s.gust_s, s.gust_shared, s.keys, s.counters, s.noise
+    slot_nbr, slot_d, leader, obs, sensing = s.slot_nbr, s.slot_d, s.leader, s.obs, s.sensing
+    sense_ring, sense_pos, dropout, n_slots, rows_all = s.sense_ring, s.sense_pos, s.dropout, s.n_slots, s.rows_all
+    rows_none, expert, ex_applied, ex_mu, ex_offset = s.rows_none, s.expert, s.ex_applied, s.ex_mu, s.ex_offset
+    ex_state, ex_init, ex_mass, ex_inertia, ex_fmax = s.ex_state, s.ex_init, s.ex_mass, s.ex_inertia, s.ex_fmax
+    ex_taumax, ex_gains, ex_dt, ex_obs64, ex_scaled = s.ex_taumax, s.ex_gains, s.ex_dt, s.ex_obs64, s.ex_scaled
+    ex_wrench, ex_flags, ex_diag, ex_action = s.ex_wrench, s.ex_flags, s.ex_diag, s.ex_action
+    thresholds, weights, term_cols, steps, max_steps = s.thresholds, s.weights, s.term_cols, s.steps, s.max_steps
+    done = s.done
     nb_, n, na = a.shape
     clock_table(t, phase, control_dt, tstage, tk, times)
     if dist_compiled:
@@ -226,6 +243,7 @@ def advance(
         terminated[b] = reason[b] != 0
         truncated[b] = steps[b] >= max_steps and not terminated[b]
         done[b] = terminated[b] or truncated[b]
+    return -1
 
 
 @nb.njit(cache=True, error_model="numpy")
@@ -278,7 +296,7 @@ STEP_FIELDS = (
 )  # fmt: skip
 """The arguments of :func:`advance` that persist across agent steps, in order, and the
 buffer ``clipped`` of the clipped actions ``a``: the fields of :class:`StepArgs`. The raw
-actions and the per-step outputs are passed to :func:`advance_packed` at every call."""
+actions and the per-step outputs are passed to :func:`advance` at every call."""
 
 READ_ONLY_FIELDS = frozenset((
     "f_nom", "tau_nom", "max_rate", "c_hi_cmd", "mass", "inertia", "inertia_inv", "edges", "edge_d", "funnel",
@@ -324,32 +342,3 @@ def pack_step_args(values: dict) -> StepArgs:
         raise ValueError(f"pack_step_args: missing {sorted(set(STEP_FIELDS) - set(values))}, "
                          f"unknown {sorted(set(values) - set(STEP_FIELDS))}")
     return _pack(tuple(read_only_view(values[k]) if k in READ_ONLY_FIELDS else values[k] for k in STEP_FIELDS))
-
-
-@nb.njit(cache=True, error_model="numpy")
-def advance_packed(s, actions, tk, sig, reward, icpt, reason, effort, terminated, truncated):
-    """:func:`advance` with its persistent arguments from ``s`` (:class:`StepArgs`), on
-    ``actions`` clipped by :func:`clip_actions` into ``s.clipped`` first.
-
-    Returns -1, or (changing nothing) :func:`clip_actions`' index of the first agent with a
-    non-finite action.
-    """
-    a = s.clipped
-    bad = clip_actions(actions, a)
-    if bad >= 0:
-        return bad
-    advance(
-        a, s.kind, s.samples, s.control_dt, s.residual_scale, s.safety_on, s.safety_param, s.d_c, s.r_c, s.safety_it,
-        s.safety_am, s.sf_it, s.sf_am, s.f_nom, s.tau_nom, s.max_rate, s.c_hi_cmd, s.res, s.applied, s.cmd, s.x, s.t,
-        s.dist, s.tpos, tk, s.phase, s.tstage, s.times, s.dist_compiled, s.dist_bias, s.dist_freqs, s.dist_cos,
-        s.dist_sin, s.target_compiled, s.target_code, s.target_prm, s.mass, s.inertia, s.inertia_inv, s.sim_dt,
-        s.n_sub, s.edges, s.edge_d, s.funnel, s.limits, s.min_pair, s.max_edge, s.funnel_m, s.min_b3z, s.status,
-        s.actuated, s.act_mode, s.motors, s.alloc, s.mix, s.c_lo, s.c_hi, s.lag_half, s.c_state, s.ring, s.ring_pos,
-        s.rate_kp, s.j_nom, s.drag_k, s.air, s.ext_force, s.produced, s.gusts, s.gust, s.wind_mean, s.wind_counters,
-        s.gust_a, s.gust_s, s.gust_shared, s.keys, s.counters, s.noise, s.slot_nbr, s.slot_d, s.leader, s.obs,
-        s.sensing, s.sense_ring, s.sense_pos, s.dropout, s.n_slots, s.rows_all, s.rows_none, s.expert, s.ex_applied,
-        s.ex_mu, s.ex_offset, s.ex_state, s.ex_init, s.ex_mass, s.ex_inertia, s.ex_fmax, s.ex_taumax, s.ex_gains,
-        s.ex_dt, s.ex_obs64, s.ex_scaled, s.ex_wrench, s.ex_flags, s.ex_diag, s.ex_action, s.thresholds, s.weights,
-        s.term_cols, sig, reward, icpt, reason, effort, s.steps, s.max_steps, terminated, truncated, s.done,
-    )  # fmt: skip
-    return -1
