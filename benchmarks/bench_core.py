@@ -114,13 +114,6 @@ def paper_run_walls(mode: str = "wrench", repeats: int = 5) -> tuple[list[float]
     return walls, steps
 
 
-def paper_run_wall(mode: str = "wrench", repeats: int = 5) -> tuple[float, int]:
-    """The fastest of :func:`paper_run_walls` (like ``timeit``: the other runs measure the host's
-    interruptions as well as the code) and the ``step`` calls of one run."""
-    walls, steps = paper_run_walls(mode, repeats)
-    return min(walls), steps
-
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true", help="shorter timings (smoke test)")
@@ -140,7 +133,7 @@ def main() -> None:
                    f"Python {platform.python_version()}",
         "rows": rows,
         "parallel_env_steps_per_s": bench_parallel_env(mt),
-        "paper_60s_wall_s": None if args.quick else paper_run_wall()[0],
+        "paper_60s_wall_s": None if args.quick else min(paper_run_walls()[0]),  # the fastest, like timeit
     }
     lines = [
         "| B x N | physics kernel (vehicle-physics-steps/s) | FormationSim.step (vehicle-physics-steps/s) "

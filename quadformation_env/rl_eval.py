@@ -245,7 +245,7 @@ def _build_core(spec: PolicySpec, scenario, num: int, duration: float | None, ov
     return FormationSim(make_scenario(scenario, **sc_over), num, **sim_kw)
 
 
-class _CommandRecorder:
+class _SampleRecorder:
     """Accumulates effort and torque peaks over every control sample from the core's
     per-sample records (``FormationSim.sample_effort``, ``sample_torque_peak``, ``sample_times``)."""
 
@@ -308,7 +308,7 @@ def run_policy(spec: PolicySpec, scenario="paper", seeds: Sequence[int] = SELECT
     actor = build_actor(spec, core, seeds)
     actor.reset()
     alive = np.ones(b, dtype=bool)
-    rec = _CommandRecorder(core)
+    rec = _SampleRecorder(core)
 
     t_grid = np.arange(n_samples) * (stride * core.agent_dt)
     f_rms = np.full((n_samples, b), np.nan)

@@ -129,7 +129,8 @@ def test_compiled_disturbance_and_target_equal_their_tables():
     tabulated = qf.make_scenario("paper", disturbance_phase_range=3.0, target=_TabulatedTarget(),
                                  disturbance=FunctionDisturbance(lambda t: wind(t, 1)))
     cores = [FormationSim(s, 2, action_mode="residual") for s in (sc, tabulated)]
-    assert not cores[0]._tables and cores[1]._tables
+    assert cores[0]._dist_sinusoids is not None and cores[0]._target_compiled is not None  # the kernel's own
+    assert cores[1]._dist_sinusoids is None and cores[1]._target_compiled is None  # tabulated in Python
     for core in cores:
         core.reset([np.random.default_rng(5 + k) for k in range(2)])
     g = np.random.default_rng(3)

@@ -11,9 +11,9 @@ compiler fuse multiply-adds (``fastmath={"contract"}``: one rounding instead of 
 expert takes ``cos``/``sin`` of its Euler angles from the rotation matrix algebraically
 instead of through ``asin``/``atan2`` and the target is evaluated by a compiled function:
 the same equations, rounded differently. The rollouts must therefore agree to floating-point
-tolerance: ``1e-9`` relative (the largest deviation measured, 2e-11, is in the closed loop of
-the expert with random residual actions), the float32 observations to one float32 rounding,
-and the 0/1 costs and termination exactly. ``tests/test_performance.py`` checks bit for bit
+tolerance: ``1e-9`` relative (the largest deviation measured, 8e-11, is in the closed loop of
+the expert with random residual actions), while the float32 observations, the 0/1 costs and
+termination still match exactly. ``tests/test_performance.py`` checks bit for bit
 that the fused step kernel equals its parts called one by one.
 """
 
@@ -56,10 +56,10 @@ def test_features_off_agrees_with_the_reference(reference, current, rollout):
         assert cur.dtype == ref.dtype and cur.shape == ref.shape, k
         if k.endswith("info_cost") or ref.dtype.kind not in "f":
             np.testing.assert_array_equal(cur, ref, err_msg=k)
-        elif ref.dtype == np.float32:
-            np.testing.assert_allclose(cur, ref, rtol=2.0**-23, atol=1e-6, err_msg=k)
+        elif ref.dtype == np.float32:  # the deviations stay far below one float32 rounding
+            np.testing.assert_array_equal(cur, ref, err_msg=k)
         else:
-            np.testing.assert_allclose(cur, ref, rtol=1e-9, atol=1e-9, err_msg=k)
+            np.testing.assert_allclose(cur, ref, rtol=1e-9, atol=1e-12, err_msg=k)
 
 
 def test_default_scenarios_take_the_ideal_actuator_kernel():

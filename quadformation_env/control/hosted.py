@@ -31,6 +31,7 @@ import numpy as np
 from numba.experimental import structref
 
 from .. import obs_layout as ol
+from .._structs import FieldStructRef, read_only_view
 from .expert import NDIAG, STATE_SIZE, expert_kernel_offset
 from .gains import ExpertGains
 
@@ -107,8 +108,7 @@ class BatchedExpert:
         self.diag = np.zeros(shape + (NDIAG,))
         self.v_offset: np.ndarray | None = None
         """``(B, N, 3)`` velocity offset added to the profile (``residual_velocity``), or None."""
-        self._rest = None  # the arguments of expert_sample after obs (built at the first call)
-        self._packed = None  # the same packed in an ExpertArgs, with the v_offset it was built for
+        self._rest = None  # see _arguments (built at the first call)
 
     def reset(self, mask: np.ndarray | None = None) -> None:
         """Re-initialise the swarms in ``mask`` (all if None) at their next call."""
@@ -132,12 +132,7 @@ class BatchedExpert:
         if applied_prev is not None:
             self.applied[...] = applied_prev
         if rows is None:
-            packed = self._packed
-            if packed is None or packed[0] is not self.v_offset:
-                args = dict(zip(SAMPLE_ARGS, self.sample_args(obs), strict=True))
-                packed = self._packed = (self.v_offset, _pack_expert(tuple(
-                    read_only_view(args[k]) if k in _READ_ONLY else args[k] for k in EXPERT_FIELDS)))
-            expert_sample_packed(packed[1], obs)
+            expert_sample_packed(self._arguments()[2], obs)
             return self.action
         idx = np.flatnonzero(rows)
         args = dict(zip(SAMPLE_ARGS, self.sample_args(obs), strict=True))
@@ -151,24 +146,31 @@ class BatchedExpert:
 
     def __getstate__(self) -> dict:
         state = self.__dict__.copy()
-        state["_packed"] = None  # a compiled object over this instance's arrays: packed again when called
+        state["_rest"] = None  # holds a compiled object over this instance's arrays: rebuilt when needed
         return state
 
     def sample_args(self, obs: np.ndarray) -> tuple:
         """The arguments of :func:`expert_sample` (named in :data:`SAMPLE_ARGS`) for all ``B``
         swarms on ``obs``; the fused step kernel of the env passes the same arrays."""
+        return (obs,) + self._arguments()[1]
+
+    def _arguments(self) -> tuple:
+        """``(v_offset, expert_sample's arguments after obs, the same packed in an ExpertArgs)``,
+        built once and again only when ``v_offset`` is replaced."""
         rest = self._rest
         if rest is None or rest[0] is not self.v_offset:
             nm = self._kernel_params
             shape = self.state.shape[:2]
             off = self.v_offset if self.v_offset is not None else _NO_OFFSET
             mu = self.scale if self.scale is not None else _NO_SCALE
-            rest = self._rest = (self.v_offset, (
-                self.applied, mu, off, self.state, self.needs_init, nm["mass"], nm["inertia"], nm["f_max"],
-                nm["tau_max"], self.funnel, self.gain_array, self.dt, self.f_lim, self.tau_lim,
-                np.zeros(shape + (self.width,)), np.zeros(shape + (4,)), self.wrench, self.flags, self.diag,
-                self.action))
-        return (obs,) + rest[1]
+            args = (self.applied, mu, off, self.state, self.needs_init, nm["mass"], nm["inertia"], nm["f_max"],
+                    nm["tau_max"], self.funnel, self.gain_array, self.dt, self.f_lim, self.tau_lim,
+                    np.zeros(shape + (self.width,)), np.zeros(shape + (4,)), self.wrench, self.flags, self.diag,
+                    self.action)
+            packed = _pack_expert(tuple(read_only_view(v) if k in _READ_ONLY else v
+                                        for k, v in zip(EXPERT_FIELDS, args, strict=True)))
+            rest = self._rest = (self.v_offset, args, packed)
+        return rest
 
 
 _NO_OFFSET = np.zeros((0, 0, 3))
@@ -221,26 +223,13 @@ def expert_sample(obs, applied, mu, v_offset, state, needs_init, mass, inertia, 
                 applied[b, i, 1 + c] = action[b, i, 1 + c] * tau_lim[b, i, c]
 
 
-def read_only_view(a):
-    """``a`` as a read-only view (scalars unchanged). Compiled-argument structures hold their
-    parameters this way, so that writable and frozen source arrays give one numba type."""
-    if not isinstance(a, np.ndarray):
-        return a
-    v = a.view()
-    v.flags.writeable = False
-    return v
-
-
 EXPERT_FIELDS = SAMPLE_ARGS[1:]
 """The fields of :class:`ExpertArgs`: :func:`expert_sample`'s arguments after ``obs``."""
 
 
 @structref.register
-class ExpertArgsType(nb.types.StructRef):
+class ExpertArgsType(FieldStructRef):
     """Numba type of :class:`ExpertArgs`."""
-
-    def preprocess_fields(self, fields):
-        return tuple((name, nb.types.unliteral(typ)) for name, typ in fields)
 
 
 class ExpertArgs(structref.StructRefProxy):

@@ -60,6 +60,7 @@ from ..dynamics.wind import AIR_DENSITY
 from ..scenarios import CONSTRAINT_NAMES, Scenario, Target
 from .fused import ACTION_KINDS, STEP_FIELDS, advance, clip_actions, clock_table, pack_step_args, setpoint
 from .sensors import MEASURED_END, degrade, observe
+from .signals import SIG_COSTS, SIG_MARGINS, SIG_SAFETY, SIG_TERMS
 
 ACTION_MODES = ("wrench", "residual", "residual_velocity", "ctbr", "rotor")
 RESIDUAL_MODES = ("residual", "residual_velocity")
@@ -71,8 +72,10 @@ TERMINATION_REASONS = ("", "collision", "connectivity", "funnel", "overturn", "n
 _REASONS = np.array(TERMINATION_REASONS, dtype=object)
 SIGNAL_KEYS = ("cost", *(f"cost_{k}" for k in CONSTRAINT_NAMES), *(f"margin_{k}" for k in CONSTRAINT_NAMES),
                "reward_formation", "reward_target", "reward_control", "reward_cost", "formation_error")
-"""Per-agent float ``info`` entries (``StepResult.signals`` columns); residual modes add
-``safety_intervened`` and ``safety_amount``."""
+"""Per-agent float ``info`` entries (``StepResult.signals`` columns, laid out as ``envs.signals.SIG_*``);
+residual modes add ``safety_intervened`` and ``safety_amount``."""
+assert (SIGNAL_KEYS.index("cost_collision"), SIGNAL_KEYS.index("margin_collision"),
+        SIGNAL_KEYS.index("reward_formation"), len(SIGNAL_KEYS)) == (SIG_COSTS, SIG_MARGINS, SIG_TERMS, SIG_SAFETY)
 
 DEFAULT_RESIDUAL_AGENT_DT = 0.02
 """Default agent step in residual modes: 50 Hz, the expert runs at its own 500 Hz inside."""
@@ -239,7 +242,6 @@ class FormationSim:
         self._dist_sinusoids = None if sinusoids is None else tuple(
             np.ascontiguousarray(v, dtype=np.float64) for v in sinusoids)
         self._target_compiled = scenario.target.compiled() if isinstance(scenario.target, Target) else None
-        self._tables = self._dist_sinusoids is None or self._target_compiled is None
         self._thresholds = np.array([c.collision_distance, c.sensing_range, self.cos_tilt_limit])
         w = scenario.reward
         self._weights = np.array([w.formation, w.target, w.control, w.cost, w.alive])
@@ -499,7 +501,7 @@ class FormationSim:
         a = self._as_actions(actions)  # clipped (and checked finite) by the kernel before anything changes
         sc, b, n, m = self.scenario, self.num_swarms, self.n, self.samples_per_step
         tk = np.empty((b, m + 1))
-        if self._tables:  # a disturbance or target the kernel cannot evaluate: tabulate it here
+        if self._dist_sinusoids is None or self._target_compiled is None:  # tabulate what the kernel cannot
             times = self._times
             clock_table(self.t, self.phase, sc.control_dt, self._tstage, tk, times)
             if self._dist_sinusoids is None:
@@ -606,7 +608,7 @@ class FormationSim:
         sn = self._dist_sinusoids
         dist = (False, z(6), z(0), z((0, 6)), z((0, 6))) if sn is None else (True, *sn)
         tg = self._target_compiled
-        target = (False, 0, z(9)) if tg is None else (True, int(tg[0]), np.ascontiguousarray(tg[1], dtype=np.float64))
+        target = (False, 0, z(9)) if tg is None else (True, int(tg[0]), tg[1])
         return dist + target
 
     def command(self, applied: np.ndarray) -> np.ndarray:

@@ -29,14 +29,15 @@ import numba as nb
 import numpy as np
 from numba.experimental import structref
 
-from ..control.hosted import expert_sample, read_only_view
+from .._structs import FieldStructRef, read_only_view
+from ..control.hosted import expert_sample
 from ..control.safety import limit_velocity_residual, scale_wrench_residual
 from ..dynamics.disturbances import sinusoids_into
 from ..dynamics.rigid_body import integrate, integrate_actuated
 from ..dynamics.wind import advance_gusts
 from ..scenarios.targets import target_into
 from .sensors import degrade, observe
-from .signals import step_signals
+from .signals import SIG_COST, SIG_COSTS, SIG_MARGINS, SIG_SAFETY, SIG_TERMS, step_signals
 
 KIND_WRENCH = 0
 KIND_RESIDUAL = 1
@@ -232,13 +233,13 @@ def advance(s, actions, tk, sig, reward, icpt, reason, effort, terminated, trunc
                         obs[b, i, d - 4 + c] = ex_action[b, i, c]
     # constraint signals, rewards and termination of the agent step
     step_signals(x, min_pair, max_edge, funnel_m, min_b3z, status, edges, edge_d, thresholds, leader,
-                 tpos[:, samples - 1], a, weights, sig[:, :, 1:5], sig[:, :, 5:9], sig[:, :, 9:14], reward, icpt,
-                 sig[:, :, 0], term_cols, reason)
+                 tpos[:, samples - 1], a, weights, sig[:, :, SIG_COSTS:SIG_MARGINS], sig[:, :, SIG_MARGINS:SIG_TERMS],
+                 sig[:, :, SIG_TERMS:SIG_SAFETY], reward, icpt, sig[:, :, SIG_COST], term_cols, reason)
     for b in range(nb_):
         if expert:
             for i in range(n):
-                sig[b, i, 14] = safety_it[b, i]
-                sig[b, i, 15] = safety_am[b, i]
+                sig[b, i, SIG_SAFETY] = safety_it[b, i]
+                sig[b, i, SIG_SAFETY + 1] = safety_am[b, i]
         steps[b] += 1
         terminated[b] = reason[b] != 0
         truncated[b] = steps[b] >= max_steps and not terminated[b]
@@ -311,11 +312,8 @@ share one compiled signature."""
 
 
 @structref.register
-class StepArgsType(nb.types.StructRef):
+class StepArgsType(FieldStructRef):
     """Numba type of :class:`StepArgs`."""
-
-    def preprocess_fields(self, fields):
-        return tuple((name, nb.types.unliteral(typ)) for name, typ in fields)
 
 
 class StepArgs(structref.StructRefProxy):

@@ -34,22 +34,17 @@ SWARM_INFO_KEYS = ("interception_error", "termination_reason", "time")
 """Info entries that are per swarm (the same in every agent's dict)."""
 
 
-def agent_infos(info: dict[str, np.ndarray], row: int, agents: list[str], signals: np.ndarray | None = None,
-                keys: tuple[str, ...] = (), layout: tuple | None = None) -> dict[str, dict]:
+def agent_infos(info: dict[str, np.ndarray], row: int, agents: list[str], signals: np.ndarray,
+                keys: tuple[str, ...], layout: tuple | None = None) -> dict[str, dict]:
     """Per-agent info dicts (Python scalars) for swarm ``row`` from the core's batched arrays.
 
-    ``signals``/``keys`` (``StepResult.signals``, ``FormationSim.signal_keys``), when given,
-    supply those per-agent float entries in one conversion instead of one per key.
-    ``layout`` is ``info_layout(keys, tuple(info))``, for a caller whose info keys never change.
+    ``signals``/``keys`` (``StepResult.signals``, ``FormationSim.signal_keys``) supply the
+    per-agent float entries in one conversion instead of one per key. ``layout`` is
+    ``info_layout(keys, tuple(info))``, for a caller whose info keys never change.
     """
-    if signals is None:
-        keys = ()
     all_keys, swarm_keys, rest_keys = info_layout(keys, tuple(info)) if layout is None else layout
-    swarm = []
-    for k in swarm_keys:
-        v = info[k]
-        swarm.append(v.item(row) if isinstance(v, np.ndarray) else v[row])
-    rows = signals[row].tolist() if signals is not None else [[]] * len(agents)
+    swarm = [info[k].item(row) for k in swarm_keys]
+    rows = signals[row].tolist()
     # (equal lengths by construction; strict=True would cost a third of the time here)
     out = {name: dict(zip(all_keys, rows[i] + swarm, strict=False)) for i, name in enumerate(agents)}
     for k in rest_keys:

@@ -14,6 +14,11 @@ C_COLLISION, C_CONNECTIVITY, C_FUNNEL, C_OVERTURN = 0, 1, 2, 3
 # Columns of ``terms``.
 R_FORMATION, R_TARGET, R_CONTROL, R_COST, FORMATION_ERROR = 0, 1, 2, 3, 4
 N_TERMS = 5
+# Columns of the step's signal block (``FormationSim.signal_keys``, ``StepResult.signals``):
+# the total cost, the 4 costs, the 4 margins, the N_TERMS terms, then (residual modes) the
+# safety layer's intervention flag and amount.
+SIG_COST, SIG_COSTS, SIG_MARGINS, SIG_TERMS = 0, 1, 5, 9
+SIG_SAFETY = SIG_TERMS + N_TERMS
 
 
 @nb.njit(cache=True, error_model="numpy")

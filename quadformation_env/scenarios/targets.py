@@ -12,6 +12,7 @@ import numba as nb
 import numpy as np
 
 TARGET_KINDS = ("eq69", "circle", "figure8", "stationary")
+_FIGURE8, _STATIONARY = TARGET_KINDS.index("figure8"), TARGET_KINDS.index("stationary")
 
 
 @dataclass(frozen=True)
@@ -86,16 +87,16 @@ def target_into(kind, derivative, prm, t, out):
     r, w, h, lam, az, wz = prm[0], prm[1], prm[2], prm[3], prm[4], prm[5]
     for k in range(t.shape[0]):
         tk = t[k]
-        if kind == 3:  # stationary
+        if kind == _STATIONARY:
             for c in range(3):
                 out[k, c] = prm[6 + c] if derivative == 0 else 0.0
             continue
         if derivative == 0:
             out[k, 0] = r * np.sin(w * tk) + prm[6]
-            y = 0.5 * r * np.sin(2 * w * tk) if kind == 2 else r * (1.0 - np.cos(w * tk))
+            y = 0.5 * r * np.sin(2 * w * tk) if kind == _FIGURE8 else r * (1.0 - np.cos(w * tk))
             out[k, 1] = y + prm[7]
             out[k, 2] = h * (1.0 - np.exp(-lam * tk)) + az * np.sin(wz * tk) + prm[8]
         else:
             out[k, 0] = r * w * np.cos(w * tk)
-            out[k, 1] = r * w * np.cos(2 * w * tk) if kind == 2 else r * w * np.sin(w * tk)
+            out[k, 1] = r * w * np.cos(2 * w * tk) if kind == _FIGURE8 else r * w * np.sin(w * tk)
             out[k, 2] = h * lam * np.exp(-lam * tk) + az * wz * np.cos(wz * tk)
