@@ -157,3 +157,38 @@ def test_closed_loop_paper_scenario_section_12_1():
     vt = np.asarray(sc.target.velocity(t))
     vt_err = np.linalg.norm(log["vt_hat"] - vt[:, None], axis=-1)
     assert vt_err[t >= t[-1] - 10.0].mean() < 0.03
+
+
+@pytest.mark.parametrize("name", ["paper", "combined_mismatch", "aggressive_target"])
+def test_forward_and_central_derivatives_fly_the_same_trajectory(name):
+    """§5.3 and §7.5 allow either way of taking the directional derivatives. Over whole episodes
+    (noise, wind, the env-hosted expert at 500 Hz, two swarms) the forward-mode default and the
+    central differences it replaced fly the same trajectories to floating-point tolerance: the
+    central difference's own rounding error (about 1e-10 relative in alpha_dot at h = 1e-6),
+    carried by the closed loop. Measured: at most 9e-8 m in position and 5e-6 rad/s in body
+    rate (combined_mismatch); the bounds below leave a factor of about 10."""
+    import quadformation_env as qf
+
+    runs = {}
+    for derivatives in ("forward", "central"):
+        base = qf.make_scenario(name)
+        sc = qf.make_scenario(base, expert_gains=tuple(dict(base.expert_gains, derivatives=derivatives).items()))
+        sim = core.FormationSim(sc, 2, action_mode="residual")
+        sim.reset([np.random.default_rng(3), np.random.default_rng(4)])
+        zero = np.zeros((2, sim.n, sim.action_dim))
+        xs, costs = [], []
+        while True:
+            res = sim.step(zero)
+            xs.append(sim.x.copy())
+            costs.append(res.info["cost"].copy())
+            if res.truncated.all() or res.terminated.any():
+                break
+        runs[derivatives] = np.array(xs), np.array(costs)
+    (xf, cf), (xc, cc) = runs["forward"], runs["central"]
+    assert xf.shape == xc.shape and xf.shape[0] >= 750  # whole episodes, not an early termination
+    assert not np.array_equal(xf, xc)  # the two really are different computations
+    np.testing.assert_allclose(xf[..., 0:3], xc[..., 0:3], rtol=0, atol=1e-6)  # position, m
+    np.testing.assert_allclose(xf[..., 3:6], xc[..., 3:6], rtol=0, atol=3e-6)  # velocity, m/s
+    np.testing.assert_allclose(xf[..., 6:10], xc[..., 6:10], rtol=0, atol=2e-6)  # quaternion
+    np.testing.assert_allclose(xf[..., 10:13], xc[..., 10:13], rtol=0, atol=5e-5)  # body rate, rad/s
+    np.testing.assert_array_equal(cf, cc)  # the same constraint signals

@@ -14,6 +14,7 @@ import pytest
 
 from quadformation_env import obs_layout as ol
 from quadformation_env.control import expert as ex
+from quadformation_env.control import gains as gains_mod
 from quadformation_env.control.gains import NGAINS, ExpertGains
 
 FUNNEL = np.array([0.91, 0.2, 399.0, 0.2, 0.1])  # controller.md §8
@@ -282,14 +283,16 @@ def test_backstepping_identities(law):
         assert (vp - vm) / (2 * h) == pytest.approx(neg + atw @ oe[:2], rel=1e-5, abs=1e-6)
 
 
-def test_alpha_dot_is_directional_derivative():
+@pytest.mark.parametrize("derivatives", ["forward", "central"])
+def test_alpha_dot_is_directional_derivative(derivatives):
     """D_ALPHA_DOT equals d/dt alpha along R' = R S(Omega) (at init zeta_c' = zeta_c'' = 0)."""
     rng = np.random.default_rng(5)
     pos, vel, rot, omega = triangle_scene(rng)
     adj = np.ones((3, 3), bool) & ~np.eye(3, dtype=bool)
     obs = make_obs(pos, vel, rot, omega, np.array([1.0, 2.0, 3.0]), 1.3, adj)
-    _, _, dg, st = run_kernel(obs)
-    g = ExpertGains().as_array()
+    gains = ExpertGains(derivatives=derivatives)
+    _, _, dg, st = run_kernel(obs, gains=gains)
+    g = gains.as_array()
     for i in range(3):
         r = rot[i]
         zc = st[0, i, ex.S_X1 : ex.S_X1 + 2]
@@ -303,11 +306,12 @@ def test_alpha_dot_is_directional_derivative():
         np.testing.assert_allclose(dg[0, i, ex.D_ALPHA_DOT : ex.D_ALPHA_DOT + 3], fd, rtol=1e-5, atol=1e-5)
 
 
+@pytest.mark.parametrize("derivatives", ["forward", "central"])
 @pytest.mark.parametrize("feedforward", ["none", "jacobi"])
-def test_vartheta_dot_is_total_derivative(feedforward):
+def test_vartheta_dot_is_total_derivative(feedforward, derivatives):
     """§5.3: D_VARTHETA_DOT is d/dt vartheta along the true relative motion, the clock and the
     estimator's model rates (at init v_T hat = a_T hat = 0, so s_hat' = -v_i)."""
-    gains = ExpertGains(feedforward=feedforward)
+    gains = ExpertGains(feedforward=feedforward, derivatives=derivatives)
     g = gains.as_array()
     rng = np.random.default_rng(14)
     pos, vel, rot, omega = triangle_scene(rng, spread=1.5)
@@ -326,6 +330,61 @@ def test_vartheta_dot_is_total_derivative(feedforward):
         fd = (profile(h) - profile(-h)) / (2 * h)
         np.testing.assert_allclose(dg[0, i, ex.D_VARTHETA_DOT : ex.D_VARTHETA_DOT + 3], fd, rtol=1e-5, atol=1e-6)
         np.testing.assert_allclose(dg[0, i, ex.D_VARTHETA : ex.D_VARTHETA + 3], profile(0.0), rtol=1e-12)
+
+
+@pytest.mark.parametrize("k_const", [None, 2.0])
+@pytest.mark.parametrize("feedforward", ["none", "jacobi"])
+def test_velocity_profile_dot_is_its_derivative(feedforward, k_const):
+    """Forward mode against a central difference of the value along the same direction, on
+    random rows: inside the funnel, clamped against either wall, leader and follower. The
+    values do not depend on the direction (bit for bit)."""
+    g = ExpertGains(feedforward=feedforward, k_const=k_const).as_array()
+    rng = np.random.default_rng(21)
+    adj = np.ones((4, 4), bool) & ~np.eye(4, dtype=bool)
+    h = 1e-6
+    for trial in range(40):
+        spread = (0.5, 1.0, 3.0, 30.0)[trial % 4]  # 30 m: beyond the funnel's upper wall
+        pos, vel, rot, omega = triangle_scene(rng, n=4, spread=spread)
+        t = rng.uniform(0.0, 20.0)
+        obs = make_obs(pos, vel, rot, omega, rng.normal(size=3) * 5, t, adj, d=rng.uniform(0.5, 2.0))
+        row = obs[0, trial % 4]
+        vt, at, sh, ds = (rng.normal(size=3) for _ in range(4))
+        leader = trial % 2 == 0
+        out = ex.velocity_profile_dot(row, 3, 0.0, t, *vt, *at, *sh, *ds, leader, FUNNEL, g)
+        ref = ex.velocity_profile(row, 3, 0.0, t, *vt, *sh, leader, FUNNEL, g)
+        assert out[:3] + out[6:] == ref  # values bit for bit, whatever the direction
+
+        def value(s, row=row, t=t, vt=vt, at=at, sh=sh, ds=ds, leader=leader):
+            moved = (*(vt + s * at), *(sh + s * ds))
+            return np.array(ex.velocity_profile(row, 3, s, t + s, *moved, leader, FUNNEL, g)[:3])
+
+        fd = (value(h) - value(-h)) / (2 * h)
+        np.testing.assert_allclose(out[3:6], fd, rtol=1e-6, atol=1e-6 * (1 + np.abs(fd).max()))
+
+
+@pytest.mark.parametrize("law", ["tangent", "ibl_bregman"])
+def test_attitude_virtual_control_dot_is_its_derivative(law):
+    """Forward mode against a central difference along (R S(Omega), zc_dot, zc_ddot, 1), with R
+    moved on SO(3); the values do not depend on the direction (bit for bit)."""
+    g = ExpertGains(tilt_law=law).as_array()
+    rng = np.random.default_rng(22)
+    h = 1e-6
+    for _ in range(40):
+        r = random_upright(rng, 1.2)
+        zc, zcd, zcdd = _random_command(rng, r)
+        om = rng.normal(size=3)
+        t = rng.uniform(0.0, 10.0)
+        ref = ex.wrap_angle(math.atan2(r[1, 0], r[0, 0]) - 0.2 * math.exp(-0.5 * t))
+        out = ex.attitude_virtual_control_dot(r, *om, *zc, *zcd, *zcdd, t, ref, g)
+        base = ex.attitude_virtual_control(r, *zc, *zcd, t, ref, g)
+        assert out[:3] + out[6:] == base
+
+        def alpha(s, r=r, om=om, zc=zc, zcd=zcd, zcdd=zcdd, t=t, ref=ref):
+            return np.array(ex.attitude_virtual_control(r @ so3_exp(om * s), *(zc + s * zcd), *(zcd + s * zcdd),
+                                                        t + s, ref, g)[:3])  # fmt: skip
+
+        fd = (alpha(h) - alpha(-h)) / (2 * h)
+        np.testing.assert_allclose(out[3:6], fd, rtol=1e-5, atol=1e-6 * (1 + np.abs(fd).max()))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -370,7 +429,9 @@ def test_gains_defaults_and_array():
     a = g.as_array()
     assert a.shape == (NGAINS,) and a.dtype == np.float64 and np.isfinite(a).all()
     assert g.k0 == 3 and g.k_l == 0.1 and g.K_Omega == (10.0, 10.0, 10.0) and g.theta_max_deg == 60
-    assert a[ex.G_THETA_MAX] == pytest.approx(math.pi / 3)
+    assert a[gains_mod.G_THETA_MAX] == pytest.approx(math.pi / 3)
+    assert a[gains_mod.G_TAN_THETA_MAX] == math.tan(a[gains_mod.G_THETA_MAX])
+    assert a[gains_mod.G_DERIVATIVES] == gains_mod.DERIVATIVES_FORWARD
     b = dataclasses.replace(g, tilt_law="ibl_bregman", alpha_dot="levant", feedforward="jacobi").as_array()
     assert (b[ex.G_TILT_LAW], b[ex.G_ALPHA_DOT], b[ex.G_FEEDFORWARD]) == (1, 1, 1)
 

@@ -70,10 +70,12 @@ from numba import njit
 from .. import obs_layout as _ol
 from .gains import (
     ALPHA_DOT_LEVANT,
+    DERIVATIVES_CENTRAL,
     FEEDFORWARD_JACOBI,
     G_ALPHA_DOT,
     G_C_O,
     G_CLAMP_EPS,
+    G_DERIVATIVES,
     G_F_MIN_FRAC,
     G_FEEDFORWARD,
     G_H_ALPHA,
@@ -96,7 +98,7 @@ from .gains import (
     G_OMEGA_O,
     G_PSI_AMP,
     G_PSI_RATE,
-    G_THETA_MAX,
+    G_TAN_THETA_MAX,
     G_TILT_LAW,
     G_V_F,
     G_V_L,
@@ -234,18 +236,48 @@ def barrier_transform(ell, lower, upper, lower_dot, upper_dot, eps):
 def _barrier(ell, lower, upper, lower_dot, upper_dot, eps, z_ref):
     """:func:`barrier_transform` with its edge-independent ``z_ref = ln(-L) - ln(U)`` given
     (computed once per call of :func:`velocity_profile`, not once per edge)."""
+    z, eta, omega, clamped, _, _, _ = _barrier_dot(
+        ell, 0.0, lower, upper, lower_dot, upper_dot, 0.0, 0.0, 0.0, 0.0, eps, z_ref, 0.0
+    )
+    return z, eta, omega, clamped
+
+
+@njit(cache=True, error_model="numpy")
+def _barrier_dot(ell, d_ell, lower, upper, lower_dot, upper_dot, d_lower, d_upper, d_lower_dot, d_upper_dot,
+                 eps, z_ref, d_z_ref):  # fmt: skip
+    """:func:`_barrier` and the directional derivatives ``(dz, d_eta, d_omega)`` of its outputs
+    (forward mode), given those of its inputs (``d_ell``, ``d_lower``, ...). A clamped ``l``
+    moves with the clamp bound it sits on."""
     width = upper - lower
+    d_width = d_upper - d_lower
     lo = lower + eps * width
     hi = upper - eps * width
     clamped = not (ell > lower and ell < upper)
     lc = min(max(ell, lo), hi)
+    if ell > hi:
+        d_lc = d_upper - eps * d_width
+    elif ell < lo:
+        d_lc = d_lower + eps * d_width
+    else:
+        d_lc = d_ell
     a = lc - lower
     c = upper - lc
+    da = d_lc - d_lower
+    dc = d_upper - d_lc
     z = (math.log(a) - math.log(c)) - z_ref
+    dz = da / a - dc / c - d_z_ref
     eta = 2.0 * (1.0 / a + 1.0 / c)
+    d_eta = -2.0 * (da / (a * a) + dc / (c * c))
     dz_dt = -lower_dot / a - upper_dot / c - lower_dot / lower + upper_dot / upper
+    d_dz_dt = (
+        -(d_lower_dot * a - lower_dot * da) / (a * a)
+        - (d_upper_dot * c - upper_dot * dc) / (c * c)
+        - (d_lower_dot * lower - lower_dot * d_lower) / (lower * lower)
+        + (d_upper_dot * upper - upper_dot * d_upper) / (upper * upper)
+    )
     omega = -dz_dt / eta
-    return z, eta, omega, clamped
+    d_omega = -(d_dz_dt * eta - dz_dt * d_eta) / (eta * eta)
+    return z, eta, omega, clamped, dz, d_eta, d_omega
 
 
 @njit(cache=True, error_model="numpy")
@@ -271,17 +303,48 @@ def velocity_profile(row, n_slots, h, t, vt0, vt1, vt2, sh0, sh1, sh2, leader, f
 
     ``vartheta = -sat_{v_f}(g) + F + v_T_hat + [leader] sat_{v_L}(k_T s_hat)`` with
     ``g = sum_j [k_z(t) eta_ij z_ij + 2 k_l l_ij] p~_ij``, ``k_z = k0 / (4 eta_bar^2)``.
-    Returns ``(vartheta (3 floats), clamped, max_j |z_ij|)``.
+    Returns ``(vartheta (3 floats), clamped, max_j |z_ij|)``; :func:`velocity_profile_dot`
+    gives its derivative as well.
+    """
+    th0, th1, th2, _, _, _, clamped, z_max = velocity_profile_dot(
+        row, n_slots, h, t, vt0, vt1, vt2, 0.0, 0.0, 0.0, sh0, sh1, sh2, 0.0, 0.0, 0.0, leader, funnel, gains
+    )
+    return th0, th1, th2, clamped, z_max
+
+
+@njit(cache=True, error_model="numpy")
+def velocity_profile_dot(row, n_slots, h, t, vt0, vt1, vt2, at0, at1, at2, sh0, sh1, sh2, ds0, ds1, ds2,
+                         leader, funnel, gains):  # fmt: skip
+    """§5.1 and §5.3 in one pass: :func:`velocity_profile` and its directional derivative
+    (forward mode) along ``(relative velocities, 1, a_T hat, ds)``, i.e. ``p~_ij`` moves with
+    ``v_i - v_j``, the clock with 1, ``v_T hat`` with ``at`` and ``s_hat`` with ``ds``.
+
+    Returns ``(vartheta (3), vartheta_dot (3), clamped, max_j |z_ij|)``. The values are bit
+    for bit those of :func:`velocity_profile`; the derivative is exact up to rounding (the
+    central difference of ``ExpertGains(derivatives="central")`` is its O(h^2) approximation).
     """
     lower, upper, lower_dot, upper_dot = funnel_bounds(funnel, t)
+    rate = funnel[4]
+    # d/dt of (L, U) is (L_dot, U_dot); that of (L_dot, U_dot) is -a (L_dot, U_dot)
+    d_lower_dot = -rate * lower_dot
+    d_upper_dot = -rate * upper_dot
     eta_bar = 1.0 / (-lower) + 1.0 / upper  # dz/dl at l = 0
-    k_z = gains[G_K0] / (4.0 * eta_bar * eta_bar) if gains[G_K_CONST] < 0.0 else gains[G_K_CONST]
+    d_eta_bar = lower_dot / (lower * lower) - upper_dot / (upper * upper)
+    if gains[G_K_CONST] < 0.0:
+        k_z = gains[G_K0] / (4.0 * eta_bar * eta_bar)
+        d_k_z = -2.0 * k_z * d_eta_bar / eta_bar
+    else:
+        k_z = gains[G_K_CONST]
+        d_k_z = 0.0
     k_l = gains[G_K_L]
     eps = gains[G_CLAMP_EPS]
     jacobi = int(gains[G_FEEDFORWARD]) == FEEDFORWARD_JACOBI
     z_ref = math.log(-lower) - math.log(upper)
+    d_z_ref = lower_dot / lower - upper_dot / upper
     g0 = g1 = g2 = 0.0
+    dg0 = dg1 = dg2 = 0.0
     ff0 = ff1 = ff2 = 0.0
+    dff0 = dff1 = dff2 = 0.0
     clamped = False
     z_max = 0.0
     for k in range(n_slots):
@@ -295,31 +358,60 @@ def velocity_profile(row, n_slots, h, t, vt0, vt1, vt2, sh0, sh1, sh2, leader, f
         p0 = -(row[rp] + h * row[rv])
         p1 = -(row[rp + 1] + h * row[rv + 1])
         p2 = -(row[rp + 2] + h * row[rv + 2])
+        dp0 = -row[rv]
+        dp1 = -row[rv + 1]
+        dp2 = -row[rv + 2]
         dist2 = p0 * p0 + p1 * p1 + p2 * p2
+        d_dist2 = 2.0 * (p0 * dp0 + p1 * dp1 + p2 * dp2)
         ell = dist2 - d * d  # unclamped l_ij (used by the far field)
-        z, eta, omega, c = _barrier(ell, lower, upper, lower_dot, upper_dot, eps, z_ref)
+        z, eta, omega, c, dz, d_eta, d_omega = _barrier_dot(
+            ell, d_dist2, lower, upper, lower_dot, upper_dot, lower_dot, upper_dot, d_lower_dot, d_upper_dot,
+            eps, z_ref, d_z_ref,
+        )  # fmt: skip
         clamped = clamped or c
         z_max = max(z_max, abs(z))
         coef = k_z * eta * z + 2.0 * k_l * ell
+        d_coef = d_k_z * eta * z + k_z * (d_eta * z + eta * dz) + 2.0 * k_l * d_dist2
         g0 += coef * p0
         g1 += coef * p1
         g2 += coef * p2
+        dg0 += d_coef * p0 + coef * dp0
+        dg1 += d_coef * p1 + coef * dp1
+        dg2 += d_coef * p2 + coef * dp2
         if jacobi:  # F_i = sum_j omega_ij p~_ij / (2 |p~_ij|^2)
-            w = omega / (2.0 * max(dist2, 1e-12))
+            q = max(dist2, 1e-12)
+            dq = d_dist2 if dist2 > 1e-12 else 0.0
+            w = omega / (2.0 * q)
+            dw = (d_omega * q - omega * dq) / (2.0 * q * q)
             ff0 += w * p0
             ff1 += w * p1
             ff2 += w * p2
-    sg = sat_factor(math.sqrt(g0 * g0 + g1 * g1 + g2 * g2), gains[G_V_F])
+            dff0 += dw * p0 + w * dp0
+            dff1 += dw * p1 + w * dp1
+            dff2 += dw * p2 + w * dp2
+    # sat_v(g) = sg g with sg = (1 + |g|^2/v^2)^(-1/2), so d sg = -sg^3 (g . dg) / v^2
+    v_f = gains[G_V_F]
+    sg = sat_factor(math.sqrt(g0 * g0 + g1 * g1 + g2 * g2), v_f)
+    d_sg = -sg * sg * sg * (g0 * dg0 + g1 * dg1 + g2 * dg2) / (v_f * v_f)
     th0 = -sg * g0 + ff0 + vt0
     th1 = -sg * g1 + ff1 + vt1
     th2 = -sg * g2 + ff2 + vt2
+    thd0 = -(d_sg * g0 + sg * dg0) + dff0 + at0
+    thd1 = -(d_sg * g1 + sg * dg1) + dff1 + at1
+    thd2 = -(d_sg * g2 + sg * dg2) + dff2 + at2
     if leader:  # leader interception sat_{v_L}(k_T s_hat)
         k_t = gains[G_K_T]
-        sl = k_t * sat_factor(k_t * math.sqrt(sh0 * sh0 + sh1 * sh1 + sh2 * sh2), gains[G_V_L])
+        v_l = gains[G_V_L]
+        sf = sat_factor(k_t * math.sqrt(sh0 * sh0 + sh1 * sh1 + sh2 * sh2), v_l)
+        sl = k_t * sf
+        d_sl = -k_t * k_t * k_t * sf * sf * sf * (sh0 * ds0 + sh1 * ds1 + sh2 * ds2) / (v_l * v_l)
         th0 += sl * sh0
         th1 += sl * sh1
         th2 += sl * sh2
-    return th0, th1, th2, clamped, z_max
+        thd0 += d_sl * sh0 + sl * ds0
+        thd1 += d_sl * sh1 + sl * ds1
+        thd2 += d_sl * sh2 + sl * ds2
+    return th0, th1, th2, thd0, thd1, thd2, clamped, z_max
 
 
 # =============================================================================================
@@ -327,8 +419,15 @@ def velocity_profile(row, n_slots, h, t, vt0, vt1, vt2, sh0, sh1, sh2, leader, f
 # =============================================================================================
 @njit(cache=True, error_model="numpy")
 def wrap_angle(a):
-    """Wrap an angle to [-pi, pi)."""
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
+    """Wrap an angle to [-pi, pi).
+
+    ``(a + pi) mod 2 pi - pi``. The modulo is exact, and for ``a + pi`` already in
+    ``[0, 2 pi)`` it is the identity, so that case skips it (a library call) with the same
+    result bit for bit."""
+    x = a + math.pi
+    if x >= 0.0 and x < 2.0 * math.pi:
+        return x - math.pi
+    return x % (2.0 * math.pi) - math.pi
 
 
 @njit(cache=True, error_model="numpy")
@@ -351,12 +450,21 @@ def tangent_jacobian_inv(z0, z1, beta):
 
 
 @njit(cache=True, error_model="numpy")
-def _bregman_hessian(s0, s1):
-    """§7.3: ``H(s) = I/(1-|s|^2) + 2 s s^T/(1-|s|^2)^2`` as ``(h11, h12, h22)`` (symmetric)."""
-    q = max(1.0 - s0 * s0 - s1 * s1, 1e-12)
+def _bregman_hessian_dot(s0, s1, ds0, ds1):
+    """§7.3: ``H(s) = I/(1-|s|^2) + 2 s s^T/(1-|s|^2)^2`` as ``(h11, h12, h22)`` (symmetric),
+    then its directional derivative along ``ds`` as ``(dh11, dh12, dh22)``."""
+    q_raw = 1.0 - s0 * s0 - s1 * s1
+    q = max(q_raw, 1e-12)
+    dq = -2.0 * (s0 * ds0 + s1 * ds1) if q_raw > 1e-12 else 0.0
     a = 1.0 / q
     b = 2.0 / (q * q)
-    return a + b * s0 * s0, b * s0 * s1, a + b * s1 * s1
+    da = -dq / (q * q)
+    db = -2.0 * b * dq / q
+    return (
+        a + b * s0 * s0, b * s0 * s1, a + b * s1 * s1,
+        da + db * s0 * s0 + 2.0 * b * s0 * ds0, db * s0 * s1 + b * (ds0 * s1 + s0 * ds1),
+        da + db * s1 * s1 + 2.0 * b * s1 * ds1,
+    )  # fmt: skip
 
 
 @njit(cache=True, error_model="numpy")
@@ -365,84 +473,170 @@ def attitude_virtual_control(r, zc0, zc1, zcd0, zcd1, t, psi_ref, gains):
 
     ``r`` is the measured R (3x3, body to world); ``(zc, zcd)`` the filtered tilt command and
     its rate; ``psi_ref`` a yaw error near which ``wrap(psi - psi_d)`` is unwrapped (so the
-    function is continuous for the central differences of §7.5).
+    function is continuous for the directional derivative of §7.5).
 
     Returns ``(alpha (3), cross (3), psi_tilde, V_zeta)`` where
     ``cross = gamma^T psi_tilde + [A^T w; 0]`` is the part of ``tau`` (§7.5) that cancels the
-    kinematic cross terms.
+    kinematic cross terms; :func:`attitude_virtual_control_dot` gives ``alpha_dot`` as well.
+    """
+    al0, al1, al2, _, _, _, cr0, cr1, cr2, psi_tilde, v_zeta = attitude_virtual_control_dot(
+        r, 0.0, 0.0, 0.0, zc0, zc1, zcd0, zcd1, 0.0, 0.0, t, psi_ref, gains
+    )
+    return al0, al1, al2, cr0, cr1, cr2, psi_tilde, v_zeta
+
+
+@njit(cache=True, error_model="numpy")
+def attitude_virtual_control_dot(r, om0, om1, om2, zc0, zc1, zcd0, zcd1, zcdd0, zcdd1, t, psi_ref, gains):
+    """§7.3-§7.5 in one pass: :func:`attitude_virtual_control` and the exact ``alpha_dot``,
+    its directional derivative (forward mode) along ``(R S(Omega), zc_dot, zc_ddot, 1)``.
+
+    Returns ``(alpha (3), alpha_dot (3), cross (3), psi_tilde, V_zeta)``. The values are bit
+    for bit those of :func:`attitude_virtual_control`; the derivative is exact up to rounding
+    (the central difference of ``ExpertGains(derivatives="central")`` is its O(h^2)
+    approximation).
     """
     kappa1 = gains[G_KAPPA1]
     kappa2 = gains[G_KAPPA2]
+    # R' = R S(Omega): row i of R S(Omega) is (r_i1 O_z - r_i2 O_y, r_i2 O_x - r_i0 O_z, r_i0 O_y - r_i1 O_x)
+    d00 = r[0, 1] * om2 - r[0, 2] * om1
+    d01 = r[0, 2] * om0 - r[0, 0] * om2
+    d02 = r[0, 0] * om1 - r[0, 1] * om0
+    d10 = r[1, 1] * om2 - r[1, 2] * om1
+    d11 = r[1, 2] * om0 - r[1, 0] * om2
+    d12 = r[1, 0] * om1 - r[1, 1] * om0
+    d20 = r[2, 1] * om2 - r[2, 2] * om1
+    d21 = r[2, 2] * om0 - r[2, 0] * om2
+    d22 = r[2, 0] * om1 - r[2, 1] * om0
     # §7.2 tilt kinematics
     z0 = r[0, 2]
     z1 = r[1, 2]
     beta = r[2, 2]  # b3_z = cos(phi) cos(theta) > 0 (upright)
+    dz0, dz1, d_beta = d02, d12, d22
     a11, a12, a21, a22 = tilt_matrix(r)
+    da11, da12, da21, da22 = -d01, d00, -d11, d10
     det = a11 * a22 - a12 * a21  # = b3_z
+    d_det = da11 * a22 + a11 * da22 - da12 * a21 - a12 * da21
     # §7.3 roll/pitch law: (u0, u1) is A alpha_xy
     if int(gains[G_TILT_LAW]) == TILT_IBL_BREGMAN:
         ze0 = z0 - zc0
         ze1 = z1 - zc1
+        dze0 = dz0 - zcd0
+        dze1 = dz1 - zcd1
         hb11 = hb12 = hb22 = 0.0
+        dhb11 = dhb12 = dhb22 = 0.0
         for k in range(GL_NODES.shape[0]):  # H_bar = int_0^1 H(zc + theta ze) dtheta
-            h11, h12, h22 = _bregman_hessian(zc0 + GL_NODES[k] * ze0, zc1 + GL_NODES[k] * ze1)
+            h11, h12, h22, dh11, dh12, dh22 = _bregman_hessian_dot(
+                zc0 + GL_NODES[k] * ze0, zc1 + GL_NODES[k] * ze1, zcd0 + GL_NODES[k] * dze0, zcd1 + GL_NODES[k] * dze1
+            )
             hb11 += GL_WEIGHTS[k] * h11
             hb12 += GL_WEIGHTS[k] * h12
             hb22 += GL_WEIGHTS[k] * h22
-        c11, c12, c22 = _bregman_hessian(zc0, zc1)
+            dhb11 += GL_WEIGHTS[k] * dh11
+            dhb12 += GL_WEIGHTS[k] * dh12
+            dhb22 += GL_WEIGHTS[k] * dh22
+        c11, c12, c22, dc11, dc12, dc22 = _bregman_hessian_dot(zc0, zc1, zcd0, zcd1)
         m0 = c11 * zcd0 + c12 * zcd1  # H(zc) zc_dot
         m1 = c12 * zcd0 + c22 * zcd1
+        dm0 = dc11 * zcd0 + c11 * zcdd0 + dc12 * zcd1 + c12 * zcdd1
+        dm1 = dc12 * zcd0 + c12 * zcdd0 + dc22 * zcd1 + c22 * zcdd1
         hdet = hb11 * hb22 - hb12 * hb12
-        u0 = -kappa2 * ze0 + (hb22 * m0 - hb12 * m1) / hdet
-        u1 = -kappa2 * ze1 + (-hb12 * m0 + hb11 * m1) / hdet
+        d_hdet = dhb11 * hb22 + hb11 * dhb22 - 2.0 * hb12 * dhb12
+        n0 = hb22 * m0 - hb12 * m1
+        n1 = -hb12 * m0 + hb11 * m1
+        dn0 = dhb22 * m0 + hb22 * dm0 - dhb12 * m1 - hb12 * dm1
+        dn1 = -dhb12 * m0 - hb12 * dm0 + dhb11 * m1 + hb11 * dm1
+        u0 = -kappa2 * ze0 + n0 / hdet
+        u1 = -kappa2 * ze1 + n1 / hdet
+        du0 = -kappa2 * dze0 + (dn0 * hdet - n0 * d_hdet) / (hdet * hdet)
+        du1 = -kappa2 * dze1 + (dn1 * hdet - n1 * d_hdet) / (hdet * hdet)
         qz = max(1.0 - z0 * z0 - z1 * z1, 1e-12)
         qc = max(1.0 - zc0 * zc0 - zc1 * zc1, 1e-12)
         w0 = z0 / qz - zc0 / qc  # w = grad V_zeta
         w1 = z1 / qz - zc1 / qc
         v_zeta = -0.5 * math.log(qz) + 0.5 * math.log(qc) - (zc0 * ze0 + zc1 * ze1) / qc
     else:  # tangent-coordinate BLF (recommended)
-        betac = math.sqrt(max(1.0 - zc0 * zc0 - zc1 * zc1, 1e-12))
+        qc_raw = 1.0 - zc0 * zc0 - zc1 * zc1
+        betac = math.sqrt(max(qc_raw, 1e-12))
+        d_betac = -(zc0 * zcd0 + zc1 * zcd1) / betac if qc_raw > 1e-12 else 0.0
         y0 = z0 / beta
         y1 = z1 / beta
         yc0 = zc0 / betac
         yc1 = zc1 / betac
+        dy0 = (dz0 * beta - z0 * d_beta) / (beta * beta)
+        dy1 = (dz1 * beta - z1 * d_beta) / (beta * beta)
+        dyc0 = (zcd0 * betac - zc0 * d_betac) / (betac * betac)
+        dyc1 = (zcd1 * betac - zc1 * d_betac) / (betac * betac)
         j11, j12, j21, j22 = tangent_jacobian(zc0, zc1, betac)
+        # d J_y(zc): d(1/b) = -db/b^2, d(zc_a zc_b / b^3) = ((zc_a zc_b)' b^3 - zc_a zc_b 3 b^2 db) / b^6
+        b3 = betac * betac * betac
+        d_b3 = 3.0 * betac * betac * d_betac
+        d_inv = -d_betac / (betac * betac)
+        dj11 = d_inv + (2.0 * zc0 * zcd0 * b3 - zc0 * zc0 * d_b3) / (b3 * b3)
+        dj12 = ((zcd0 * zc1 + zc0 * zcd1) * b3 - zc0 * zc1 * d_b3) / (b3 * b3)
+        dj22 = d_inv + (2.0 * zc1 * zcd1 * b3 - zc1 * zc1 * d_b3) / (b3 * b3)
         ycd0 = j11 * zcd0 + j12 * zcd1  # y_c dot = J_y(zc) zc_dot
         ycd1 = j21 * zcd0 + j22 * zcd1
+        dycd0 = dj11 * zcd0 + j11 * zcdd0 + dj12 * zcd1 + j12 * zcdd1
+        dycd1 = dj12 * zcd0 + j21 * zcdd0 + dj22 * zcd1 + j22 * zcdd1
         ye0 = y0 - yc0
         ye1 = y1 - yc1
         r0 = ycd0 - kappa2 * ye0
         r1 = ycd1 - kappa2 * ye1
+        dr0 = dycd0 - kappa2 * (dy0 - dyc0)
+        dr1 = dycd1 - kappa2 * (dy1 - dyc1)
         k11, k12, k21, k22 = tangent_jacobian_inv(z0, z1, beta)
+        dk11 = d_beta * (1.0 - z0 * z0) - 2.0 * beta * z0 * dz0
+        dk12 = -(d_beta * z0 * z1 + beta * (dz0 * z1 + z0 * dz1))
+        dk22 = d_beta * (1.0 - z1 * z1) - 2.0 * beta * z1 * dz1
         u0 = k11 * r0 + k12 * r1
         u1 = k21 * r0 + k22 * r1
+        du0 = dk11 * r0 + k11 * dr0 + dk12 * r1 + k12 * dr1
+        du1 = dk12 * r0 + k21 * dr0 + dk22 * r1 + k22 * dr1
         j11, j12, j21, j22 = tangent_jacobian(z0, z1, beta)
         w0 = j11 * ye0 + j21 * ye1  # w = J_y(zeta)^T (y - y_c)
         w1 = j12 * ye0 + j22 * ye1
         v_zeta = 0.5 * (ye0 * ye0 + ye1 * ye1)
     # alpha_xy = A^{-1} u
-    ax = (a22 * u0 - a12 * u1) / det
-    ay = (-a21 * u0 + a11 * u1) / det
+    nx = a22 * u0 - a12 * u1
+    ny = -a21 * u0 + a11 * u1
+    ax = nx / det
+    ay = ny / det
+    dax = ((da22 * u0 + a22 * du0 - da12 * u1 - a12 * du1) * det - nx * d_det) / (det * det)
+    day = ((-da21 * u0 - a21 * du0 + da11 * u1 + a11 * du1) * det - ny * d_det) / (det * det)
     # §7.4 yaw law, Euler angles from R (ZYX)
     # cos/sin of theta = -asin(r20) and phi = atan2(r21, r22), without the trigonometry
     s_th = min(max(r[2, 0], -1.0), 1.0)
+    ds_th = d20 if -1.0 < r[2, 0] < 1.0 else 0.0
     cth = math.sqrt(1.0 - s_th * s_th)
+    dcth = -s_th * ds_th / cth
     rho = math.sqrt(r[2, 1] * r[2, 1] + r[2, 2] * r[2, 2])
+    d_rho = (r[2, 1] * d21 + r[2, 2] * d22) / rho
     cphi = r[2, 2] / rho
     sphi = r[2, 1] / rho
+    dcphi = (d22 * rho - r[2, 2] * d_rho) / (rho * rho)
+    dsphi = (d21 * rho - r[2, 1] * d_rho) / (rho * rho)
     psi = math.atan2(r[1, 0], r[0, 0])
+    dpsi = (r[0, 0] * d10 - r[1, 0] * d00) / (r[0, 0] * r[0, 0] + r[1, 0] * r[1, 0])
     e = math.exp(-gains[G_PSI_RATE] * t)
     psi_d = gains[G_PSI_AMP] * e
     psi_d_dot = -gains[G_PSI_RATE] * gains[G_PSI_AMP] * e
     psi_tilde = psi_ref + wrap_angle(psi - psi_d - psi_ref)
-    az = (cth / cphi) * (psi_d_dot - kappa1 * psi_tilde) - (sphi / cphi) * ay
+    dpsi_tilde = dpsi - psi_d_dot
+    ratio_c = cth / cphi
+    ratio_s = sphi / cphi
+    yaw = psi_d_dot - kappa1 * psi_tilde
+    az = ratio_c * yaw - ratio_s * ay
+    d_ratio_c = (dcth * cphi - cth * dcphi) / (cphi * cphi)
+    d_ratio_s = (dsphi * cphi - sphi * dcphi) / (cphi * cphi)
+    d_yaw = -gains[G_PSI_RATE] * psi_d_dot - kappa1 * dpsi_tilde
+    daz = d_ratio_c * yaw + ratio_c * d_yaw - d_ratio_s * ay - ratio_s * day
     gamma1 = sphi / cth
     gamma2 = cphi / cth
     # cross = gamma^T psi_tilde + [A^T w; 0]
     cr0 = a11 * w0 + a21 * w1
     cr1 = gamma1 * psi_tilde + a12 * w0 + a22 * w1
     cr2 = gamma2 * psi_tilde
-    return ax, ay, az, cr0, cr1, cr2, psi_tilde, v_zeta
+    return ax, ay, az, dax, day, daz, cr0, cr1, cr2, psi_tilde, v_zeta
 
 
 @njit(cache=True, error_model="numpy")
@@ -575,6 +769,7 @@ def _vehicle_law(row, n_slots, applied, st, init, mass, jm, f_max, tau_max, funn
     h_th = gains[G_H_THETA]
     h_al = gains[G_H_ALPHA]
     levant = int(gains[G_ALPHA_DOT]) == ALPHA_DOT_LEVANT
+    central = int(gains[G_DERIVATIVES]) == DERIVATIVES_CENTRAL
 
     # ---- measurements (row b, i only) ------------------------------------------------------
     v0, v1, v2 = row[O_VEL], row[O_VEL + 1], row[O_VEL + 2]
@@ -658,27 +853,33 @@ def _vehicle_law(row, n_slots, applied, st, init, mass, jm, f_max, tau_max, funn
     vt0, vt1, vt2 = st[S_VT], st[S_VT + 1], st[S_VT + 2]
     at0, at1, at2 = st[S_AT], st[S_AT + 1], st[S_AT + 2]
     sh0, sh1, sh2 = st[S_SHAT], st[S_SHAT + 1], st[S_SHAT + 2]
-    th0, th1, th2, clamped, z_max = velocity_profile(
-        row, n_slots, 0.0, t, vt0, vt1, vt2, sh0, sh1, sh2, leader, funnel, gains
-    )
+    if central:
+        th0, th1, th2, clamped, z_max = velocity_profile(
+            row, n_slots, 0.0, t, vt0, vt1, vt2, sh0, sh1, sh2, leader, funnel, gains
+        )
+        # direction: (relative velocities, 1, a_T hat, v_T hat - v_i), model part of §5.2 only
+        tp0, tp1, tp2, _, _ = velocity_profile(
+            row, n_slots, h_th, t + h_th,
+            vt0 + h_th * at0, vt1 + h_th * at1, vt2 + h_th * at2,
+            sh0 + h_th * (vt0 - v0), sh1 + h_th * (vt1 - v1), sh2 + h_th * (vt2 - v2),
+            leader, funnel, gains,
+        )  # fmt: skip
+        tm0, tm1, tm2, _, _ = velocity_profile(
+            row, n_slots, -h_th, t - h_th,
+            vt0 - h_th * at0, vt1 - h_th * at1, vt2 - h_th * at2,
+            sh0 - h_th * (vt0 - v0), sh1 - h_th * (vt1 - v1), sh2 - h_th * (vt2 - v2),
+            leader, funnel, gains,
+        )  # fmt: skip
+        thd0 = (tp0 - tm0) / (2.0 * h_th)
+        thd1 = (tp1 - tm1) / (2.0 * h_th)
+        thd2 = (tp2 - tm2) / (2.0 * h_th)
+    else:  # the same directional derivative in forward mode
+        th0, th1, th2, thd0, thd1, thd2, clamped, z_max = velocity_profile_dot(
+            row, n_slots, 0.0, t, vt0, vt1, vt2, at0, at1, at2, sh0, sh1, sh2, vt0 - v0, vt1 - v1, vt2 - v2,
+            leader, funnel, gains,
+        )  # fmt: skip
     if clamped:
         flags |= FLAG_CLAMPED
-    # direction: (relative velocities, 1, a_T hat, v_T hat - v_i), model part of §5.2 only
-    tp0, tp1, tp2, _, _ = velocity_profile(
-        row, n_slots, h_th, t + h_th,
-        vt0 + h_th * at0, vt1 + h_th * at1, vt2 + h_th * at2,
-        sh0 + h_th * (vt0 - v0), sh1 + h_th * (vt1 - v1), sh2 + h_th * (vt2 - v2),
-        leader, funnel, gains,
-    )  # fmt: skip
-    tm0, tm1, tm2, _, _ = velocity_profile(
-        row, n_slots, -h_th, t - h_th,
-        vt0 - h_th * at0, vt1 - h_th * at1, vt2 - h_th * at2,
-        sh0 - h_th * (vt0 - v0), sh1 - h_th * (vt1 - v1), sh2 - h_th * (vt2 - v2),
-        leader, funnel, gains,
-    )  # fmt: skip
-    thd0 = (tp0 - tm0) / (2.0 * h_th)
-    thd1 = (tp1 - tm1) / (2.0 * h_th)
-    thd2 = (tp2 - tm2) / (2.0 * h_th)
 
     # external velocity offset (residual_velocity mode), held over the sample
     th0 += dv[0]
@@ -704,7 +905,7 @@ def _vehicle_law(row, n_slots, applied, st, init, mass, jm, f_max, tau_max, funn
     elif uz > f_max:
         uz = f_max
         flags |= FLAG_THRUST_SAT
-    h_tilt = uz * math.tan(gains[G_THETA_MAX])
+    h_tilt = uz * gains[G_TAN_THETA_MAX]
     h_mag = math.sqrt(max(f_max * f_max - uz * uz, 0.0))
     h_max = min(h_tilt, h_mag)
     n_xy = math.sqrt(u00 * u00 + u01 * u01)
@@ -756,9 +957,10 @@ def _vehicle_law(row, n_slots, applied, st, init, mass, jm, f_max, tau_max, funn
     if b3z > B3Z_MIN:
         psi = math.atan2(r[1, 0], r[0, 0])
         psi_ref = wrap_angle(psi - psi_d)
-        al0, al1, al2, cr0, cr1, cr2, psi_tilde, v_zeta = attitude_virtual_control(
-            r, zc0, zc1, zcd0, zcd1, t, psi_ref, gains
-        )
+        if levant or central:
+            al0, al1, al2, cr0, cr1, cr2, psi_tilde, v_zeta = attitude_virtual_control(
+                r, zc0, zc1, zcd0, zcd1, t, psi_ref, gains
+            )
         if levant:
             if init:
                 st[S_LEV_Z0] = al0
@@ -767,7 +969,7 @@ def _vehicle_law(row, n_slots, applied, st, init, mass, jm, f_max, tau_max, funn
                 for c in range(3):
                     st[S_LEV_Z1 + c] = 0.0
             ald0, ald1, ald2 = st[S_LEV_Z1], st[S_LEV_Z1 + 1], st[S_LEV_Z1 + 2]
-        else:
+        elif central:
             # exact directional derivative along (R S(Omega), zc_dot, zc_ddot, 1), central difference
             omega = (om0, om1, om2)
             _perturb_rotation(r, omega, h_al, rw[1])
@@ -783,6 +985,10 @@ def _vehicle_law(row, n_slots, applied, st, init, mass, jm, f_max, tau_max, funn
             ald0 = (ap0 - am0) / (2.0 * h_al)
             ald1 = (ap1 - am1) / (2.0 * h_al)
             ald2 = (ap2 - am2) / (2.0 * h_al)
+        else:  # the same directional derivative in forward mode
+            al0, al1, al2, ald0, ald1, ald2, cr0, cr1, cr2, psi_tilde, v_zeta = attitude_virtual_control_dot(
+                r, om0, om1, om2, zc0, zc1, zcd0, zcd1, zcdd0, zcdd1, t, psi_ref, gains
+            )
     else:
         # overturned or on the horizon: the tilt law is undefined; damp the rates only
         flags |= FLAG_SINGULAR

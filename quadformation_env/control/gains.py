@@ -29,9 +29,16 @@ TILT_TANGENT = 0
 TILT_IBL_BREGMAN = 1
 """§7.3 corrected vector iBLF in Bregman form (``tilt_law="ibl_bregman"``)."""
 ALPHA_DOT_DIRECTIONAL = 0
-"""§7.5 exact directional derivative of alpha by central difference (``alpha_dot="directional"``)."""
+"""§7.5 exact directional derivative of alpha (``alpha_dot="directional"``; how it is taken:
+``derivatives``)."""
 ALPHA_DOT_LEVANT = 1
 """§7.5 first-order Levant differentiator on alpha (``alpha_dot="levant"``)."""
+DERIVATIVES_FORWARD = 0
+"""§5.3, §7.5 directional derivatives of vartheta and alpha in forward mode, exact up to rounding
+(``derivatives="forward"``)."""
+DERIVATIVES_CENTRAL = 1
+"""§5.3, §7.5 the same derivatives by central differences with steps ``h_theta``, ``h_alpha``
+(``derivatives="central"``)."""
 FEEDFORWARD_NONE = 0
 """§5.1 no funnel feedforward, F_i = 0 (``feedforward="none"``)."""
 FEEDFORWARD_JACOBI = 1
@@ -40,6 +47,7 @@ FEEDFORWARD_JACOBI = 1
 TILT_LAW_CODES = {"tangent": TILT_TANGENT, "ibl_bregman": TILT_IBL_BREGMAN}
 ALPHA_DOT_CODES = {"directional": ALPHA_DOT_DIRECTIONAL, "levant": ALPHA_DOT_LEVANT}
 FEEDFORWARD_CODES = {"none": FEEDFORWARD_NONE, "jacobi": FEEDFORWARD_JACOBI}
+DERIVATIVES_CODES = {"forward": DERIVATIVES_FORWARD, "central": DERIVATIVES_CENTRAL}
 
 # ---------------------------------------------------------------------------------------------
 # Indices into ExpertGains.as_array().
@@ -74,7 +82,9 @@ G_FEEDFORWARD = 30
 G_LEVANT_L = 31
 G_CLAMP_EPS = 32
 G_K_CONST = 33  # < 0: the scaled schedule k0 / (4 eta_bar^2)
-NGAINS = 34
+G_DERIVATIVES = 34
+G_TAN_THETA_MAX = 35  # tan(theta_max), derived (computed once here, not once per vehicle)
+NGAINS = 36
 """Length of :meth:`ExpertGains.as_array`."""
 
 
@@ -155,10 +165,18 @@ class ExpertGains:
     """Decay rate of the desired yaw psi_d(t) = psi_amp exp(-psi_rate t), 1/s (§6)."""
 
     # --- numerics (§5.3, §7.5, §4) ----------------------------------------------------------------
+    derivatives: str = "forward"
+    """How the directional derivatives of vartheta (§5.3) and alpha (§7.5) are taken:
+    "forward" (forward mode, in the same pass as the value: exact up to rounding, the default)
+    or "central" (central differences with steps ``h_theta`` and ``h_alpha``: two more
+    evaluations of each function). The spec allows either; the two agree to about 1e-9
+    relative, the rounding error of the central difference."""
     h_theta: float = 1e-5
-    """Central-difference step of the directional derivative of vartheta, s (§5.3)."""
+    """Central-difference step of the directional derivative of vartheta, s (§5.3; used only
+    with ``derivatives="central"``)."""
     h_alpha: float = 1e-6
-    """Central-difference step of the directional derivative of alpha, s (§7.5)."""
+    """Central-difference step of the directional derivative of alpha, s (§7.5; used only with
+    ``derivatives="central"``)."""
     clamp_eps: float = 1e-9
     """Relative funnel clamp epsilon (§4): a measured l is clamped to
     [L + eps (U - L), U - eps (U - L)]."""
@@ -227,6 +245,7 @@ class ExpertGains:
             ("tilt_law", TILT_LAW_CODES),
             ("alpha_dot", ALPHA_DOT_CODES),
             ("feedforward", FEEDFORWARD_CODES),
+            ("derivatives", DERIVATIVES_CODES),
         ):
             if getattr(self, name) not in codes:
                 raise ValueError(f"ExpertGains.{name} = {getattr(self, name)!r} is unknown; use one of {sorted(codes)}")
@@ -264,6 +283,8 @@ class ExpertGains:
         g[G_LEVANT_L] = self.levant_L
         g[G_CLAMP_EPS] = self.clamp_eps
         g[G_K_CONST] = -1.0 if self.k_const is None else self.k_const
+        g[G_DERIVATIVES] = DERIVATIVES_CODES[self.derivatives]
+        g[G_TAN_THETA_MAX] = math.tan(g[G_THETA_MAX])
         return g
 
     @classmethod

@@ -49,9 +49,12 @@ def gaussians(key, counter, out):
         u1 = (float(h1 >> np.uint64(11)) + 0.5) * _TWO53
         u2 = float(h2 >> np.uint64(11)) * _TWO53
         r = np.sqrt(-2.0 * np.log(u1))
-        out[k] = r * np.cos(2.0 * np.pi * u2)
+        # cosine and sine of one angle in one block, so that they compile to one sincos
+        c = np.cos(2.0 * np.pi * u2)
+        s = np.sin(2.0 * np.pi * u2)
+        out[k] = r * c
         if k + 1 < m:
-            out[k + 1] = r * np.sin(2.0 * np.pi * u2)
+            out[k + 1] = r * s
 
 
 @nb.njit(cache=True, error_model="numpy")

@@ -6,6 +6,12 @@ delay and dropout, new action spaces) existed: the commit
 ``a9a45dc`` ("Expert closed-loop and policy tests ...") plus the untracked files of that time.
 With every feature off, the current code must reproduce it bit for bit.
 
+The expert's directional derivatives (§5.3, §7.5) were central differences then; they are
+forward mode now (``ExpertGains.derivatives``), which rounds differently. The rollouts here
+therefore ask for ``derivatives="central"``, the implementation the fixture was recorded with;
+``tests/test_expert_closed_loop.py`` checks that the two fly the same trajectories to
+floating-point tolerance.
+
 Re-record only when a change of the *defaults* is intended (and say so in the commit)::
 
     python tests/data/reference_rollouts.py        # rewrites reference_rollouts.npz
@@ -27,6 +33,9 @@ EVERY = 25
 HERE = os.path.dirname(os.path.abspath(__file__))
 FIXTURE = os.path.join(HERE, "reference_rollouts.npz")
 INFO_KEYS = ("cost", "formation_error", "margin_funnel", "margin_collision", "interception_error")
+CENTRAL = qf.ExpertGains(derivatives="central")
+"""The expert's gains in every rollout: the expert as it was when the fixture was recorded
+("paper" and "tetrahedron" override no gain)."""
 
 
 def _record(env, policy, steps, seed):
@@ -81,13 +90,13 @@ def rollouts() -> dict[str, dict[str, np.ndarray]]:
     out = {}
     for name in ("paper", "tetrahedron"):  # 1 s of the expert at 500 Hz
         env = qf.parallel_env(name)
-        out[f"expert_{name}"] = _record(env, qf.ExpertPolicy(env), 500, seed=0)
+        out[f"expert_{name}"] = _record(env, qf.ExpertPolicy(env, gains=CENTRAL), 500, seed=0)
     env = qf.parallel_env("paper")
     out["random_paper"] = _record(env, _random_policy(env, 1, 0.05), 150, seed=1)
     oct_ini = dataclasses.replace(qf.make_scenario("octahedron").initial, euler=None)  # upright: runs 0.6 s
     env = qf.parallel_env("octahedron", agent_dt=0.01, initial=oct_ini)
     out["random_octahedron"] = _record(env, _random_policy(env, 2, 0.05), 60, seed=2)
-    env = qf.parallel_env("paper", action_mode="residual")
+    env = qf.parallel_env("paper", action_mode="residual", expert_gains=CENTRAL)
     out["residual_paper"] = _record(env, _random_policy(env, 3, 0.5), 25, seed=3)
     env = qf.parallel_env("paper", sensor_noise=None, disturbance=None)
     out["random_paper_clean"] = _record(env, _random_policy(env, 4, 0.1), 100, seed=4)
