@@ -49,12 +49,9 @@ def gaussians(key, counter, out):
         u1 = (float(h1 >> np.uint64(11)) + 0.5) * _TWO53
         u2 = float(h2 >> np.uint64(11)) * _TWO53
         r = np.sqrt(-2.0 * np.log(u1))
-        # cosine and sine of one angle in one block, so that they compile to one sincos
-        c = np.cos(2.0 * np.pi * u2)
-        s = np.sin(2.0 * np.pi * u2)
-        out[k] = r * c
+        out[k] = r * np.cos(2.0 * np.pi * u2)
         if k + 1 < m:
-            out[k + 1] = r * s
+            out[k + 1] = r * np.sin(2.0 * np.pi * u2)
 
 
 @nb.njit(cache=True, error_model="numpy")
