@@ -272,3 +272,23 @@ def test_safety_layer_stops_an_adversarial_velocity_residual_from_colliding(seed
     c_on, i_on, d_on = run(True)
     assert c_off > 0 and i_off == 0  # the adversary does collide without the layer
     assert c_on == 0 and d_on > 0.3 and i_on > 0  # and cannot with it
+
+
+def test_hosted_expert_diagnostics_are_those_of_the_last_sample():
+    """The env-hosted expert computes the desired roll and pitch (diagnostics only) at the last
+    control sample of each agent step: after every step they match that sample's desired
+    thrust direction and yaw (§6), never an earlier sample's."""
+    from quadformation_env.control import expert as ex
+
+    env = qf.parallel_env("paper", action_mode="residual", agent_dt=0.02)
+    env.reset(seed=2)
+    diag = env.core.expert.diag
+    for _ in range(40):
+        env.step({a: np.zeros(4, np.float32) for a in env.agents})
+        zd = diag[0, :, ex.D_ZETA_D : ex.D_ZETA_D + 2]
+        b3d = np.concatenate([zd, np.sqrt(1.0 - (zd**2).sum(-1, keepdims=True))], -1)
+        psi = diag[0, :, ex.D_PSI_D]
+        wx = np.cos(psi) * b3d[:, 0] + np.sin(psi) * b3d[:, 1]
+        wy = -np.sin(psi) * b3d[:, 0] + np.cos(psi) * b3d[:, 1]
+        np.testing.assert_allclose(diag[0, :, ex.D_PHI_D], -np.arcsin(wy), rtol=0, atol=1e-12)
+        np.testing.assert_allclose(diag[0, :, ex.D_THETA_D], np.arctan2(wx, b3d[:, 2]), rtol=0, atol=1e-12)

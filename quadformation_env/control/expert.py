@@ -495,6 +495,14 @@ def attitude_virtual_control_dot(r, om0, om1, om2, zc0, zc1, zcd0, zcd1, zcdd0, 
     (the central difference of ``ExpertGains(derivatives="central")`` is its O(h^2)
     approximation).
     """
+    return _attitude_law_dot(r, om0, om1, om2, zc0, zc1, zcd0, zcd1, zcdd0, zcdd1, psi_ref,
+                             math.atan2(r[1, 0], r[0, 0]), math.exp(-gains[G_PSI_RATE] * t), gains)
+
+
+@njit(cache=True, error_model="numpy")
+def _attitude_law_dot(r, om0, om1, om2, zc0, zc1, zcd0, zcd1, zcdd0, zcdd1, psi_ref, psi, e, gains):
+    """:func:`attitude_virtual_control_dot` with the yaw ``psi = atan2(R21, R11)`` and
+    ``e = exp(-psi_rate t)`` given (the expert has them already)."""
     kappa1 = gains[G_KAPPA1]
     kappa2 = gains[G_KAPPA2]
     # R' = R S(Omega): row i of R S(Omega) is (r_i1 O_z - r_i2 O_y, r_i2 O_x - r_i0 O_z, r_i0 O_y - r_i1 O_x)
@@ -615,9 +623,7 @@ def attitude_virtual_control_dot(r, om0, om1, om2, zc0, zc1, zcd0, zcd1, zcdd0, 
     sphi = r[2, 1] / rho
     dcphi = (d22 * rho - r[2, 2] * d_rho) / (rho * rho)
     dsphi = (d21 * rho - r[2, 1] * d_rho) / (rho * rho)
-    psi = math.atan2(r[1, 0], r[0, 0])
     dpsi = (r[0, 0] * d10 - r[1, 0] * d00) / (r[0, 0] * r[0, 0] + r[1, 0] * r[1, 0])
-    e = math.exp(-gains[G_PSI_RATE] * t)
     psi_d = gains[G_PSI_AMP] * e
     psi_d_dot = -gains[G_PSI_RATE] * gains[G_PSI_AMP] * e
     psi_tilde = psi_ref + wrap_angle(psi - psi_d - psi_ref)
@@ -741,12 +747,13 @@ def _hold_command(applied, mass, f_max, tau_max, gains, out_wrench):
 
 @njit(cache=True, error_model="numpy")
 def _vehicle_law(row, n_slots, applied, st, init, mass, jm, f_max, tau_max, funnel, gains, dt,
-                 out_wrench, out_diag, rw, st_backup, dv):  # fmt: skip
+                 out_wrench, out_diag, rw, st_backup, dv, euler):  # fmt: skip
     """The controller of one vehicle at one control sample. Returns the flag bitmask.
 
     ``dv`` (3,) is an external offset added to the velocity profile (a residual policy's
     velocity correction, m/s, held over the sample: it adds nothing to the profile's time
-    derivative); zeros for the expert alone.
+    derivative); zeros for the expert alone. ``euler``: write the desired roll and pitch
+    ``D_PHI_D``, ``D_THETA_D`` (diagnostics only; false leaves them as they were).
     """
     flags = 0
     if not _row_is_finite(row, n_slots):
@@ -934,14 +941,16 @@ def _vehicle_law(row, n_slots, applied, st, init, mass, jm, f_max, tau_max, funn
     zcd0, zcd1 = st[S_X2], st[S_X2 + 1]
     zcdd0, zcdd1 = st[S_X3], st[S_X3 + 1]
 
-    # ---- §6 desired attitude (for the env and logging) --------------------------------------
-    psi_d = gains[G_PSI_AMP] * math.exp(-gains[G_PSI_RATE] * t)
-    cpd = math.cos(psi_d)
-    spd = math.sin(psi_d)
-    wx = cpd * b3d0 + spd * b3d1  # w = Rz(psi_d)^T b3d
-    wy = -spd * b3d0 + cpd * b3d1
-    phi_d = -math.asin(min(max(wy, -1.0), 1.0))
-    theta_d = math.atan2(wx, b3d2)
+    # ---- §6 desired attitude (logging only: skipped unless ``euler``) -------------------------
+    e_psi = math.exp(-gains[G_PSI_RATE] * t)
+    psi_d = gains[G_PSI_AMP] * e_psi
+    if euler:
+        cpd = math.cos(psi_d)
+        spd = math.sin(psi_d)
+        wx = cpd * b3d0 + spd * b3d1  # w = Rz(psi_d)^T b3d
+        wy = -spd * b3d0 + cpd * b3d1
+        out_diag[D_PHI_D] = -math.asin(min(max(wy, -1.0), 1.0))
+        out_diag[D_THETA_D] = math.atan2(wx, b3d2)
 
     # ---- §7.3-§7.5 virtual rates, their derivative and the torque --------------------------
     b3z = r[2, 2]
@@ -986,8 +995,8 @@ def _vehicle_law(row, n_slots, applied, st, init, mass, jm, f_max, tau_max, funn
             ald1 = (ap1 - am1) / (2.0 * h_al)
             ald2 = (ap2 - am2) / (2.0 * h_al)
         else:  # the same directional derivative in forward mode
-            al0, al1, al2, ald0, ald1, ald2, cr0, cr1, cr2, psi_tilde, v_zeta = attitude_virtual_control_dot(
-                r, om0, om1, om2, zc0, zc1, zcd0, zcd1, zcdd0, zcdd1, t, psi_ref, gains
+            al0, al1, al2, ald0, ald1, ald2, cr0, cr1, cr2, psi_tilde, v_zeta = _attitude_law_dot(
+                r, om0, om1, om2, zc0, zc1, zcd0, zcd1, zcdd0, zcdd1, psi_ref, psi, e_psi, gains
             )
     else:
         # overturned or on the horizon: the tilt law is undefined; damp the rates only
@@ -1059,8 +1068,6 @@ def _vehicle_law(row, n_slots, applied, st, init, mass, jm, f_max, tau_max, funn
         out_diag[idx] = x0
         out_diag[idx + 1] = x1
         out_diag[idx + 2] = x2
-    out_diag[D_PHI_D] = phi_d
-    out_diag[D_THETA_D] = theta_d
     out_diag[D_PSI_D] = psi_d
     out_diag[D_DU_NORM] = du_norm
     out_diag[D_ZETA_C] = zc0
@@ -1115,6 +1122,17 @@ def expert_kernel_offset(obs, applied_prev, v_offset, state, needs_init, mass, i
     vehicle's velocity profile ``vartheta`` (the residual of ``action_mode="residual_velocity"``;
     the thrust, attitude and tilt-barrier loops stay the expert's). An empty ``(0, 0, 3)``
     array means no offset."""
+    expert_batch(obs, applied_prev, v_offset, state, needs_init, mass, inertia, f_max, tau_max, funnel, gains, dt,
+                 out_wrench, out_flags, out_diag, True)
+
+
+@njit(cache=True, error_model="numpy")
+def expert_batch(obs, applied_prev, v_offset, state, needs_init, mass, inertia, f_max, tau_max, funnel,
+                 gains, dt, out_wrench, out_flags, out_diag, euler):  # fmt: skip
+    """:func:`expert_kernel_offset`; ``euler`` false skips the desired roll and pitch of the
+    diagnostics (``D_PHI_D``, ``D_THETA_D`` keep their previous values). The env-hosted expert
+    writes them at the last control sample of an agent step only, the one its diagnostics
+    show."""
     n_b, n_n, n_d = obs.shape
     has_offset = v_offset.shape[0] > 0
     if has_offset and (v_offset.shape[0] != n_b or v_offset.shape[1] != n_n or v_offset.shape[2] != 3):
@@ -1144,7 +1162,7 @@ def expert_kernel_offset(obs, applied_prev, v_offset, state, needs_init, mass, i
             out_flags[b, i] = _vehicle_law(
                 obs[b, i], n_slots, applied_prev[b, i], state[b, i], needs_init[b],
                 mass[b, i], inertia[b, i], f_max[b, i], tau_max[b, i], funnel, gains, dt,
-                out_wrench[b, i], out_diag[b, i], rw, st_backup, v_offset[b, i] if has_offset else zero3,
+                out_wrench[b, i], out_diag[b, i], rw, st_backup, v_offset[b, i] if has_offset else zero3, euler,
             )  # fmt: skip
 
 

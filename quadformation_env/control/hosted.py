@@ -32,7 +32,7 @@ from numba.experimental import structref
 
 from .. import obs_layout as ol
 from .._structs import FieldStructRef, read_only_view
-from .expert import NDIAG, STATE_SIZE, expert_kernel_offset
+from .expert import NDIAG, STATE_SIZE, expert_batch
 from .gains import ExpertGains
 
 
@@ -185,7 +185,7 @@ _OUTPUTS = ("applied", "state", "needs_init", "wrench", "flags", "diag", "action
 
 @nb.njit(cache=True, error_model="numpy")
 def expert_sample(obs, applied, mu, v_offset, state, needs_init, mass, inertia, f_max, tau_max, funnel, gains, dt,
-                  f_lim, tau_lim, obs64, scaled, wrench, flags, diag, action):  # fmt: skip
+                  f_lim, tau_lim, obs64, scaled, wrench, flags, diag, action, euler=True):  # fmt: skip
     """One control sample of the expert for every swarm, in place: the command in action units.
 
     ``obs`` (B, N, D) rows are copied to float64 (``obs64``, the first ``obs64.shape[2]``
@@ -195,7 +195,8 @@ def expert_sample(obs, applied, mu, v_offset, state, needs_init, mass, inertia, 
     ``residual_velocity`` offset or an empty array; ``mass ... tau_max`` the parameters of
     the vehicle the kernel controls; ``f_lim, tau_lim`` the action map's limits. Writes
     ``wrench``, ``flags``, ``diag``, ``action`` (clipped, rounded to float32 as an agent's
-    action is, stored as float64) and clears ``needs_init``.
+    action is, stored as float64) and clears ``needs_init``. ``euler`` false skips the
+    diagnostics' desired roll and pitch (:func:`~quadformation_env.control.expert.expert_batch`).
     """
     nb_, n, width = obs64.shape
     scale = mu.shape[0] > 0
@@ -205,8 +206,8 @@ def expert_sample(obs, applied, mu, v_offset, state, needs_init, mass, inertia, 
                 obs64[b, i, c] = obs[b, i, c]
             for c in range(4):
                 scaled[b, i, c] = applied[b, i, c] / mu[b, i, c] if scale else applied[b, i, c]
-    expert_kernel_offset(obs64, scaled, v_offset, state, needs_init, mass, inertia, f_max, tau_max, funnel, gains,
-                         dt, wrench, flags, diag)
+    expert_batch(obs64, scaled, v_offset, state, needs_init, mass, inertia, f_max, tau_max, funnel, gains, dt, wrench,
+                 flags, diag, euler)
     for b in range(nb_):
         needs_init[b] = False
         for i in range(n):

@@ -225,7 +225,7 @@ def advance(s, actions, tk, sig, reward, icpt, reason, effort, terminated, trunc
         if expert:
             expert_sample(obs, ex_applied, ex_mu, ex_offset, ex_state, ex_init, ex_mass, ex_inertia, ex_fmax,
                           ex_taumax, funnel, ex_gains, ex_dt, f_nom, tau_nom, ex_obs64, ex_scaled, ex_wrench,
-                          ex_flags, ex_diag, ex_action)
+                          ex_flags, ex_diag, ex_action, k == samples - 1)
             d = obs.shape[2]
             for b in range(nb_):
                 for i in range(n):
