@@ -158,3 +158,40 @@ def test_nonfinite_state_is_flagged_and_restored():
               EDGES, np.array([1.0]), np.array([0.5, 0.1, 100.0, 0.1, 0.1]), np.array([1e3, 1e3]), *out)
     assert out[-1][0] == 1
     np.testing.assert_array_equal(x, x0)
+
+
+def test_sincos_turns_is_sine_and_cosine_to_rounding():
+    """The Box-Muller angle's sine and cosine without libm: within 3e-16 of the exact values
+    (long-double reference) everywhere on [0, 1), quadrant boundaries included."""
+    from quadformation_env.dynamics.rng import sincos_turns
+
+    rng = np.random.default_rng(0)
+    eighths = np.arange(8) / 8.0
+    us = np.concatenate([rng.random(20000), eighths, np.nextafter(eighths[1:], 0), np.nextafter(eighths, 1),
+                         [np.nextafter(1.0, 0)]])  # fmt: skip
+    got = np.array([sincos_turns(u) for u in us])
+    pi_l = np.longdouble("3.14159265358979323846264338327950288")
+    ang = 2 * pi_l * us.astype(np.longdouble)
+    if np.finfo(np.longdouble).eps >= np.finfo(np.float64).eps:
+        pytest.skip("no extended precision for the reference")
+    np.testing.assert_allclose(got[:, 0], np.sin(ang).astype(np.float64), rtol=0, atol=3e-16)
+    np.testing.assert_allclose(got[:, 1], np.cos(ang).astype(np.float64), rtol=0, atol=3e-16)
+
+
+def test_gaussians_are_standard_normal():
+    """The counter-based draws: mean 0, variance 1, Gaussian tails and no correlation between
+    neighbouring indices or counters (4e5 draws)."""
+    from quadformation_env.dynamics.rng import gaussians
+
+    out = np.empty(45)
+    draws = []
+    for c in range(9000):
+        gaussians(np.uint64(12345), np.uint64(c), out)
+        draws.append(out.copy())
+    g = np.array(draws)
+    x = g.ravel()
+    assert abs(x.mean()) < 5e-3 and abs(x.var() - 1) < 1e-2
+    assert abs(np.mean(np.abs(x) > 1.959964) - 0.05) < 2e-3  # two-sided 5 % tail
+    assert abs(np.mean(x**4) - 3) < 0.05  # kurtosis
+    assert abs(np.corrcoef(g[:, :-1].ravel(), g[:, 1:].ravel())[0, 1]) < 5e-3  # index k vs k + 1 (cos, sin pairs)
+    assert abs(np.corrcoef(g[:-1].ravel(), g[1:].ravel())[0, 1]) < 5e-3  # counter c vs c + 1
