@@ -265,18 +265,23 @@ def _barrier_dot(ell, d_ell, lower, upper, lower_dot, upper_dot, d_lower, d_uppe
     da = d_lc - d_lower
     dc = d_upper - d_lc
     z = (math.log(a) - math.log(c)) - z_ref
-    dz = da / a - dc / c - d_z_ref
-    eta = 2.0 * (1.0 / a + 1.0 / c)
-    d_eta = -2.0 * (da / (a * a) + dc / (c * c))
+    ia = 1.0 / a
+    ic = 1.0 / c
+    eta = 2.0 * (ia + ic)
     dz_dt = -lower_dot / a - upper_dot / c - lower_dot / lower + upper_dot / upper
-    d_dz_dt = (
-        -(d_lower_dot * a - lower_dot * da) / (a * a)
-        - (d_upper_dot * c - upper_dot * dc) / (c * c)
-        - (d_lower_dot * lower - lower_dot * d_lower) / (lower * lower)
-        + (d_upper_dot * upper - upper_dot * d_upper) / (upper * upper)
-    )
     omega = -dz_dt / eta
-    d_omega = -(d_dz_dt * eta - dz_dt * d_eta) / (eta * eta)
+    # derivatives through reciprocals (d(p/q) = (dp - (p/q) dq) / q): fewer divisions
+    il = 1.0 / lower
+    iu = 1.0 / upper
+    dz = da * ia - dc * ic - d_z_ref
+    d_eta = -2.0 * (da * ia * ia + dc * ic * ic)
+    d_dz_dt = (
+        -(d_lower_dot - lower_dot * da * ia) * ia
+        - (d_upper_dot - upper_dot * dc * ic) * ic
+        - (d_lower_dot - lower_dot * d_lower * il) * il
+        + (d_upper_dot - upper_dot * d_upper * iu) * iu
+    )
+    d_omega = -(d_dz_dt + omega * d_eta) / eta
     return z, eta, omega, clamped, dz, d_eta, d_omega
 
 
@@ -565,23 +570,25 @@ def _attitude_law_dot(r, om0, om1, om2, zc0, zc1, zcd0, zcd1, zcdd0, zcdd1, psi_
     else:  # tangent-coordinate BLF (recommended)
         qc_raw = 1.0 - zc0 * zc0 - zc1 * zc1
         betac = math.sqrt(max(qc_raw, 1e-12))
-        d_betac = -(zc0 * zcd0 + zc1 * zcd1) / betac if qc_raw > 1e-12 else 0.0
+        ibc = 1.0 / betac
+        d_betac = -(zc0 * zcd0 + zc1 * zcd1) * ibc if qc_raw > 1e-12 else 0.0
         y0 = z0 / beta
         y1 = z1 / beta
         yc0 = zc0 / betac
         yc1 = zc1 / betac
-        dy0 = (dz0 * beta - z0 * d_beta) / (beta * beta)
-        dy1 = (dz1 * beta - z1 * d_beta) / (beta * beta)
-        dyc0 = (zcd0 * betac - zc0 * d_betac) / (betac * betac)
-        dyc1 = (zcd1 * betac - zc1 * d_betac) / (betac * betac)
+        ib = 1.0 / beta
+        dy0 = (dz0 - y0 * d_beta) * ib
+        dy1 = (dz1 - y1 * d_beta) * ib
+        dyc0 = (zcd0 - yc0 * d_betac) * ibc
+        dyc1 = (zcd1 - yc1 * d_betac) * ibc
         j11, j12, j21, j22 = tangent_jacobian(zc0, zc1, betac)
         # d J_y(zc): d(1/b) = -db/b^2, d(zc_a zc_b / b^3) = ((zc_a zc_b)' b^3 - zc_a zc_b 3 b^2 db) / b^6
-        b3 = betac * betac * betac
-        d_b3 = 3.0 * betac * betac * d_betac
-        d_inv = -d_betac / (betac * betac)
-        dj11 = d_inv + (2.0 * zc0 * zcd0 * b3 - zc0 * zc0 * d_b3) / (b3 * b3)
-        dj12 = ((zcd0 * zc1 + zc0 * zcd1) * b3 - zc0 * zc1 * d_b3) / (b3 * b3)
-        dj22 = d_inv + (2.0 * zc1 * zcd1 * b3 - zc1 * zc1 * d_b3) / (b3 * b3)
+        ib3 = ibc * ibc * ibc
+        d_ib3 = -3.0 * ib3 * d_betac * ibc  # d(1/b^3) = -3 db / b^4
+        d_inv = -d_betac * ibc * ibc
+        dj11 = d_inv + 2.0 * zc0 * zcd0 * ib3 + zc0 * zc0 * d_ib3
+        dj12 = (zcd0 * zc1 + zc0 * zcd1) * ib3 + zc0 * zc1 * d_ib3
+        dj22 = d_inv + 2.0 * zc1 * zcd1 * ib3 + zc1 * zc1 * d_ib3
         ycd0 = j11 * zcd0 + j12 * zcd1  # y_c dot = J_y(zc) zc_dot
         ycd1 = j21 * zcd0 + j22 * zcd1
         dycd0 = dj11 * zcd0 + j11 * zcdd0 + dj12 * zcd1 + j12 * zcdd1
@@ -609,8 +616,9 @@ def _attitude_law_dot(r, om0, om1, om2, zc0, zc1, zcd0, zcd1, zcdd0, zcdd1, psi_
     ny = -a21 * u0 + a11 * u1
     ax = nx / det
     ay = ny / det
-    dax = ((da22 * u0 + a22 * du0 - da12 * u1 - a12 * du1) * det - nx * d_det) / (det * det)
-    day = ((-da21 * u0 - a21 * du0 + da11 * u1 + a11 * du1) * det - ny * d_det) / (det * det)
+    i_det = 1.0 / det
+    dax = (da22 * u0 + a22 * du0 - da12 * u1 - a12 * du1 - ax * d_det) * i_det
+    day = (-da21 * u0 - a21 * du0 + da11 * u1 + a11 * du1 - ay * d_det) * i_det
     # §7.4 yaw law, Euler angles from R (ZYX)
     # cos/sin of theta = -asin(r20) and phi = atan2(r21, r22), without the trigonometry
     s_th = min(max(r[2, 0], -1.0), 1.0)
@@ -618,11 +626,12 @@ def _attitude_law_dot(r, om0, om1, om2, zc0, zc1, zcd0, zcd1, zcdd0, zcdd1, psi_
     cth = math.sqrt(1.0 - s_th * s_th)
     dcth = -s_th * ds_th / cth
     rho = math.sqrt(r[2, 1] * r[2, 1] + r[2, 2] * r[2, 2])
-    d_rho = (r[2, 1] * d21 + r[2, 2] * d22) / rho
     cphi = r[2, 2] / rho
     sphi = r[2, 1] / rho
-    dcphi = (d22 * rho - r[2, 2] * d_rho) / (rho * rho)
-    dsphi = (d21 * rho - r[2, 1] * d_rho) / (rho * rho)
+    i_rho = 1.0 / rho
+    d_rho = (r[2, 1] * d21 + r[2, 2] * d22) * i_rho
+    dcphi = (d22 - cphi * d_rho) * i_rho
+    dsphi = (d21 - sphi * d_rho) * i_rho
     dpsi = (r[0, 0] * d10 - r[1, 0] * d00) / (r[0, 0] * r[0, 0] + r[1, 0] * r[1, 0])
     psi_d = gains[G_PSI_AMP] * e
     psi_d_dot = -gains[G_PSI_RATE] * gains[G_PSI_AMP] * e
@@ -632,8 +641,9 @@ def _attitude_law_dot(r, om0, om1, om2, zc0, zc1, zcd0, zcd1, zcdd0, zcdd1, psi_
     ratio_s = sphi / cphi
     yaw = psi_d_dot - kappa1 * psi_tilde
     az = ratio_c * yaw - ratio_s * ay
-    d_ratio_c = (dcth * cphi - cth * dcphi) / (cphi * cphi)
-    d_ratio_s = (dsphi * cphi - sphi * dcphi) / (cphi * cphi)
+    i_cphi = 1.0 / cphi
+    d_ratio_c = (dcth - ratio_c * dcphi) * i_cphi
+    d_ratio_s = (dsphi - ratio_s * dcphi) * i_cphi
     d_yaw = -gains[G_PSI_RATE] * psi_d_dot - kappa1 * dpsi_tilde
     daz = d_ratio_c * yaw + ratio_c * d_yaw - d_ratio_s * ay - ratio_s * day
     gamma1 = sphi / cth
