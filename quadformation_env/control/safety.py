@@ -93,21 +93,32 @@ def limit_velocity_residual(obs, dv, n_slots, tau, d_c, r_c, intervened, amount)
         amount: ``(B, N)`` float64 out, ``|dv_before - dv_after|``, m/s.
     """
     nb_, n = dv.shape[0], dv.shape[1]
+    walls = np.empty((n_slots, 5))  # per slot: u (3) and the two bounds, for both sweeps
+    used = np.empty(n_slots, dtype=np.bool_)
     for b in range(nb_):
         for i in range(n):
             row = obs[b, i]
             x0, y0, z0 = dv[b, i, 0], dv[b, i, 1], dv[b, i, 2]
+            for s in range(n_slots):
+                base = ol.NEIGHBOURS_START + ol.SLOT_SIZE * s
+                used[s] = False
+                if row[base + ol.SLOT_MASK] < 0.5:
+                    continue
+                ux, uy, uz, r, h_lo, h_up = _walls(row, base, d_c, r_c)
+                if r <= 1e-9:
+                    continue
+                used[s] = True
+                walls[s, 0] = ux
+                walls[s, 1] = uy
+                walls[s, 2] = uz
+                walls[s, 3] = -max(h_lo, 0.0) / tau  # beyond a wall: no further approach at all
+                walls[s, 4] = max(h_up, 0.0) / tau
             for _sweep in range(2):
                 for s in range(n_slots):
-                    base = ol.NEIGHBOURS_START + ol.SLOT_SIZE * s
-                    if row[base + ol.SLOT_MASK] < 0.5:
+                    if not used[s]:
                         continue
-                    ux, uy, uz, r, h_lo, h_up = _walls(row, base, d_c, r_c)
-                    if r <= 1e-9:
-                        continue
+                    ux, uy, uz, lo_bound, up_bound = walls[s, 0], walls[s, 1], walls[s, 2], walls[s, 3], walls[s, 4]
                     c = dv[b, i, 0] * ux + dv[b, i, 1] * uy + dv[b, i, 2] * uz
-                    lo_bound = -max(h_lo, 0.0) / tau  # beyond a wall: no further approach at all
-                    up_bound = max(h_up, 0.0) / tau
                     fix = 0.0
                     if c < lo_bound:
                         fix = lo_bound - c
