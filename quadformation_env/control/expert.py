@@ -68,6 +68,7 @@ import numpy as np
 from numba import njit
 
 from .. import obs_layout as _ol
+from .._finite import all_finite
 from .gains import (
     ALPHA_DOT_LEVANT,
     DERIVATIVES_CENTRAL,
@@ -724,19 +725,14 @@ def _anti_windup_step(xi, du, ve, gains, dt):
 # =============================================================================================
 @njit(cache=True, error_model="numpy")
 def _row_is_finite(row, n_slots):
-    """All entries of an observation row that the law reads are finite (0 x v is 0 for a
-    finite v and NaN otherwise, so one comparison per block instead of one branch per entry)."""
-    acc = 0.0
-    for k in range(O_SLOTS):
-        acc += row[k] * 0.0
+    """All entries of an observation row that the law reads are finite: the own block, every
+    slot's mask and the rest of every occupied slot."""
+    ok = all_finite(row, 0, O_SLOTS)
     for k in range(n_slots):
         base = O_SLOTS + O_SLOT_SIZE * k
         m = row[base + O_SLOT_MASK]
-        acc += m * 0.0
-        if m > 0.5:
-            for c in range(1, O_SLOT_SIZE):
-                acc += row[base + c] * 0.0
-    return acc == 0.0
+        ok = ok and math.isfinite(m) and (m <= 0.5 or all_finite(row, base + 1, base + O_SLOT_SIZE))
+    return ok
 
 
 @njit(cache=True, error_model="numpy")
@@ -1091,12 +1087,7 @@ def _vehicle_law(row, n_slots, applied, st, init, mass, jm, f_max, tau_max, funn
     out_diag[D_Z_MAX] = z_max
 
     # ---- last line of defence: never return or keep a non-finite value --------------------
-    acc = 0.0
-    for c in range(4):
-        acc += out_wrench[c] * 0.0
-    for c in range(STATE_SIZE):
-        acc += st[c] * 0.0
-    if not acc == 0.0:
+    if not (all_finite(out_wrench, 0, 4) and all_finite(st, 0, STATE_SIZE)):
         for c in range(STATE_SIZE):
             st[c] = st_backup[c]
         _hold_command(applied, mass, f_max, tau_max, gains, out_wrench)

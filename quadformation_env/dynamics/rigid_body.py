@@ -35,6 +35,7 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
+from .._finite import all_finite
 from .actuators import MODE_CTBR, MODE_ROTOR
 from .vehicle import GRAVITY
 
@@ -127,10 +128,7 @@ def _check_state(x, b, n, limits, min_b3z, status):
     bad = False
     for i in range(n):
         xi = x[b, i]
-        acc = 0.0  # 0 * x is 0 for finite x and NaN for inf or NaN: one branch per vehicle
-        for k in range(STATE_SIZE):
-            acc += xi[k] * 0.0
-        if acc != 0.0:
+        if not all_finite(xi, 0, STATE_SIZE):
             bad = True
             break
         v2 = xi[3] * xi[3] + xi[4] * xi[4] + xi[5] * xi[5]
