@@ -237,18 +237,23 @@ def barrier_transform(ell, lower, upper, lower_dot, upper_dot, eps):
 def _barrier(ell, lower, upper, lower_dot, upper_dot, eps, z_ref):
     """:func:`barrier_transform` with its edge-independent ``z_ref = ln(-L) - ln(U)`` given
     (computed once per call of :func:`velocity_profile`, not once per edge)."""
-    z, eta, omega, clamped, _, _, _ = _barrier_dot(
-        ell, 0.0, lower, upper, lower_dot, upper_dot, 0.0, 0.0, 0.0, 0.0, eps, z_ref, 0.0
-    )
-    return z, eta, omega, clamped
+    z, eta, dz_dt, clamped, _, _, _ = _barrier_dot(
+        ell, 0.0, lower, upper, lower_dot, upper_dot, 0.0, 0.0, 0.0, 0.0, eps, z_ref, 0.0,
+        lower_dot / lower, upper_dot / upper, 0.0, 0.0,
+    )  # fmt: skip
+    return z, eta, -dz_dt / eta, clamped
 
 
 @njit(cache=True, error_model="numpy")
 def _barrier_dot(ell, d_ell, lower, upper, lower_dot, upper_dot, d_lower, d_upper, d_lower_dot, d_upper_dot,
-                 eps, z_ref, d_z_ref):  # fmt: skip
-    """:func:`_barrier` and the directional derivatives ``(dz, d_eta, d_omega)`` of its outputs
-    (forward mode), given those of its inputs (``d_ell``, ``d_lower``, ...). A clamped ``l``
-    moves with the clamp bound it sits on."""
+                 eps, z_ref, d_z_ref, q_l, q_u, d_q_l, d_q_u):  # fmt: skip
+    """The barrier transform of one edge and its directional derivative (forward mode).
+
+    Returns ``(z, eta, dz/dt, clamped)`` (``omega = -(dz/dt) / eta``) and the derivatives
+    ``(dz, d_eta, d(dz/dt))``, given those of the inputs (``d_ell``, ``d_lower``, ...) and the
+    edge-independent ``q_l = L_dot / L``, ``q_u = U_dot / U`` with their derivatives. A
+    clamped ``l`` moves with the clamp bound it sits on.
+    """
     width = upper - lower
     d_width = d_upper - d_lower
     lo = lower + eps * width
@@ -269,21 +274,12 @@ def _barrier_dot(ell, d_ell, lower, upper, lower_dot, upper_dot, d_lower, d_uppe
     ia = 1.0 / a
     ic = 1.0 / c
     eta = 2.0 * (ia + ic)
-    dz_dt = -lower_dot / a - upper_dot / c - lower_dot / lower + upper_dot / upper
-    omega = -dz_dt / eta
+    dz_dt = -lower_dot / a - upper_dot / c - q_l + q_u
     # derivatives through reciprocals (d(p/q) = (dp - (p/q) dq) / q): fewer divisions
-    il = 1.0 / lower
-    iu = 1.0 / upper
     dz = da * ia - dc * ic - d_z_ref
     d_eta = -2.0 * (da * ia * ia + dc * ic * ic)
-    d_dz_dt = (
-        -(d_lower_dot - lower_dot * da * ia) * ia
-        - (d_upper_dot - upper_dot * dc * ic) * ic
-        - (d_lower_dot - lower_dot * d_lower * il) * il
-        + (d_upper_dot - upper_dot * d_upper * iu) * iu
-    )
-    d_omega = -(d_dz_dt + omega * d_eta) / eta
-    return z, eta, omega, clamped, dz, d_eta, d_omega
+    d_dz_dt = -(d_lower_dot - lower_dot * da * ia) * ia - (d_upper_dot - upper_dot * dc * ic) * ic - d_q_l + d_q_u
+    return z, eta, dz_dt, clamped, dz, d_eta, d_dz_dt
 
 
 @njit(cache=True, error_model="numpy")
@@ -346,7 +342,13 @@ def velocity_profile_dot(row, n_slots, h, t, vt0, vt1, vt2, at0, at1, at2, sh0, 
     eps = gains[G_CLAMP_EPS]
     jacobi = int(gains[G_FEEDFORWARD]) == FEEDFORWARD_JACOBI
     z_ref = math.log(-lower) - math.log(upper)
-    d_z_ref = lower_dot / lower - upper_dot / upper
+    il = 1.0 / lower
+    iu = 1.0 / upper
+    q_l = lower_dot / lower  # L_dot / L and U_dot / U, and their derivatives
+    q_u = upper_dot / upper
+    d_q_l = (d_lower_dot - q_l * lower_dot) * il
+    d_q_u = (d_upper_dot - q_u * upper_dot) * iu
+    d_z_ref = q_l - q_u
     g0 = g1 = g2 = 0.0
     dg0 = dg1 = dg2 = 0.0
     ff0 = ff1 = ff2 = 0.0
@@ -370,9 +372,9 @@ def velocity_profile_dot(row, n_slots, h, t, vt0, vt1, vt2, at0, at1, at2, sh0, 
         dist2 = p0 * p0 + p1 * p1 + p2 * p2
         d_dist2 = 2.0 * (p0 * dp0 + p1 * dp1 + p2 * dp2)
         ell = dist2 - d * d  # unclamped l_ij (used by the far field)
-        z, eta, omega, c, dz, d_eta, d_omega = _barrier_dot(
+        z, eta, dz_dt, c, dz, d_eta, d_dz_dt = _barrier_dot(
             ell, d_dist2, lower, upper, lower_dot, upper_dot, lower_dot, upper_dot, d_lower_dot, d_upper_dot,
-            eps, z_ref, d_z_ref,
+            eps, z_ref, d_z_ref, q_l, q_u, d_q_l, d_q_u,
         )  # fmt: skip
         clamped = clamped or c
         z_max = max(z_max, abs(z))
@@ -385,6 +387,8 @@ def velocity_profile_dot(row, n_slots, h, t, vt0, vt1, vt2, at0, at1, at2, sh0, 
         dg1 += d_coef * p1 + coef * dp1
         dg2 += d_coef * p2 + coef * dp2
         if jacobi:  # F_i = sum_j omega_ij p~_ij / (2 |p~_ij|^2)
+            omega = -dz_dt / eta
+            d_omega = -(d_dz_dt + omega * d_eta) / eta
             q = max(dist2, 1e-12)
             dq = d_dist2 if dist2 > 1e-12 else 0.0
             w = omega / (2.0 * q)
