@@ -87,9 +87,13 @@ CASES = [
 
 @pytest.mark.parametrize(("name", "mode"), CASES)
 def test_fused_step_equals_the_parts_called_one_by_one(name, mode):
+    """The fused kernel, run in chunks of 2 swarms (here 2 + 1; elsewhere one chunk holds these
+    small batches), equals the parts called one by one over the whole batch, bit for bit."""
     b = 3
     sc = qf.make_scenario(name)
     fused, ref = FormationSim(sc, b, action_mode=mode), FormationSim(sc, b, action_mode=mode)
+    fused.chunk = 2
+    fused._fused_arguments()
     for core in (fused, ref):
         core.reset([np.random.default_rng(100 + k) for k in range(b)])
     g = np.random.default_rng(7)

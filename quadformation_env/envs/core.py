@@ -84,6 +84,11 @@ DEFAULT_RESIDUAL_SCALE = 0.05
 DEFAULT_VELOCITY_RESIDUAL_SCALE = 0.5
 """Default bound of ``residual_velocity`` mode, m/s per component (``dv = scale * a``)."""
 
+CHUNK_VEHICLES = 192
+"""The fused step runs its control samples chunk by chunk of ``max(1, CHUNK_VEHICLES // N)``
+swarms, so that a chunk's state stays in cache over the samples (bitwise the same results as
+one pass over the batch; ``benchmarks/bench_perf.py`` shows the effect at large B)."""
+
 
 @dataclass
 class StepResult:
@@ -205,6 +210,9 @@ class FormationSim:
         self.degree = self.incidence.sum(1)
 
         self.funnel = scenario.funnel.as_array()
+        self.chunk = max(1, CHUNK_VEHICLES // n)
+        """Swarms per chunk of the fused step (:data:`CHUNK_VEHICLES`); assign and call
+        ``_fused_arguments()`` to change it (the results do not depend on it)."""
         c = scenario.constraints
         self.limits = np.array([c.max_speed, c.max_rate])
         self.cos_tilt_limit = math.cos(math.radians(c.tilt_limit_deg))
@@ -598,7 +606,8 @@ class FormationSim:
                       z((0, 0, 1)), z((0, 0, 4)), z((0, 0, 4)), z((0, 0), dtype=np.int64), z((0, 0, NDIAG)),
                       z((0, 0, 4)))
         signals = (self._thresholds, self._weights, self._term_cols)
-        values = head + phys + actuation + gusts + sense + expert + signals + (self.steps, self.max_steps, self.done)
+        values = head + phys + actuation + gusts + sense + expert + signals + (self.steps, self.max_steps, self.done,
+                                                                               int(self.chunk))
         self._step_args = pack_step_args(dict(zip(STEP_FIELDS, values, strict=True)))
 
     def _table_args(self) -> tuple:
