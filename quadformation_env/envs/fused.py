@@ -185,7 +185,7 @@ def advance(s, actions, tk, sig, reward, icpt, reason, effort, terminated, trunc
     first; a non-finite entry returns its agent's flat index ``b * N + i`` and changes
     nothing. Otherwise returns -1. ``tk`` and ``sig ... truncated`` are this step's outputs;
     every other argument is a field of ``s`` (:class:`StepArgs`, :data:`STEP_FIELDS`), unpacked
-    by name below.
+    by name here and, for the control samples, in :func:`_samples`.
 
     Fields and outputs (shapes with leading ``(B, N)`` unless stated):
         a (``clipped``): ``(B, N, A)`` clipped actions. kind: ``KIND_*`` of the action mode.
