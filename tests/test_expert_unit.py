@@ -449,6 +449,7 @@ def test_gains_defaults_and_array():
         ({"tilt_law": "paper"}, "tilt_law"),
         ({"alpha_dot": "dirty"}, "alpha_dot"),
         ({"feedforward": "centralised"}, "feedforward"),
+        ({"derivatives": "backward"}, "derivatives"),
         ({"k0": float("nan")}, "k0"),
     ],
 )
