@@ -93,7 +93,6 @@ def test_fused_step_equals_the_parts_called_one_by_one(name, mode):
     sc = qf.make_scenario(name)
     fused, ref = FormationSim(sc, b, action_mode=mode), FormationSim(sc, b, action_mode=mode)
     fused.chunk = 2
-    fused._fused_arguments()
     for core in (fused, ref):
         core.reset([np.random.default_rng(100 + k) for k in range(b)])
     g = np.random.default_rng(7)
@@ -187,6 +186,14 @@ def test_kernel_cache_is_dropped_when_any_source_changes(tmp_path):
     assert not _kernel_cache.refresh(str(pkg)) and cached.exists()  # unchanged sources keep it
     (pkg / "a.py").write_text("x = 3\n")  # a change in another module than the cached kernel's
     assert _kernel_cache.refresh(str(pkg)) and not cached.exists()
+
+
+def test_chunk_is_validated():
+    core = FormationSim(qf.make_scenario("paper"), 2)
+    assert core.chunk == 64  # CHUNK_VEHICLES // 3
+    for bad in (0, -1, 1.5, True, "2"):
+        with pytest.raises(ValueError, match="chunk"):
+            core.chunk = bad
 
 
 def test_changing_residual_scale_or_safety_after_construction_takes_effect():

@@ -210,9 +210,7 @@ class FormationSim:
         self.degree = self.incidence.sum(1)
 
         self.funnel = scenario.funnel.as_array()
-        self.chunk = max(1, CHUNK_VEHICLES // n)
-        """Swarms per chunk of the fused step (:data:`CHUNK_VEHICLES`); assign and call
-        ``_fused_arguments()`` to change it (the results do not depend on it)."""
+        self._chunk = max(1, CHUNK_VEHICLES // n)
         c = scenario.constraints
         self.limits = np.array([c.max_speed, c.max_rate])
         self.cos_tilt_limit = math.cos(math.radians(c.tilt_limit_deg))
@@ -299,6 +297,19 @@ class FormationSim:
         if not (isinstance(value, (int, float, np.floating, np.integer)) and np.isfinite(value) and value >= 0):
             raise ValueError(f"residual_scale must be a non-negative number, got {value!r}")
         self._residual_scale = float(value)
+        self._fused_arguments()
+
+    @property
+    def chunk(self) -> int:
+        """Swarms per chunk of the fused step (default ``max(1, CHUNK_VEHICLES // N)``; settable,
+        the results do not depend on it)."""
+        return self._chunk
+
+    @chunk.setter
+    def chunk(self, value: int) -> None:
+        if not (isinstance(value, (int, np.integer)) and not isinstance(value, bool) and value >= 1):
+            raise ValueError(f"chunk must be an integer >= 1, got {value!r}")
+        self._chunk = int(value)
         self._fused_arguments()
 
     @property
@@ -607,7 +618,7 @@ class FormationSim:
                       z((0, 0, 4)))
         signals = (self._thresholds, self._weights, self._term_cols)
         values = head + phys + actuation + gusts + sense + expert + signals + (self.steps, self.max_steps, self.done,
-                                                                               int(self.chunk))
+                                                                               self._chunk)
         self._step_args = pack_step_args(dict(zip(STEP_FIELDS, values, strict=True)))
 
     def _table_args(self) -> tuple:
