@@ -58,7 +58,16 @@ from ..dynamics.actuators import MODE_CTBR, MODE_ROTOR, MODE_WRENCH
 from ..dynamics.vehicle import GRAVITY
 from ..dynamics.wind import AIR_DENSITY
 from ..scenarios import CONSTRAINT_NAMES, Scenario, Target
-from .fused import ACTION_KINDS, STEP_FIELDS, advance, clip_actions, clock_table, pack_step_args, setpoint
+from .fused import (
+    ACTION_KINDS,
+    STEP_FIELDS,
+    advance,
+    clip_actions,
+    clock_table,
+    pack_chunks,
+    pack_step_args,
+    setpoint,
+)
 from .sensors import MEASURED_END, degrade, observe
 from .signals import SIG_COSTS, SIG_MARGINS, SIG_SAFETY, SIG_TERMS
 
@@ -85,9 +94,10 @@ DEFAULT_VELOCITY_RESIDUAL_SCALE = 0.5
 """Default bound of ``residual_velocity`` mode, m/s per component (``dv = scale * a``)."""
 
 CHUNK_VEHICLES = 192
-"""The fused step runs its control samples chunk by chunk of ``max(1, CHUNK_VEHICLES // N)``
-swarms, so that a chunk's state stays in cache over the samples (bitwise the same results as
-one pass over the batch; ``benchmarks/bench_perf.py`` shows the effect at large B)."""
+"""A batch of more than ``max(1, CHUNK_VEHICLES // N)`` swarms steps chunk by chunk of that
+many (one call of the fused kernel each, :func:`envs.fused.pack_chunks`), so that a chunk's
+state stays in cache over the control samples (bitwise the same results as one call on the
+batch; ``benchmarks/bench_perf.py`` shows the effect at large B)."""
 
 
 @dataclass
@@ -534,8 +544,16 @@ class FormationSim:
         code = np.empty(b, dtype=np.int64)
         effort = np.empty((b, m, 2))
         terminated, truncated = np.empty(b, dtype=bool), np.empty(b, dtype=bool)
-        self._raise_if_not_finite(a, advance(self._step_args, a, tk, sig, reward, icpt, code, effort, terminated,
-                                             truncated))
+        if not self._chunks:
+            bad = advance(self._step_args, a, tk, sig, reward, icpt, code, effort, terminated, truncated)
+        else:  # every action checked first, so that a bad one changes nothing
+            bad = clip_actions(a, self._clipped)
+            if bad < 0:
+                for b0, b1, args in self._chunks:
+                    c = self._clipped[b0:b1]
+                    advance(args, c, tk[b0:b1], sig[b0:b1], reward[b0:b1], icpt[b0:b1], code[b0:b1], effort[b0:b1],
+                            terminated[b0:b1], truncated[b0:b1])
+        self._raise_if_not_finite(a, bad)
         self._samples = (tk, effort)
         # (one row per key by construction; strict=True costs ~1 us over a numpy array)
         info = dict(zip(self.signal_keys, block))  # noqa: B905
@@ -548,7 +566,7 @@ class FormationSim:
 
     def __getstate__(self) -> dict:
         state = self.__dict__.copy()
-        del state["_step_args"]  # a compiled object over this instance's arrays: packed again on load
+        del state["_step_args"], state["_chunks"]  # compiled objects over this instance's arrays: packed on load
         return state
 
     def __setstate__(self, state: dict) -> None:
@@ -617,9 +635,11 @@ class FormationSim:
                       z((0, 0, 1)), z((0, 0, 4)), z((0, 0, 4)), z((0, 0), dtype=np.int64), z((0, 0, NDIAG)),
                       z((0, 0, 4)))
         signals = (self._thresholds, self._weights, self._term_cols)
-        values = head + phys + actuation + gusts + sense + expert + signals + (self.steps, self.max_steps, self.done,
-                                                                               self._chunk)
-        self._step_args = pack_step_args(dict(zip(STEP_FIELDS, values, strict=True)))
+        values = head + phys + actuation + gusts + sense + expert + signals + (self.steps, self.max_steps, self.done)
+        values = dict(zip(STEP_FIELDS, values, strict=True))
+        self._clipped = values["clipped"]
+        self._step_args = pack_step_args(values)
+        self._chunks = pack_chunks(values, b, self._chunk) if b > self._chunk else []
 
     def _table_args(self) -> tuple:
         """:func:`envs.fused.advance`'s ``dist_compiled ... target_prm``: the disturbance and

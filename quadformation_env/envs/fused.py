@@ -71,35 +71,91 @@ def setpoint(kind, applied, f_nom, tau_nom, max_rate, c_hi, out):
 
 
 @nb.njit(cache=True, error_model="numpy")
-def _samples(s, b0, b1, effort):
-    """The ``samples`` control samples of :func:`advance` for the swarms ``b0 .. b1 - 1``: every
-    per-swarm field of ``s`` is taken as its view on the leading axis. Swarms are independent,
-    so chunks of them run one after another give bitwise the result of one pass over the batch,
-    and a chunk's state stays in cache over the samples."""
-    v = slice(b0, b1)  # the chunk's view of every per-swarm array
-    a, effort = s.clipped[v], effort[v]
+def advance(s, actions, tk, sig, reward, icpt, reason, effort, terminated, truncated):
+    """Advance every swarm by one agent step of ``samples`` control samples, in place.
+
+    ``actions`` ``(B, N, A)`` float64 are clipped by :func:`clip_actions` into ``s.clipped``
+    first; a non-finite entry returns its agent's flat index ``b * N + i`` and changes
+    nothing. Otherwise returns -1. ``tk`` and ``sig ... truncated`` are this step's outputs;
+    every other argument is a field of ``s`` (:class:`StepArgs`, :data:`STEP_FIELDS`), unpacked
+    by name below.
+
+    Fields and outputs (shapes with leading ``(B, N)`` unless stated):
+        a (``clipped``): ``(B, N, A)`` clipped actions. kind: ``KIND_*`` of the action mode.
+        samples: ``M``. control_dt: s. residual_scale: residual gain (residual kinds).
+        safety_on, safety_param: the safety layer and its ``h_ref`` (``residual``) or ``tau``
+            (``residual_velocity``). d_c, r_c: collision distance and sensing range, m.
+        safety_it, safety_am: ``(B, N)`` the layer's intervention flag and amount, each
+            sample's added divided by ``M`` (zeroed first). sf_it, sf_am: scratch.
+        f_nom, tau_nom: nominal action-map limits. max_rate: ``(3,)`` (``ctbr``).
+        c_hi_cmd: ``(B, N, 4)`` rotor-channel maxima (``rotor``).
+        res, applied, cmd: ``(B, N, 4)`` scratch: residual, applied action, setpoint.
+        x, t: the batch state ``(B, N, 13)`` and clocks ``(B,)``.
+        dist: ``(B, M, 2 n_sub + 1, N, 6)`` disturbance at the RK4 stage times of every sample.
+        tpos: ``(B, M, 3)`` target position at the end of every sample, m.
+        tk: ``(B, M + 1)`` out: the sample boundary times; times: ``(B, M, 2 n_sub + 1)``
+            scratch: the disturbance clock (both by :func:`clock_table` of ``t``, ``phase``,
+            ``tstage``).
+        dist_compiled, dist_bias ... dist_sin: when set, ``dist`` is filled here by
+            :func:`dynamics.disturbances.sinusoids_into` of these arrays; otherwise it holds the
+            table the caller evaluated. target_compiled, target_code, target_prm: the same for
+            ``tpos`` and :func:`scenarios.targets.target_into`.
+        mass ... status: the plant and the constraint outputs of :func:`dynamics.integrate`.
+        actuated ... produced: :func:`dynamics.integrate_actuated`'s extra arguments, used
+            when ``actuated``.
+        gusts ... gust_shared: :func:`dynamics.wind.advance_gusts`, used when ``gusts``.
+        keys ... obs: :func:`envs.sensors.observe`.
+        sensing ... rows_none: :func:`envs.sensors.degrade`, used when ``sensing``
+            (``rows_all`` all True, ``rows_none`` all False, ``(B,)``).
+        expert, ex_*: the hosted expert (:func:`control.hosted.expert_sample`'s arguments,
+            ``ex_offset`` the ``residual_velocity`` offset), used when ``expert``.
+        thresholds ... reason: :func:`envs.signals.step_signals` after the last sample, with
+            ``sig`` ``(B, N, S)`` out: total cost, the 4 costs, the 4 margins, the 5 reward
+            terms (``FormationSim.signal_keys``) and, with the expert, the safety layer's two
+            numbers.
+        effort: ``(B, M, 2)`` out, per sample: the mean over agents of ``|applied|^2`` (action
+            units) and the largest ``|setpoint_k|``, k = 1..3 (the torques, N m, in the wrench
+            and residual modes).
+        steps: ``(B,)`` int64 agent-step counters, incremented. max_steps: truncation length.
+        terminated, truncated, done: ``(B,)`` bool out: ``reason != 0``; ``steps >= max_steps``
+            and not terminated; either.
+    """
+    a = s.clipped
+    bad = clip_actions(actions, a)
+    if bad >= 0:
+        return bad
     kind, samples, control_dt, residual_scale = s.kind, s.samples, s.control_dt, s.residual_scale
-    safety_on, safety_param, d_c, r_c = s.safety_on, s.safety_param, s.d_c, s.r_c
-    safety_it, safety_am, sf_it, sf_am = s.safety_it[v], s.safety_am[v], s.sf_it[v], s.sf_am[v]
-    f_nom, tau_nom, max_rate, c_hi_cmd = s.f_nom[v], s.tau_nom[v], s.max_rate, s.c_hi_cmd[v]
-    res, applied, cmd, x, t, dist, tpos = s.res[v], s.applied[v], s.cmd[v], s.x[v], s.t[v], s.dist[v], s.tpos[v]
-    mass, inertia, inertia_inv, sim_dt, n_sub = s.mass[v], s.inertia[v], s.inertia_inv[v], s.sim_dt, s.n_sub
-    edges, edge_d, funnel, limits, min_pair = s.edges, s.edge_d, s.funnel, s.limits, s.min_pair[v]
-    max_edge, funnel_m, min_b3z, status = s.max_edge[v], s.funnel_m[v], s.min_b3z[v], s.status[v]
-    actuated, act_mode, motors, alloc, mix = s.actuated, s.act_mode, s.motors, s.alloc[v], s.mix[v]
-    c_lo, c_hi, lag_half, c_state, ring = s.c_lo[v], s.c_hi[v], s.lag_half[v], s.c_state[v], s.ring[v]
-    ring_pos, rate_kp, j_nom, drag_k, air = s.ring_pos[v], s.rate_kp, s.j_nom[v], s.drag_k[v], s.air[v]
-    ext_force, produced, gusts, gust, wind_mean = s.ext_force[v], s.produced[v], s.gusts, s.gust[v], s.wind_mean[v]
-    wind_counters, gust_a, gust_s, gust_shared = s.wind_counters[v], s.gust_a, s.gust_s, s.gust_shared
-    keys, counters, noise, slot_nbr, slot_d, leader = s.keys[v], s.counters[v], s.noise, s.slot_nbr, s.slot_d, s.leader
-    obs, sensing, sense_ring, sense_pos, dropout = s.obs[v], s.sensing, s.sense_ring[v], s.sense_pos[v], s.dropout
-    n_slots, rows_all, rows_none, expert = s.n_slots, s.rows_all[v], s.rows_none[v], s.expert
-    ex_applied, ex_mu, ex_offset, ex_state = s.ex_applied[v], s.ex_mu[v], s.ex_offset[v], s.ex_state[v]
-    ex_init, ex_mass, ex_inertia, ex_fmax = s.ex_init[v], s.ex_mass[v], s.ex_inertia[v], s.ex_fmax[v]
-    ex_taumax, ex_gains, ex_dt, ex_obs64 = s.ex_taumax[v], s.ex_gains, s.ex_dt, s.ex_obs64[v]
-    ex_scaled, ex_wrench, ex_flags, ex_diag, ex_action = (s.ex_scaled[v], s.ex_wrench[v], s.ex_flags[v], s.ex_diag[v],
-                                                          s.ex_action[v])  # fmt: skip
+    safety_on, safety_param, d_c, r_c, safety_it = s.safety_on, s.safety_param, s.d_c, s.r_c, s.safety_it
+    safety_am, sf_it, sf_am, f_nom, tau_nom, max_rate = s.safety_am, s.sf_it, s.sf_am, s.f_nom, s.tau_nom, s.max_rate
+    c_hi_cmd, res, applied, cmd, x, t, dist, tpos = s.c_hi_cmd, s.res, s.applied, s.cmd, s.x, s.t, s.dist, s.tpos
+    phase, tstage, times, dist_compiled, dist_bias = s.phase, s.tstage, s.times, s.dist_compiled, s.dist_bias
+    dist_freqs, dist_cos, dist_sin, target_compiled = s.dist_freqs, s.dist_cos, s.dist_sin, s.target_compiled
+    target_code, target_prm, mass, inertia = s.target_code, s.target_prm, s.mass, s.inertia
+    inertia_inv, sim_dt, n_sub, edges, edge_d, funnel = s.inertia_inv, s.sim_dt, s.n_sub, s.edges, s.edge_d, s.funnel
+    limits, min_pair, max_edge, funnel_m, min_b3z = s.limits, s.min_pair, s.max_edge, s.funnel_m, s.min_b3z
+    status, actuated, act_mode, motors, alloc, mix = s.status, s.actuated, s.act_mode, s.motors, s.alloc, s.mix
+    c_lo, c_hi, lag_half, c_state, ring, ring_pos = s.c_lo, s.c_hi, s.lag_half, s.c_state, s.ring, s.ring_pos
+    rate_kp, j_nom, drag_k, air, ext_force, produced = s.rate_kp, s.j_nom, s.drag_k, s.air, s.ext_force, s.produced
+    gusts, gust, wind_mean, wind_counters, gust_a = s.gusts, s.gust, s.wind_mean, s.wind_counters, s.gust_a
+    gust_s, gust_shared, keys, counters, noise = s.gust_s, s.gust_shared, s.keys, s.counters, s.noise
+    slot_nbr, slot_d, leader, obs, sensing = s.slot_nbr, s.slot_d, s.leader, s.obs, s.sensing
+    sense_ring, sense_pos, dropout, n_slots, rows_all = s.sense_ring, s.sense_pos, s.dropout, s.n_slots, s.rows_all
+    rows_none, expert, ex_applied, ex_mu, ex_offset = s.rows_none, s.expert, s.ex_applied, s.ex_mu, s.ex_offset
+    ex_state, ex_init, ex_mass, ex_inertia, ex_fmax = s.ex_state, s.ex_init, s.ex_mass, s.ex_inertia, s.ex_fmax
+    ex_taumax, ex_gains, ex_dt, ex_obs64, ex_scaled = s.ex_taumax, s.ex_gains, s.ex_dt, s.ex_obs64, s.ex_scaled
+    ex_wrench, ex_flags, ex_diag, ex_action = s.ex_wrench, s.ex_flags, s.ex_diag, s.ex_action
+    thresholds, weights, term_cols, steps, max_steps = s.thresholds, s.weights, s.term_cols, s.steps, s.max_steps
+    done = s.done
     nb_, n, na = a.shape
+    clock_table(t, phase, control_dt, tstage, tk, times)
+    if dist_compiled:
+        sinusoids_into(times.reshape(-1), dist_bias, dist_freqs, dist_cos, dist_sin,
+                       dist.reshape((-1, n, dist.shape[4])))
+    if target_compiled:
+        for b in range(nb_):
+            target_into(target_code, 0, target_prm, tk[b, 1:], tpos[b])
+    safety_it[:] = 0.0
+    safety_am[:] = 0.0
     for k in range(samples):
         # action map: the setpoint of this sample
         if kind == KIND_RESIDUAL or kind == KIND_RESIDUAL_VELOCITY:
@@ -175,82 +231,6 @@ def _samples(s, b0, b1, effort):
                 for i in range(n):
                     for c in range(4):
                         obs[b, i, d - 4 + c] = ex_action[b, i, c]
-
-
-@nb.njit(cache=True, error_model="numpy")
-def advance(s, actions, tk, sig, reward, icpt, reason, effort, terminated, truncated):
-    """Advance every swarm by one agent step of ``samples`` control samples, in place.
-
-    ``actions`` ``(B, N, A)`` float64 are clipped by :func:`clip_actions` into ``s.clipped``
-    first; a non-finite entry returns its agent's flat index ``b * N + i`` and changes
-    nothing. Otherwise returns -1. ``tk`` and ``sig ... truncated`` are this step's outputs;
-    every other argument is a field of ``s`` (:class:`StepArgs`, :data:`STEP_FIELDS`), unpacked
-    by name here and, for the control samples, in :func:`_samples`.
-
-    Fields and outputs (shapes with leading ``(B, N)`` unless stated):
-        a (``clipped``): ``(B, N, A)`` clipped actions. kind: ``KIND_*`` of the action mode.
-        samples: ``M``. control_dt: s. residual_scale: residual gain (residual kinds).
-        safety_on, safety_param: the safety layer and its ``h_ref`` (``residual``) or ``tau``
-            (``residual_velocity``). d_c, r_c: collision distance and sensing range, m.
-        safety_it, safety_am: ``(B, N)`` the layer's intervention flag and amount, each
-            sample's added divided by ``M`` (zeroed first). sf_it, sf_am: scratch.
-        f_nom, tau_nom: nominal action-map limits. max_rate: ``(3,)`` (``ctbr``).
-        c_hi_cmd: ``(B, N, 4)`` rotor-channel maxima (``rotor``).
-        res, applied, cmd: ``(B, N, 4)`` scratch: residual, applied action, setpoint.
-        x, t: the batch state ``(B, N, 13)`` and clocks ``(B,)``.
-        dist: ``(B, M, 2 n_sub + 1, N, 6)`` disturbance at the RK4 stage times of every sample.
-        tpos: ``(B, M, 3)`` target position at the end of every sample, m.
-        tk: ``(B, M + 1)`` out: the sample boundary times; times: ``(B, M, 2 n_sub + 1)``
-            scratch: the disturbance clock (both by :func:`clock_table` of ``t``, ``phase``,
-            ``tstage``).
-        dist_compiled, dist_bias ... dist_sin: when set, ``dist`` is filled here by
-            :func:`dynamics.disturbances.sinusoids_into` of these arrays; otherwise it holds the
-            table the caller evaluated. target_compiled, target_code, target_prm: the same for
-            ``tpos`` and :func:`scenarios.targets.target_into`.
-        mass ... status: the plant and the constraint outputs of :func:`dynamics.integrate`.
-        actuated ... produced: :func:`dynamics.integrate_actuated`'s extra arguments, used
-            when ``actuated``.
-        gusts ... gust_shared: :func:`dynamics.wind.advance_gusts`, used when ``gusts``.
-        keys ... obs: :func:`envs.sensors.observe`.
-        sensing ... rows_none: :func:`envs.sensors.degrade`, used when ``sensing``
-            (``rows_all`` all True, ``rows_none`` all False, ``(B,)``).
-        expert, ex_*: the hosted expert (:func:`control.hosted.expert_sample`'s arguments,
-            ``ex_offset`` the ``residual_velocity`` offset), used when ``expert``.
-        thresholds ... reason: :func:`envs.signals.step_signals` after the last sample, with
-            ``sig`` ``(B, N, S)`` out: total cost, the 4 costs, the 4 margins, the 5 reward
-            terms (``FormationSim.signal_keys``) and, with the expert, the safety layer's two
-            numbers.
-        effort: ``(B, M, 2)`` out, per sample: the mean over agents of ``|applied|^2`` (action
-            units) and the largest ``|setpoint_k|``, k = 1..3 (the torques, N m, in the wrench
-            and residual modes).
-        steps: ``(B,)`` int64 agent-step counters, incremented. max_steps: truncation length.
-        terminated, truncated, done: ``(B,)`` bool out: ``reason != 0``; ``steps >= max_steps``
-            and not terminated; either.
-        chunk: swarms per chunk: the samples run in :func:`_samples` chunk by chunk.
-    """
-    a = s.clipped
-    bad = clip_actions(actions, a)
-    if bad >= 0:
-        return bad
-    samples, control_dt, t, dist, tpos, safety_it = s.samples, s.control_dt, s.t, s.dist, s.tpos, s.safety_it
-    phase, tstage, times, dist_compiled, dist_bias = s.phase, s.tstage, s.times, s.dist_compiled, s.dist_bias
-    dist_freqs, dist_cos, dist_sin, target_compiled = s.dist_freqs, s.dist_cos, s.dist_sin, s.target_compiled
-    target_code, target_prm, x, edges, edge_d = s.target_code, s.target_prm, s.x, s.edges, s.edge_d
-    min_pair, max_edge, funnel_m, min_b3z, status = s.min_pair, s.max_edge, s.funnel_m, s.min_b3z, s.status
-    leader, expert, safety_am, thresholds, weights = s.leader, s.expert, s.safety_am, s.thresholds, s.weights
-    term_cols, steps, max_steps, done, chunk = s.term_cols, s.steps, s.max_steps, s.done, s.chunk
-    nb_, n, na = a.shape
-    clock_table(t, phase, control_dt, tstage, tk, times)
-    if dist_compiled:
-        sinusoids_into(times.reshape(-1), dist_bias, dist_freqs, dist_cos, dist_sin,
-                       dist.reshape((-1, n, dist.shape[4])))
-    if target_compiled:
-        for b in range(nb_):
-            target_into(target_code, 0, target_prm, tk[b, 1:], tpos[b])
-    safety_it[:] = 0.0
-    safety_am[:] = 0.0
-    for b0 in range(0, nb_, chunk):  # chunks of swarms, each through all samples (cache)
-        _samples(s, b0, min(b0 + chunk, nb_), effort)
     # constraint signals, rewards and termination of the agent step
     step_signals(x, min_pair, max_edge, funnel_m, min_b3z, status, edges, edge_d, thresholds, leader,
                  tpos[:, samples - 1], a, weights, sig[:, :, SIG_COSTS:SIG_MARGINS], sig[:, :, SIG_MARGINS:SIG_TERMS],
@@ -313,7 +293,7 @@ STEP_FIELDS = (
     "dropout", "n_slots", "rows_all", "rows_none", "expert", "ex_applied", "ex_mu", "ex_offset", "ex_state",
     "ex_init", "ex_mass", "ex_inertia", "ex_fmax", "ex_taumax", "ex_gains", "ex_dt", "ex_obs64", "ex_scaled",
     "ex_wrench", "ex_flags", "ex_diag", "ex_action", "thresholds", "weights", "term_cols", "steps", "max_steps",
-    "done", "chunk",
+    "done",
 )  # fmt: skip
 """The arguments of :func:`advance` that persist across agent steps, in order, and the
 buffer ``clipped`` of the clipped actions ``a``: the fields of :class:`StepArgs`. The raw
@@ -352,6 +332,33 @@ structref.define_proxy(StepArgs, StepArgsType, list(STEP_FIELDS))
 @nb.njit(cache=True)
 def _pack(args):
     return StepArgs(*args)
+
+
+PER_SWARM_FIELDS = frozenset((
+    "clipped", "safety_it", "safety_am", "sf_it", "sf_am", "f_nom", "tau_nom", "c_hi_cmd", "res", "applied", "cmd", "x",
+    "t", "dist", "tpos", "phase", "times", "mass", "inertia", "inertia_inv", "min_pair", "max_edge", "funnel_m",
+    "min_b3z", "status", "alloc", "mix", "c_lo", "c_hi", "lag_half", "c_state", "ring", "ring_pos", "j_nom", "drag_k",
+    "air", "ext_force", "produced", "gust", "wind_mean", "wind_counters", "keys", "counters", "obs", "sense_ring",
+    "sense_pos", "rows_all", "rows_none", "ex_applied", "ex_mu", "ex_offset", "ex_state", "ex_init", "ex_mass",
+    "ex_inertia", "ex_fmax", "ex_taumax", "ex_obs64", "ex_scaled", "ex_wrench", "ex_flags", "ex_diag", "ex_action",
+    "steps", "done",
+))  # fmt: skip
+"""Fields of :class:`StepArgs` whose leading axis is the swarm (length B, or 0 for a part that
+is off); every other field is shared by all swarms."""
+
+
+def pack_chunks(values: dict, num_swarms: int, chunk: int) -> list[tuple[int, int, StepArgs]]:
+    """``(b0, b1, StepArgs)`` for consecutive chunks of ``chunk`` swarms: the
+    :data:`PER_SWARM_FIELDS` of ``values`` as views ``[b0:b1]`` (the kernel's updates land in the
+    full arrays), the rest as they are. Swarms are independent, so :func:`advance` on the
+    chunks one after another gives bitwise the result of one call on the batch, with a
+    chunk's state kept in cache over its control samples."""
+    for k in PER_SWARM_FIELDS:
+        if values[k].shape[0] not in (0, num_swarms):
+            raise ValueError(f"pack_chunks: {k} has leading length {values[k].shape[0]}, not B = {num_swarms} or 0")
+    return [(b0, min(b0 + chunk, num_swarms),
+             pack_step_args({k: v[b0:b0 + chunk] if k in PER_SWARM_FIELDS else v for k, v in values.items()}))
+            for b0 in range(0, num_swarms, chunk)]  # fmt: skip
 
 
 def pack_step_args(values: dict) -> StepArgs:
