@@ -215,8 +215,11 @@ def test_changing_residual_scale_or_safety_after_construction_takes_effect():
         FormationSim(sc, 1).safety = SafetyLayer()
 
 
-def test_step_accepts_any_float_layout_and_rejects_non_finite_actions_before_any_change():
+@pytest.mark.parametrize("chunk", [None, 1])
+def test_step_accepts_any_float_layout_and_rejects_non_finite_actions_before_any_change(chunk):
     core = FormationSim(qf.make_scenario("paper"), 2)
+    if chunk is not None:  # one kernel call per swarm: the bad action in swarm 1 must stop swarm 0 too
+        core.chunk = chunk
     core.reset([np.random.default_rng(k) for k in range(2)])
     hover = core.hover_action()
     x0, t0, obs0 = core.x.copy(), core.t.copy(), core.obs.copy()
