@@ -189,8 +189,12 @@ def test_kernel_cache_is_dropped_when_any_source_changes(tmp_path):
 
 
 def test_chunk_is_validated():
+    from quadformation_env.envs.core import CHUNK_VEHICLES
+
     core = FormationSim(qf.make_scenario("paper"), 2)
-    assert core.chunk == 64  # CHUNK_VEHICLES // 3
+    assert core.chunk == CHUNK_VEHICLES // 3 and len(core._chunks) == 1
+    core.chunk = 1
+    assert [(b0, b1) for b0, b1, _ in core._chunks] == [(0, 1), (1, 2)]
     for bad in (0, -1, 1.5, True, "2"):
         with pytest.raises(ValueError, match="chunk"):
             core.chunk = bad

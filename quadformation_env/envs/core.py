@@ -65,7 +65,6 @@ from .fused import (
     clip_actions,
     clock_table,
     pack_chunks,
-    pack_step_args,
     setpoint,
 )
 from .sensors import MEASURED_END, degrade, observe
@@ -544,8 +543,8 @@ class FormationSim:
         code = np.empty(b, dtype=np.int64)
         effort = np.empty((b, m, 2))
         terminated, truncated = np.empty(b, dtype=bool), np.empty(b, dtype=bool)
-        if not self._chunks:
-            bad = advance(self._step_args, a, tk, sig, reward, icpt, code, effort, terminated, truncated)
+        if len(self._chunks) == 1:
+            bad = advance(self._chunks[0][2], a, tk, sig, reward, icpt, code, effort, terminated, truncated)
         else:  # every action checked first, so that a bad one changes nothing
             bad = clip_actions(a, self._clipped)
             if bad < 0:
@@ -566,7 +565,7 @@ class FormationSim:
 
     def __getstate__(self) -> dict:
         state = self.__dict__.copy()
-        del state["_step_args"], state["_chunks"]  # compiled objects over this instance's arrays: packed on load
+        del state["_chunks"]  # compiled objects over this instance's arrays: packed again on load
         return state
 
     def __setstate__(self, state: dict) -> None:
@@ -575,7 +574,8 @@ class FormationSim:
 
     def _fused_arguments(self) -> None:
         """The persistent arguments of :func:`envs.fused.advance`, packed once into a
-        :class:`~envs.fused.StepArgs` (the arrays are updated in place and never rebound), with
+        :class:`~envs.fused.StepArgs` per chunk of swarms (the arrays are updated in place and
+        never rebound; a chunk holds views of them), with
         empty placeholders of the right dtype and rank for the parts that are off (the kernel
         never indexes them)."""
         sc, b, n = self.scenario, self.num_swarms, self.n
@@ -638,8 +638,7 @@ class FormationSim:
         values = head + phys + actuation + gusts + sense + expert + signals + (self.steps, self.max_steps, self.done)
         values = dict(zip(STEP_FIELDS, values, strict=True))
         self._clipped = values["clipped"]
-        self._step_args = pack_step_args(values)
-        self._chunks = pack_chunks(values, b, self._chunk) if b > self._chunk else []
+        self._chunks = pack_chunks(values, b, self._chunk)  # one chunk, the whole batch, when B <= chunk
 
     def _table_args(self) -> tuple:
         """:func:`envs.fused.advance`'s ``dist_compiled ... target_prm``: the disturbance and
