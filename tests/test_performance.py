@@ -9,10 +9,13 @@ including partial resets. The speed itself is measured by ``benchmarks/``, not h
 
 from __future__ import annotations
 
+import numba as nb
 import numpy as np
 import pytest
+from numba.core.unsafe.refcount import get_refcount
 
 import quadformation_env as qf
+from quadformation_env._borrow import borrow
 from quadformation_env.control.safety import limit_velocity_residual, scale_wrench_residual
 from quadformation_env.dynamics import integrate
 from quadformation_env.dynamics.rigid_body import integrate_actuated
@@ -246,3 +249,22 @@ def test_step_accepts_any_float_layout_and_rejects_non_finite_actions_before_any
     core.step(hover)
     for tw in twins[:2]:
         np.testing.assert_array_equal(tw.x, core.x)
+
+
+@nb.njit(cache=False)
+def _views_and_refcounts(a, borrowed):
+    b = borrow(a) if borrowed else a
+    before = get_refcount(a)
+    views = [b[k:] for k in range(10)]
+    after = get_refcount(a)
+    views[3][0] = 42.0  # a write through a view of b lands in a
+    return after - before, len(views)
+
+
+def test_borrowed_arrays_share_data_and_skip_reference_counts():
+    """``_borrow.borrow``: the same memory, and views of it do not touch the owner's reference
+    count (a plain array's ten views add ten)."""
+    a = np.zeros(20)
+    assert _views_and_refcounts(a, True) == (0, 10)
+    assert a[3] == 42.0 and np.count_nonzero(a) == 1
+    assert _views_and_refcounts(np.zeros(20), False) == (10, 10)

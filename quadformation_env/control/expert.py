@@ -68,6 +68,7 @@ import numpy as np
 from numba import njit
 
 from .. import obs_layout as _ol
+from .._borrow import borrow
 from .._finite import all_finite
 from .gains import (
     ALPHA_DOT_LEVANT,
@@ -1162,12 +1163,20 @@ def expert_batch(obs, applied_prev, v_offset, state, needs_init, mass, inertia, 
         raise ValueError("expert_kernel: gains must have NGAINS entries and funnel 5")
     rw = np.empty((3, 3, 3))  # workspace: R and its two perturbations (§7.5)
     st_backup = np.empty(STATE_SIZE)
+    # the arguments, borrowed: the per-vehicle views and calls below then cost no atomic
+    # reference counting (quadformation_env._borrow; the caller keeps the arrays alive). The
+    # local workspaces are borrowed in the call itself, so they outlive it.
+    obs, applied_prev, v_offset, state = borrow(obs), borrow(applied_prev), borrow(v_offset), borrow(state)
+    needs_init, mass, inertia, f_max = borrow(needs_init), borrow(mass), borrow(inertia), borrow(f_max)
+    tau_max, funnel, gains = borrow(tau_max), borrow(funnel), borrow(gains)
+    out_wrench, out_flags, out_diag = borrow(out_wrench), borrow(out_flags), borrow(out_diag)
     for b in range(n_b):
         for i in range(n_n):
             out_flags[b, i] = _vehicle_law(
                 obs[b, i], n_slots, applied_prev[b, i], state[b, i], needs_init[b],
                 mass[b, i], inertia[b, i], f_max[b, i], tau_max[b, i], funnel, gains, dt,
-                out_wrench[b, i], out_diag[b, i], rw, st_backup, v_offset[b, i] if has_offset else zero3, euler,
+                out_wrench[b, i], out_diag[b, i], borrow(rw), borrow(st_backup),
+                v_offset[b, i] if has_offset else borrow(zero3), euler,
             )  # fmt: skip
 
 

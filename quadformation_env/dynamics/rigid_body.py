@@ -35,6 +35,7 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
+from .._borrow import borrow
 from .._finite import all_finite
 from .actuators import MODE_CTBR, MODE_ROTOR
 from .vehicle import GRAVITY
@@ -230,6 +231,9 @@ def integrate(
     xs = np.empty(STATE_SIZE)
     x_start = np.empty((n, STATE_SIZE))
     no_air = np.zeros(3)
+    # borrowed (quadformation_env._borrow): the per-vehicle views below skip atomic reference counting
+    x, wrench, dist = borrow(x), borrow(wrench), borrow(dist)
+    inertia, inertia_inv = borrow(inertia), borrow(inertia_inv)
     for b in range(nb_):
         x_start[:, :] = x[b]
         if not _begin(b, n, ne, accumulate, status, min_pair_dist, min_b3z, max_edge_len, funnel_margin):
@@ -399,6 +403,8 @@ def integrate_actuated(
     d0 = np.empty(6)
     d1 = np.empty(6)
     d2 = np.empty(6)
+    x, j_nom, inertia, inertia_inv, air = borrow(x), borrow(j_nom), borrow(inertia), borrow(inertia_inv), borrow(air)
+    alloc, mix, c_lo, c_hi = borrow(alloc), borrow(mix), borrow(c_lo), borrow(c_hi)  # as in integrate
     for b in range(nb_):
         x_start[:, :] = x[b]
         if not _begin(b, n, ne, accumulate, status, min_pair_dist, min_b3z, max_edge_len, funnel_margin):
