@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -176,6 +178,40 @@ def test_sincos_turns_is_sine_and_cosine_to_rounding():
         pytest.skip("no extended precision for the reference")
     np.testing.assert_allclose(got[:, 0], np.sin(ang).astype(np.float64), rtol=0, atol=3e-16)
     np.testing.assert_allclose(got[:, 1], np.cos(ang).astype(np.float64), rtol=0, atol=3e-16)
+
+
+def test_gaussians_follow_the_box_muller_definition_bit_for_bit():
+    """The split loops of ``gaussians`` give, for even and odd lengths, exactly the numbers of
+    Box-Muller written one pair at a time: splitmix64 in Python integers, libm's logarithm and
+    square root (``math``), the compiled angle (:func:`sincos_turns`)."""
+    from quadformation_env.dynamics.rng import gaussians, sincos_turns
+
+    mask = (1 << 64) - 1
+
+    def mix(z):
+        z = (z + 0x9E3779B97F4A7C15) & mask
+        z = ((z ^ (z >> 30)) * 0xBF58476D1CE4E5B9) & mask
+        z = ((z ^ (z >> 27)) * 0x94D049BB133111EB) & mask
+        return z ^ (z >> 31)
+
+    def reference(key, counter, m):
+        base = mix(key ^ mix(counter))
+        out = []
+        for k in range(0, m, 2):
+            u1 = ((mix((base + k + k + 1) & mask) >> 11) + 0.5) * 2.0**-53
+            u2 = (mix((base + k + k + 2) & mask) >> 11) * 2.0**-53
+            r = math.sqrt(-2.0 * math.log(u1))
+            sn, cs = sincos_turns(u2)
+            out += [r * cs, r * sn]
+        return np.array(out[:m])
+
+    rng = np.random.default_rng(3)
+    for m in (1, 2, 7, 15, 44, 45):
+        for _ in range(20):
+            key, counter = int(rng.integers(0, 2**63)) * 2 + 1, int(rng.integers(0, 2**40))
+            out = np.empty(m)
+            gaussians(np.uint64(key), np.uint64(counter), out)
+            np.testing.assert_array_equal(out, reference(key, counter, m))
 
 
 def test_gaussians_are_standard_normal():

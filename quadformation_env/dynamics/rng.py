@@ -71,20 +71,35 @@ def gaussians(key, counter, out):
     """Fill ``out`` (1-D float64) with independent N(0, 1) draws for ``(key, counter)``.
 
     Box-Muller on 53-bit uniforms from a splitmix64 hash of ``(key, counter, index)``; the
-    angle's sine and cosine by :func:`sincos_turns`.
+    angle's sine and cosine by :func:`sincos_turns`. Pair ``j`` fills ``out[2 j]`` and
+    ``out[2 j + 1]`` (the last pair of an odd length only its first entry). The hashes, the
+    radius and the angle are loops without calls (which the compiler vectorises), with only
+    the logarithm, a library call, in a loop of its own; each number is the same, bit for
+    bit, as with one loop over the pairs.
     """
     base = _splitmix64(key ^ _splitmix64(counter))
     m = out.shape[0]
-    for k in range(0, m, 2):
+    full = m // 2
+    for j in range(full):  # uniforms: u1 in (0, 1] at 2 j, u2 in [0, 1) at 2 j + 1
+        h1 = _splitmix64(base + np.uint64(4 * j + 1))
+        h2 = _splitmix64(base + np.uint64(4 * j + 2))
+        out[2 * j] = (float(h1 >> np.uint64(11)) + 0.5) * _TWO53
+        out[2 * j + 1] = float(h2 >> np.uint64(11)) * _TWO53
+    for j in range(full):
+        out[2 * j] = np.log(out[2 * j])
+    for j in range(full):
+        r = np.sqrt(-2.0 * out[2 * j])
+        sn, cs = sincos_turns(out[2 * j + 1])
+        out[2 * j] = r * cs
+        out[2 * j + 1] = r * sn
+    if m > 2 * full:  # odd length: the first number of one more pair
+        k = 2 * full
         h1 = _splitmix64(base + np.uint64(2 * k + 1))
         h2 = _splitmix64(base + np.uint64(2 * k + 2))
         u1 = (float(h1 >> np.uint64(11)) + 0.5) * _TWO53
         u2 = float(h2 >> np.uint64(11)) * _TWO53
-        r = np.sqrt(-2.0 * np.log(u1))
-        sn, cs = sincos_turns(u2)
-        out[k] = r * cs
-        if k + 1 < m:
-            out[k + 1] = r * sn
+        _, cs = sincos_turns(u2)
+        out[k] = np.sqrt(-2.0 * np.log(u1)) * cs
 
 
 @nb.njit(cache=True, error_model="numpy")
