@@ -507,6 +507,27 @@ def test_batched_equals_sequential_and_repeat_steps():
     assert np.isfinite(wb2).all() and np.isfinite(sb2).all()
 
 
+def test_each_vehicle_reads_its_own_clock():
+    """Rows of one call on different clocks, across swarms and within one: every vehicle's
+    command, diagnostics and state are those of the vehicle alone (the funnel terms the kernel
+    shares between consecutive vehicles of one clock are recomputed when the clock changes)."""
+    rng = np.random.default_rng(9)
+    adj = np.ones((3, 3), bool) & ~np.eye(3, dtype=bool)
+    obs = np.concatenate([make_obs(*triangle_scene(rng), np.array([1.0, 0.0, 2.0]), t, adj)
+                          for t in (0.3, 0.3, 1.1)], 0)  # fmt: skip
+    obs[1, 1, ol.TIME] = 0.7  # the middle vehicle of swarm 1 on another clock
+    wb, fb, db, sb = run_kernel(obs)
+    for b in range(3):
+        for i in range(3):
+            w, f, d, s = run_kernel(obs[b : b + 1, i : i + 1].copy())
+            np.testing.assert_array_equal(wb[b, i], w[0, 0])
+            np.testing.assert_array_equal(db[b, i], d[0, 0])
+            np.testing.assert_array_equal(sb[b, i], s[0, 0])
+    same_clock = obs[1:2, 1:2].copy()
+    same_clock[..., ol.TIME] = 0.3
+    assert not np.array_equal(wb[1, 1], run_kernel(same_clock)[0][0, 0])  # the clock matters
+
+
 def test_init_values_and_limits():
     rng = np.random.default_rng(9)
     pos, vel, rot, omega = triangle_scene(rng)

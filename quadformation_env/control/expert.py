@@ -326,6 +326,21 @@ def velocity_profile_dot(row, n_slots, h, t, vt0, vt1, vt2, at0, at1, at2, sh0, 
     for bit those of :func:`velocity_profile`; the derivative is exact up to rounding (the
     central difference of ``ExpertGains(derivatives="central")`` is its O(h^2) approximation).
     """
+    return _profile_dot(row, n_slots, h, funnel_terms(funnel, t, gains), vt0, vt1, vt2, at0, at1, at2,
+                        sh0, sh1, sh2, ds0, ds1, ds2, leader, gains)  # fmt: skip
+
+
+FUNNEL_TERMS = 14
+"""Length of the :func:`funnel_terms` tuple."""
+
+
+@njit(cache=True, error_model="numpy")
+def funnel_terms(funnel, t, gains):
+    """The edge-independent part of :func:`velocity_profile_dot` at time ``t``: the funnel
+    ``(L, U, L_dot, U_dot)``, the derivatives of ``(L_dot, U_dot)``, the gain ``k_z`` and its
+    derivative, ``z_ref = ln(-L) - ln(U)`` and its derivative, ``q_l = L_dot / L``,
+    ``q_u = U_dot / U`` and their derivatives (:data:`FUNNEL_TERMS` floats). The same for
+    every vehicle of a swarm, so the expert computes it once per swarm and sample."""
     lower, upper, lower_dot, upper_dot = funnel_bounds(funnel, t)
     rate = funnel[4]
     # d/dt of (L, U) is (L_dot, U_dot); that of (L_dot, U_dot) is -a (L_dot, U_dot)
@@ -339,9 +354,6 @@ def velocity_profile_dot(row, n_slots, h, t, vt0, vt1, vt2, at0, at1, at2, sh0, 
     else:
         k_z = gains[G_K_CONST]
         d_k_z = 0.0
-    k_l = gains[G_K_L]
-    eps = gains[G_CLAMP_EPS]
-    jacobi = int(gains[G_FEEDFORWARD]) == FEEDFORWARD_JACOBI
     z_ref = math.log(-lower) - math.log(upper)
     il = 1.0 / lower
     iu = 1.0 / upper
@@ -350,6 +362,18 @@ def velocity_profile_dot(row, n_slots, h, t, vt0, vt1, vt2, at0, at1, at2, sh0, 
     d_q_l = (d_lower_dot - q_l * lower_dot) * il
     d_q_u = (d_upper_dot - q_u * upper_dot) * iu
     d_z_ref = q_l - q_u
+    return (lower, upper, lower_dot, upper_dot, d_lower_dot, d_upper_dot, k_z, d_k_z, z_ref, d_z_ref,
+            q_l, q_u, d_q_l, d_q_u)  # fmt: skip
+
+
+@njit(cache=True, error_model="numpy")
+def _profile_dot(row, n_slots, h, ft, vt0, vt1, vt2, at0, at1, at2, sh0, sh1, sh2, ds0, ds1, ds2, leader, gains):
+    """:func:`velocity_profile_dot` with its :func:`funnel_terms` ``ft`` given."""
+    lower, upper, lower_dot, upper_dot, d_lower_dot, d_upper_dot, k_z, d_k_z, z_ref, d_z_ref = ft[:10]
+    q_l, q_u, d_q_l, d_q_u = ft[10:]
+    k_l = gains[G_K_L]
+    eps = gains[G_CLAMP_EPS]
+    jacobi = int(gains[G_FEEDFORWARD]) == FEEDFORWARD_JACOBI
     g0 = g1 = g2 = 0.0
     dg0 = dg1 = dg2 = 0.0
     ff0 = ff1 = ff2 = 0.0
@@ -758,13 +782,15 @@ def _hold_command(applied, mass, f_max, tau_max, gains, out_wrench):
 
 @njit(cache=True, error_model="numpy")
 def _vehicle_law(row, n_slots, applied, st, init, mass, jm, f_max, tau_max, funnel, gains, dt,
-                 out_wrench, out_diag, rw, st_backup, dv, euler):  # fmt: skip
+                 out_wrench, out_diag, rw, st_backup, dv, euler, memo):  # fmt: skip
     """The controller of one vehicle at one control sample. Returns the flag bitmask.
 
     ``dv`` (3,) is an external offset added to the velocity profile (a residual policy's
     velocity correction, m/s, held over the sample: it adds nothing to the profile's time
     derivative); zeros for the expert alone. ``euler``: write the desired roll and pitch
-    ``D_PHI_D``, ``D_THETA_D`` (diagnostics only; false leaves them as they were).
+    ``D_PHI_D``, ``D_THETA_D`` (diagnostics only; false leaves them as they were). ``memo``
+    ``(1 + FUNNEL_TERMS,)``: the clock and :func:`funnel_terms` of the last vehicle that
+    computed them, shared by the vehicles of one call (NaN: none yet).
     """
     flags = 0
     if not _row_is_finite(row, n_slots):
@@ -892,9 +918,16 @@ def _vehicle_law(row, n_slots, applied, st, init, mass, jm, f_max, tau_max, funn
         thd1 = (tp1 - tm1) / (2.0 * h_th)
         thd2 = (tp2 - tm2) / (2.0 * h_th)
     else:  # the same directional derivative in forward mode
-        th0, th1, th2, thd0, thd1, thd2, clamped, z_max = velocity_profile_dot(
-            row, n_slots, 0.0, t, vt0, vt1, vt2, at0, at1, at2, sh0, sh1, sh2, vt0 - v0, vt1 - v1, vt2 - v2,
-            leader, funnel, gains,
+        if not memo[0] == t:  # the funnel terms of this clock, once per swarm (and NaN at first)
+            ft = funnel_terms(funnel, t, gains)
+            memo[0] = t
+            for c in range(FUNNEL_TERMS):
+                memo[1 + c] = ft[c]
+        ft = (memo[1], memo[2], memo[3], memo[4], memo[5], memo[6], memo[7], memo[8], memo[9], memo[10], memo[11],
+              memo[12], memo[13], memo[14])  # fmt: skip
+        th0, th1, th2, thd0, thd1, thd2, clamped, z_max = _profile_dot(
+            row, n_slots, 0.0, ft, vt0, vt1, vt2, at0, at1, at2, sh0, sh1, sh2, vt0 - v0, vt1 - v1, vt2 - v2,
+            leader, gains,
         )  # fmt: skip
     if clamped:
         flags |= FLAG_CLAMPED
@@ -1163,6 +1196,7 @@ def expert_batch(obs, applied_prev, v_offset, state, needs_init, mass, inertia, 
         raise ValueError("expert_kernel: gains must have NGAINS entries and funnel 5")
     rw = np.empty((3, 3, 3))  # workspace: R and its two perturbations (§7.5)
     st_backup = np.empty(STATE_SIZE)
+    memo = np.full(1 + FUNNEL_TERMS, np.nan)
     # the arguments, borrowed: the per-vehicle views and calls below then cost no atomic
     # reference counting (quadformation_env._borrow; the caller keeps the arrays alive). The
     # local workspaces are borrowed in the call itself, so they outlive it.
@@ -1176,7 +1210,7 @@ def expert_batch(obs, applied_prev, v_offset, state, needs_init, mass, inertia, 
                 obs[b, i], n_slots, applied_prev[b, i], state[b, i], needs_init[b],
                 mass[b, i], inertia[b, i], f_max[b, i], tau_max[b, i], funnel, gains, dt,
                 out_wrench[b, i], out_diag[b, i], borrow(rw), borrow(st_backup),
-                v_offset[b, i] if has_offset else borrow(zero3), euler,
+                v_offset[b, i] if has_offset else borrow(zero3), euler, borrow(memo),
             )  # fmt: skip
 
 
