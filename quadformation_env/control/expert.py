@@ -780,7 +780,7 @@ def _hold_command(applied, mass, f_max, tau_max, gains, out_wrench):
         out_wrench[1] = out_wrench[2] = out_wrench[3] = 0.0
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, inline="always", error_model="numpy")
 def _vehicle_law(row, n_slots, applied, st, init, mass, jm, f_max, tau_max, funnel, gains, dt,
                  out_wrench, out_diag, rw, st_backup, dv, euler, memo):  # fmt: skip
     """The controller of one vehicle at one control sample. Returns the flag bitmask.
@@ -791,6 +791,10 @@ def _vehicle_law(row, n_slots, applied, st, init, mass, jm, f_max, tau_max, funn
     ``D_PHI_D``, ``D_THETA_D`` (diagnostics only; false leaves them as they were). ``memo``
     ``(1 + FUNNEL_TERMS,)``: the clock and :func:`funnel_terms` of the last vehicle that
     computed them, shared by the vehicles of one call (NaN: none yet).
+
+    Inlined into :func:`expert_batch` (its one caller): a call of a function this large passes
+    each array as its unpacked fields, about 110 numbers, and its entry took 3 % of the closed
+    loop's time; inlined, the loop is about 9 % faster, for about 8 s more compilation.
     """
     flags = 0
     if not _row_is_finite(row, n_slots):
