@@ -10,8 +10,10 @@ operations are null checks.
 
 Only borrow an array that something else keeps alive for as long as the borrowed one is
 used: an argument of the calling kernel (its caller holds the reference until the call
-returns), never an array the kernel allocates itself (numba may free that after its last
-use), and never let a borrowed array escape the call (return or store it).
+returns), or an array the kernel allocates itself only as an argument of the call that uses
+it (``f(borrow(work))``: the owner is alive for that call; numba may free it after its last
+use, so ``w = borrow(work)`` kept for later is not safe). Never let a borrowed array escape
+the call (return or store it).
 """
 
 from __future__ import annotations
