@@ -66,6 +66,14 @@ def sincos_turns(u):
     return sin_v * (1.0 - 2.0 * ((k >> 1) & 1)), cos_v * (1.0 - 2.0 * (((k + 1) >> 1) & 1))
 
 
+@nb.njit(cache=True, inline="always", error_model="numpy")
+def _pair_uniforms(base, j):
+    """Box-Muller pair ``j``'s uniforms: ``u1`` in (0, 1] (the radius), ``u2`` in [0, 1) (the angle)."""
+    h1 = _splitmix64(base + np.uint64(4 * j + 1))
+    h2 = _splitmix64(base + np.uint64(4 * j + 2))
+    return (float(h1 >> np.uint64(11)) + 0.5) * _TWO53, float(h2 >> np.uint64(11)) * _TWO53
+
+
 @nb.njit(cache=True, error_model="numpy")
 def gaussians(key, counter, out):
     """Fill ``out`` (1-D float64) with independent N(0, 1) draws for ``(key, counter)``.
@@ -80,11 +88,8 @@ def gaussians(key, counter, out):
     base = _splitmix64(key ^ _splitmix64(counter))
     m = out.shape[0]
     full = m // 2
-    for j in range(full):  # uniforms: u1 in (0, 1] at 2 j, u2 in [0, 1) at 2 j + 1
-        h1 = _splitmix64(base + np.uint64(4 * j + 1))
-        h2 = _splitmix64(base + np.uint64(4 * j + 2))
-        out[2 * j] = (float(h1 >> np.uint64(11)) + 0.5) * _TWO53
-        out[2 * j + 1] = float(h2 >> np.uint64(11)) * _TWO53
+    for j in range(full):
+        out[2 * j], out[2 * j + 1] = _pair_uniforms(base, j)
     for j in range(full):
         out[2 * j] = np.log(out[2 * j])
     for j in range(full):
@@ -93,13 +98,9 @@ def gaussians(key, counter, out):
         out[2 * j] = r * cs
         out[2 * j + 1] = r * sn
     if m > 2 * full:  # odd length: the first number of one more pair
-        k = 2 * full
-        h1 = _splitmix64(base + np.uint64(2 * k + 1))
-        h2 = _splitmix64(base + np.uint64(2 * k + 2))
-        u1 = (float(h1 >> np.uint64(11)) + 0.5) * _TWO53
-        u2 = float(h2 >> np.uint64(11)) * _TWO53
+        u1, u2 = _pair_uniforms(base, full)
         _, cs = sincos_turns(u2)
-        out[k] = np.sqrt(-2.0 * np.log(u1)) * cs
+        out[m - 1] = np.sqrt(-2.0 * np.log(u1)) * cs
 
 
 @nb.njit(cache=True, error_model="numpy")
