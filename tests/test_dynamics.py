@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import numba as nb
 import numpy as np
 import pytest
 
@@ -162,6 +163,49 @@ def test_nonfinite_state_is_flagged_and_restored():
     np.testing.assert_array_equal(x, x0)
 
 
+@pytest.mark.parametrize("n", [3, 5])
+def test_batched_rk4_equals_each_swarm_alone_and_isolates_a_failure(n):
+    """``integrate`` holds the vehicles of a group of swarms in blocks of 8 lanes: a batch that
+    fills neither its blocks nor one group (B N = 300 and 500 vehicles, over 256 a group) gives
+    each swarm, bit for bit, what the swarm gives alone, over three calls that accumulate the
+    constraint extremes. One swarm's infinite thrust flags and restores that swarm only."""
+    rng = np.random.default_rng(8)
+    b = 100
+    x = np.zeros((b, n, 13))
+    x[..., 0:3] = rng.uniform(-3, 3, (b, n, 3))
+    x[..., 3:6] = rng.normal(0, 0.5, (b, n, 3))
+    q = rng.normal(size=(b, n, 4))
+    x[..., 6:10] = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    x[..., 10:13] = rng.normal(0, 0.3, (b, n, 3))
+    mass = rng.uniform(6, 10, (b, n))
+    jm = np.diag([0.5, 0.5, 0.9]) * rng.uniform(0.8, 1.2, (b, n, 1, 1))
+    wrench = np.concatenate([(mass * GRAVITY)[..., None] * rng.uniform(0.8, 1.2, (b, n, 1)),
+                             rng.normal(0, 0.2, (b, n, 3))], -1)
+    wrench[17, 1, 0] = np.inf
+    dist = rng.normal(0, 0.5, (b, 5, n, 6))
+    edges = np.array([[i, i + 1] for i in range(n - 1)], dtype=np.int64)
+    fun = (edges, np.full(n - 1, 1.5), np.array([0.5, 0.1, 100.0, 0.1, 0.1]), np.array([1e3, 1e3]))
+
+    def outputs(m):
+        return [np.zeros((m, n)), np.zeros((m, n - 1)), np.zeros((m, n - 1)), np.zeros((m, n)),
+                np.zeros(m, dtype=np.int64)]
+
+    xb, ob = x.copy(), outputs(b)
+    for call in range(3):
+        integrate(xb, wrench, mass, jm, np.linalg.inv(jm), dist, np.full(b, 0.002 * call), 1e-3, 2, *fun, *ob,
+                  call > 0)
+    for k in range(b):
+        xk, ok = x[k:k + 1].copy(), outputs(1)
+        for call in range(3):
+            integrate(xk, wrench[k:k + 1], mass[k:k + 1], jm[k:k + 1], np.linalg.inv(jm[k:k + 1]), dist[k:k + 1],
+                      np.full(1, 0.002 * call), 1e-3, 2, *fun, *ok, call > 0)
+        np.testing.assert_array_equal(xb[k], xk[0])
+        for got, alone in zip(ob, ok, strict=True):
+            np.testing.assert_array_equal(got[k], alone[0])
+    assert ob[-1][17] == 1 and np.count_nonzero(ob[-1]) == 1
+    np.testing.assert_array_equal(xb[17], x[17])
+
+
 def test_sincos_turns_is_sine_and_cosine_to_rounding():
     """The Box-Muller angle's sine and cosine without libm: within 3e-16 of the exact values
     (long-double reference) everywhere on [0, 1), quadrant boundaries included."""
@@ -182,9 +226,13 @@ def test_sincos_turns_is_sine_and_cosine_to_rounding():
 
 def test_gaussians_follow_the_box_muller_definition_bit_for_bit():
     """The split loops of ``gaussians`` give, for even and odd lengths, exactly the numbers of
-    Box-Muller written one pair at a time: splitmix64 in Python integers, libm's logarithm and
-    square root (``math``), the compiled angle (:func:`sincos_turns`)."""
+    Box-Muller written one pair at a time: splitmix64 in Python integers, the compiled
+    logarithm (:func:`log_normal`), libm's square root (``math``), the compiled angle
+    (:func:`sincos_turns`)."""
+    from quadformation_env.dynamics.elementary import log_normal
     from quadformation_env.dynamics.rng import gaussians, sincos_turns
+
+    log = nb.njit(lambda u: log_normal(u))
 
     mask = (1 << 64) - 1
 
@@ -200,7 +248,7 @@ def test_gaussians_follow_the_box_muller_definition_bit_for_bit():
         for k in range(0, m, 2):
             u1 = ((mix((base + k + k + 1) & mask) >> 11) + 0.5) * 2.0**-53
             u2 = (mix((base + k + k + 2) & mask) >> 11) * 2.0**-53
-            r = math.sqrt(-2.0 * math.log(u1))
+            r = math.sqrt(-2.0 * log(u1))
             sn, cs = sincos_turns(u2)
             out += [r * cs, r * sn]
         return np.array(out[:m])
@@ -212,6 +260,111 @@ def test_gaussians_follow_the_box_muller_definition_bit_for_bit():
             out = np.empty(m)
             gaussians(np.uint64(key), np.uint64(counter), out)
             np.testing.assert_array_equal(out, reference(key, counter, m))
+
+
+def test_gaussian_rows_are_gaussians_row_by_row():
+    """Every row of the batched draw is, bit for bit, the single-row draw of its key and counter."""
+    from quadformation_env.dynamics.rng import gaussian_rows, gaussians
+
+    rng = np.random.default_rng(4)
+    for m in (1, 2, 3, 15, 44, 45):
+        keys = rng.integers(0, 2**63, 37).astype(np.uint64)
+        counters = rng.integers(0, 2**40, 37).astype(np.uint64)
+        out = np.empty((37, m))
+        gaussian_rows(keys, counters, out)
+        one = np.empty(m)
+        for b in range(37):
+            gaussians(keys[b], counters[b], one)
+            np.testing.assert_array_equal(out[b], one)
+
+
+def _ulps(got, ref):
+    return np.abs(got - ref) / np.spacing(np.abs(ref))
+
+
+def test_log_normal_is_libm_log_to_two_ulp():
+    """The compiled logarithm against libm's on the Box-Muller uniforms, near 1 and over the
+    whole normal range (within 1 ulp on the uniforms, 2 elsewhere)."""
+    from quadformation_env.dynamics.elementary import log_normal
+
+    @nb.njit(error_model="numpy")
+    def logs(a, out):
+        for k in range(a.shape[0]):
+            out[k] = log_normal(a[k])
+
+    rng = np.random.default_rng(5)
+    unit = (rng.integers(0, 2**53, 200_000) + 0.5) * 2.0**-53
+    cases = [(unit, 1.0), (1.0 + rng.uniform(-1e-3, 1e-3, 100_000), 2.0),
+             (np.exp(rng.uniform(-708, 709, 100_000)), 2.0), (np.array([2.0**-1022, 1.0, 2.0, np.sqrt(2.0)]), 1.0)]
+    for a, bound in cases:
+        out = np.empty_like(a)
+        logs(a, out)
+        ref = np.log(a)
+        nz = ref != 0
+        assert np.all(out[~nz] == 0.0)
+        assert _ulps(out[nz], ref[nz]).max() <= bound
+
+
+def test_sincos_radians_is_libm_to_two_ulp():
+    """The compiled sine and cosine against libm's, over the reduction's whole range."""
+    from quadformation_env.dynamics.elementary import SINCOS_RADIANS_MAX, sincos_radians
+
+    @nb.njit(error_model="numpy")
+    def sc(a, s, c):
+        for k in range(a.shape[0]):
+            s[k], c[k] = sincos_radians(a[k])
+
+    rng = np.random.default_rng(6)
+    quarter = np.arange(-8, 9) * (np.pi / 4)
+    for a in (rng.uniform(-4, 4, 100_000), rng.uniform(0, 2000, 100_000),
+              rng.uniform(-SINCOS_RADIANS_MAX, SINCOS_RADIANS_MAX, 100_000), quarter):
+        s, c = np.empty_like(a), np.empty_like(a)
+        sc(a, s, c)
+        np.testing.assert_allclose(s, np.sin(a), rtol=0, atol=2.3e-16)
+        np.testing.assert_allclose(c, np.cos(a), rtol=0, atol=2.3e-16)
+        big = np.abs(np.sin(a)) > 1e-3  # relative error where the value is not a near-zero
+        assert _ulps(s[big], np.sin(a)[big]).max() <= 2.0
+
+
+def test_sinusoids_are_the_formula_inside_and_beyond_the_fast_range():
+    """``sinusoids_into`` (compiled sine and cosine) gives the disturbance formula to rounding,
+    the same value for every vehicle; beyond ``SINCOS_RADIANS_MAX`` it takes libm's."""
+    from quadformation_env.dynamics.disturbances import SinusoidalDisturbance
+    from quadformation_env.dynamics.elementary import SINCOS_RADIANS_MAX
+
+    d = SinusoidalDisturbance(bias=(1.0, 1.0, 0.0, 0.5, 1.5, 0.0), freqs=(2.0, 0.3),
+                              cos_amp=((0.5, 0.5, 0.5, 0.0, 0.0, 0.1), (0.2, 0.0, 0.0, 0.0, 0.3, 0.0)),
+                              sin_amp=((0.0, 0.0, 0.0, 0.5, 0.2, 0.1), (0.0, 0.1, 0.0, 0.0, 0.0, 0.4)))
+    bias, freqs, ca, sa = d.sinusoids()
+    for t in (np.linspace(0.0, 60.0, 777), np.array([0.0, 1.0, SINCOS_RADIANS_MAX])):  # 2e6 rad: libm's branch
+        out = d(t, 4)
+        ref = bias + np.cos(np.outer(t, freqs)) @ ca + np.sin(np.outer(t, freqs)) @ sa
+        assert out.shape == (t.size, 4, 6)
+        for i in range(4):
+            np.testing.assert_allclose(out[:, i], ref, rtol=0, atol=1e-15)
+    zero = SinusoidalDisturbance(bias=(1.0, 2.0, 3.0, 0.0, 0.0, 0.5))
+    np.testing.assert_array_equal(zero(np.linspace(0, 1, 5), 2), np.broadcast_to(zero.bias, (5, 2, 6)))
+
+
+def test_rodrigues_coefficients_of_the_attitude_noise():
+    """``sin th / th`` and ``(1 - cos th) / th^2`` (the attitude noise's rotation): the series
+    below ``th = 1/2`` against an extended-precision reference, libm's formula above, exact
+    limits at 0."""
+    from quadformation_env.envs.sensors import _rodrigues_coefficients
+
+    coef = nb.njit(lambda t2: _rodrigues_coefficients(t2))
+    assert coef(0.0) == (1.0, 0.5)
+    if np.finfo(np.longdouble).eps >= np.finfo(np.float64).eps:
+        pytest.skip("no extended precision for the reference")
+    for th in np.concatenate([np.linspace(0.05, 0.4999, 300), np.linspace(0.5, 3.0, 50)]):
+        a, c = coef(th * th)
+        tl = np.longdouble(th)
+        assert abs(a - float(np.sin(tl) / tl)) <= 2.3e-16
+        assert abs(c - float((1 - np.cos(tl)) / (tl * tl))) <= 2.3e-16
+    for th in (1e-9, 1e-5, 1e-3, 1e-2):  # where 1 - cos th cancels: the series' leading terms
+        a, c = coef(th * th)
+        assert abs(a - (1 - th**2 / 6 + th**4 / 120)) <= 2.3e-16
+        assert abs(c - (0.5 - th**2 / 24 + th**4 / 720)) <= 2.3e-16
 
 
 def test_gaussians_are_standard_normal():

@@ -21,6 +21,8 @@ from dataclasses import dataclass
 import numba as nb
 import numpy as np
 
+from .elementary import SINCOS_RADIANS_MAX, sincos_radians
+
 __all__ = [
     "Disturbance",
     "SinusoidalDisturbance",
@@ -124,24 +126,45 @@ class SinusoidalDisturbance(Disturbance):
 def sinusoids_into(t, bias, freqs, cos_amp, sin_amp, out):
     """``out[k, i] = bias + sum_m cos_amp[m] cos(freqs[m] t_k) + sin_amp[m] sin(freqs[m] t_k)`` for every vehicle i.
 
-    Each component sums its cosine terms and its sine terms in the order of ``m``; the
-    cosine and sine of ``freqs[m] t_k`` are taken once for all six components."""
-    cs = np.empty(6)
-    sn = np.empty(6)
-    for k in range(t.shape[0]):
+    Each component sums its cosine terms and its sine terms in the order of ``m``. The cosine
+    and sine of ``freqs[m] t_k`` are taken once for all six components, first for every
+    ``k`` in a loop of :func:`elementary.sincos_radians` (which vectorises; libm's ``sin``
+    and ``cos`` when some ``|freqs[m] t_k|`` is beyond its range)."""
+    nt, nf = t.shape[0], freqs.shape[0]
+    cw = np.empty((nf, nt))
+    sw = np.empty((nf, nt))
+    for m in range(nf):
+        wm = freqs[m]
+        big = 0.0
+        for k in range(nt):
+            big = max(big, abs(t[k] * wm))
+        if big <= SINCOS_RADIANS_MAX:
+            for k in range(nt):
+                sw[m, k], cw[m, k] = sincos_radians(t[k] * wm)
+        else:
+            for k in range(nt):
+                sw[m, k], cw[m, k] = np.sin(t[k] * wm), np.cos(t[k] * wm)
+    # each component at every time, bias + (its cosine terms) + (its sine terms), in loops over k
+    vals = np.empty((6, nt))
+    cs = np.empty(nt)
+    sn = np.empty(nt)
+    for c in range(6):
         cs[:] = 0.0
         sn[:] = 0.0
-        for m in range(freqs.shape[0]):
-            wt = t[k] * freqs[m]
-            cw = np.cos(wt)
-            sw = np.sin(wt)
-            for c in range(6):
-                cs[c] += cw * cos_amp[m, c]
-                sn[c] += sw * sin_amp[m, c]
-        for c in range(6):
-            v = bias[c] + cs[c] + sn[c] if freqs.shape[0] else bias[c]
-            for i in range(out.shape[1]):
-                out[k, i, c] = v
+        for m in range(nf):
+            ca, sa = cos_amp[m, c], sin_amp[m, c]
+            for k in range(nt):
+                cs[k] += cw[m, k] * ca
+                sn[k] += sw[m, k] * sa
+        for k in range(nt):
+            vals[c, k] = bias[c] + cs[k] + sn[k] if nf else bias[c]
+    ni = out.shape[1]
+    flat = out.reshape((nt, ni * 6))  # the six components of every vehicle, contiguous
+    for k in range(nt):
+        v0, v1, v2, v3, v4, v5 = vals[0, k], vals[1, k], vals[2, k], vals[3, k], vals[4, k], vals[5, k]
+        for i in range(ni):
+            flat[k, 6 * i], flat[k, 6 * i + 1], flat[k, 6 * i + 2] = v0, v1, v2
+            flat[k, 6 * i + 3], flat[k, 6 * i + 4], flat[k, 6 * i + 5] = v3, v4, v5
 
 
 def paper_wind() -> SinusoidalDisturbance:

@@ -11,10 +11,10 @@ Independent streams of one swarm use the same key xor-ed with a constant *salt*
 
 from __future__ import annotations
 
-import math
-
 import numba as nb
 import numpy as np
+
+from .elementary import log_normal, sincos_turns
 
 _GOLDEN = np.uint64(0x9E3779B97F4A7C15)
 _M1 = np.uint64(0xBF58476D1CE4E5B9)
@@ -26,7 +26,7 @@ SALT_WIND = np.uint64(0x5DEECE66D1B2C3A5)
 SALT_DROPOUT = np.uint64(0x2545F4914F6CDD1D)
 """Salt of the neighbour-dropout stream (``envs.sensors.degrade``)."""
 
-__all__ = ["SALT_DROPOUT", "SALT_WIND", "gaussians", "sincos_turns", "uniforms"]
+__all__ = ["SALT_DROPOUT", "SALT_WIND", "gaussian_rows", "gaussians", "sincos_turns", "uniforms"]
 
 
 @nb.njit(cache=True, inline="always", error_model="numpy")
@@ -35,35 +35,6 @@ def _splitmix64(z):
     z = (z ^ (z >> np.uint64(30))) * _M1
     z = (z ^ (z >> np.uint64(27))) * _M2
     return z ^ (z >> np.uint64(31))
-
-
-# Taylor coefficients of sin and cos to degree 17 and 16: on |x| <= pi/4 the first omitted
-# terms are below 1e-18, so the polynomials are exact to rounding.
-_S3, _S5, _S7, _S9, _S11, _S13, _S15, _S17 = ((-1) ** k / math.factorial(2 * k + 1) for k in range(1, 9))
-_C2, _C4, _C6, _C8, _C10, _C12, _C14, _C16 = ((-1) ** k / math.factorial(2 * k) for k in range(1, 9))
-_HALF_PI = math.pi / 2.0
-
-
-@nb.njit(cache=True, inline="always", error_model="numpy")
-def sincos_turns(u):
-    """``(sin 2 pi u, cos 2 pi u)`` for ``u`` in ``[0, 1)``, without a library call.
-
-    ``4 u`` is split exactly into a quadrant ``q`` and a remainder in ``[-1/2, 1/2]``; the
-    remainder times ``pi/2`` goes through the Taylor polynomials, and the quadrant swaps and
-    signs the pair. Within 2.3e-16 of the exact values (libm's ``sin(2 * pi * u)`` is within
-    7e-16: its argument is rounded first), and about 2.5 times faster than ``sin`` and ``cos``.
-    """
-    v = 4.0 * u
-    q = math.floor(v + 0.5)
-    x = (v - q) * _HALF_PI
-    x2 = x * x
-    s = x + x * x2 * (_S3 + x2 * (_S5 + x2 * (_S7 + x2 * (_S9 + x2 * (_S11 + x2 * (_S13 + x2 * (_S15 + x2 * _S17)))))))
-    c = 1.0 + x2 * (_C2 + x2 * (_C4 + x2 * (_C6 + x2 * (_C8 + x2 * (_C10 + x2 * (_C12 + x2 * (_C14 + x2 * _C16)))))))
-    k = int(q) & 3
-    odd = (k & 1) == 1
-    sin_v = c if odd else s
-    cos_v = s if odd else c
-    return sin_v * (1.0 - 2.0 * ((k >> 1) & 1)), cos_v * (1.0 - 2.0 * (((k + 1) >> 1) & 1))
 
 
 @nb.njit(cache=True, inline="always", error_model="numpy")
@@ -76,31 +47,49 @@ def _pair_uniforms(base, j):
 
 @nb.njit(cache=True, error_model="numpy")
 def gaussians(key, counter, out):
-    """Fill ``out`` (1-D float64) with independent N(0, 1) draws for ``(key, counter)``.
+    """Fill ``out`` (1-D contiguous float64) with independent N(0, 1) draws for ``(key, counter)``.
 
-    Box-Muller on 53-bit uniforms from a splitmix64 hash of ``(key, counter, index)``; the
-    angle's sine and cosine by :func:`sincos_turns`. Pair ``j`` fills ``out[2 j]`` and
-    ``out[2 j + 1]`` (the last pair of an odd length only its first entry). The hashes, the
-    radius and the angle are loops without calls (which the compiler vectorises), with only
-    the logarithm, a library call, in a loop of its own; each number is the same, bit for
-    bit, as with one loop over the pairs.
+    Box-Muller on 53-bit uniforms from a splitmix64 hash of ``(key, counter, index)``: pair
+    ``j`` fills ``out[2 j]`` and ``out[2 j + 1]`` (the last pair of an odd length only its
+    first entry). :func:`gaussian_rows` with one row.
     """
-    base = _splitmix64(key ^ _splitmix64(counter))
-    m = out.shape[0]
-    full = m // 2
-    for j in range(full):
-        out[2 * j], out[2 * j + 1] = _pair_uniforms(base, j)
-    for j in range(full):
-        out[2 * j] = np.log(out[2 * j])
-    for j in range(full):
-        r = np.sqrt(-2.0 * out[2 * j])
-        sn, cs = sincos_turns(out[2 * j + 1])
-        out[2 * j] = r * cs
-        out[2 * j + 1] = r * sn
-    if m > 2 * full:  # odd length: the first number of one more pair
-        u1, u2 = _pair_uniforms(base, full)
-        _, cs = sincos_turns(u2)
-        out[m - 1] = np.sqrt(-2.0 * np.log(u1)) * cs
+    keys = np.empty(1, dtype=np.uint64)
+    counters = np.empty(1, dtype=np.uint64)
+    keys[0], counters[0] = key, counter
+    gaussian_rows(keys, counters, out.reshape((1, out.shape[0])))
+
+
+@nb.njit(cache=True, error_model="numpy")
+def gaussian_rows(keys, counters, out):
+    """``out[b]`` = the draws of :func:`gaussians` for ``(keys[b], counters[b])``, every row of
+    ``out`` ``(B, m)`` float64 at once.
+
+    The hashes and uniforms (one loop per row), then the logarithms (:func:`log_normal`),
+    then radius and angle (:func:`sincos_turns`), each over the pairs of all rows together:
+    loops without calls, which the compiler vectorises, and long enough for it to pay (3.5
+    instead of 5.9 ns a draw for 45 draws a row). Each number is the same, bit for bit, as
+    with one loop over the pairs of one row.
+    """
+    nb_, m = out.shape
+    pairs = (m + 1) // 2  # an odd length's last pair gives only its first number
+    width = 2 * pairs
+    buf = np.empty(width * nb_)
+    for b in range(nb_):
+        base = _splitmix64(keys[b] ^ _splitmix64(counters[b]))
+        o = width * b
+        for j in range(pairs):
+            buf[o + 2 * j], buf[o + 2 * j + 1] = _pair_uniforms(base, j)
+    for p in range(pairs * nb_):
+        buf[2 * p] = log_normal(buf[2 * p])
+    for p in range(pairs * nb_):
+        r = np.sqrt(-2.0 * buf[2 * p])
+        sn, cs = sincos_turns(buf[2 * p + 1])
+        buf[2 * p] = r * cs
+        buf[2 * p + 1] = r * sn
+    for b in range(nb_):
+        o = width * b
+        for k in range(m):
+            out[b, k] = buf[o + k]
 
 
 @nb.njit(cache=True, error_model="numpy")

@@ -9,17 +9,40 @@ bitwise equal to ``B`` single-swarm runs without a Python loop over the batch.
 
 from __future__ import annotations
 
+import math
+
 import numba as nb
 import numpy as np
 
 from .. import obs_layout as ol
 from ..dynamics.rigid_body import funnel_bounds
-from ..dynamics.rng import SALT_DROPOUT, gaussians, uniforms
+from ..dynamics.rng import SALT_DROPOUT, gaussian_rows, uniforms
 
-__all__ = ["NOISE_CHANNELS", "MEASURED_END", "degrade", "gaussians", "observe"]
+__all__ = ["NOISE_CHANNELS", "MEASURED_END", "degrade", "observe"]
 
 NOISE_CHANNELS = 5
 """Gaussian triples per vehicle per sample: position, velocity, attitude, rate, target."""
+
+
+# sin(th) / th and (1 - cos th) / th^2 as series in th^2 (the terms to th^14: below 1e-16 of
+# the result for th < 1/2, the attitude noise's range)
+_SINC = tuple((-1) ** k / math.factorial(2 * k + 1) for k in range(8))
+_COSC = tuple((-1) ** k / math.factorial(2 * k + 2) for k in range(8))
+
+
+@nb.njit(cache=True, inline="always", error_model="numpy")
+def _rodrigues_coefficients(th2):
+    """``(sin th / th, (1 - cos th) / th^2)`` of ``th = sqrt(th2)``, the coefficients of the
+    rotation ``Exp`` (Rodrigues); by their series below ``th = 1/2`` (no library call, and no
+    cancellation in ``1 - cos th``), by ``sin`` and ``cos`` above."""
+    if th2 < 0.25:
+        a = _SINC[0] + th2 * (_SINC[1] + th2 * (_SINC[2] + th2 * (_SINC[3] + th2 * (_SINC[4] + th2 * (
+            _SINC[5] + th2 * (_SINC[6] + th2 * _SINC[7]))))))
+        c = _COSC[0] + th2 * (_COSC[1] + th2 * (_COSC[2] + th2 * (_COSC[3] + th2 * (_COSC[4] + th2 * (
+            _COSC[5] + th2 * (_COSC[6] + th2 * _COSC[7]))))))
+        return a, c
+    th = np.sqrt(th2)
+    return np.sin(th) / th, (1.0 - np.cos(th)) / th2
 
 
 @nb.njit(cache=True, error_model="numpy")
@@ -40,16 +63,15 @@ def observe(x, target_pos, t, keys, counters, noise, slot_nbr, slot_d, leader, f
     """
     nb_, n = x.shape[0], x.shape[1]
     kmax = slot_nbr.shape[1]
-    g = np.empty(NOISE_CHANNELS * 3 * n)
     p = np.empty((n, 3))
     v = np.empty((n, 3))
     sp = noise[0] / np.sqrt(2.0)
     any_noise = noise[0] > 0 or noise[1] > 0 or noise[2] > 0 or noise[3] > 0 or noise[4] > 0
+    g_all = np.empty((nb_, NOISE_CHANNELS * 3 * n)) if any_noise else np.zeros((nb_, NOISE_CHANNELS * 3 * n))
+    if any_noise:  # every swarm's draws of this sample at once (one vectorised pass)
+        gaussian_rows(keys, counters, g_all)
     for b in range(nb_):
-        if any_noise:
-            gaussians(keys[b], counters[b], g)
-        else:
-            g[:] = 0.0
+        g = g_all[b]
         counters[b] += np.uint64(1)
         lo, up = funnel_bounds(t[b], funnel)
         for i in range(n):
@@ -72,12 +94,7 @@ def observe(x, target_pos, t, keys, counters, noise, slot_nbr, slot_d, leader, f
             r22 = 1 - 2 * (qx * qx + qy * qy)
             # R_meas = R Exp(att * n) (body-side perturbation, Rodrigues).
             wx, wy, wz = noise[2] * g[o + 6], noise[2] * g[o + 7], noise[2] * g[o + 8]
-            th = np.sqrt(wx * wx + wy * wy + wz * wz)
-            if th > 1e-12:
-                a = np.sin(th) / th
-                c = (1.0 - np.cos(th)) / (th * th)
-            else:
-                a, c = 1.0, 0.5
+            a, c = _rodrigues_coefficients(wx * wx + wy * wy + wz * wz)
             e00 = 1 - c * (wy * wy + wz * wz)
             e01 = -a * wz + c * wx * wy
             e02 = a * wy + c * wx * wz
