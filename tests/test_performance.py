@@ -268,3 +268,35 @@ def test_borrowed_arrays_share_data_and_skip_reference_counts():
     assert _views_and_refcounts(a, True) == (0, 10)
     assert a[3] == 42.0 and np.count_nonzero(a) == 1
     assert _views_and_refcounts(np.zeros(20), False) == (10, 10)
+
+
+def test_trajectories_agree_with_the_implementation_before_the_structure_of_arrays_kernel():
+    """The fifth performance pass changed roundings: the RK4 kernel on blocks of vehicles
+    (multiply-adds fused across what were memory round trips; ``1 / |q|`` taken once), the
+    Gaussians' logarithm and the wind's sine and cosine by polynomials
+    (``dynamics.elementary``, within 2 ulp of libm's), the attitude noise's rotation
+    coefficients by their series. ``tests/data/pre_soa_rollouts.npz`` holds closed-loop rollouts
+    of the code before (``tests/data/pre_soa_rollouts.py``): up to 15 s with the hosted expert and
+    sensor noise, the actuator/wind kernel, wrench mode with the sinusoidal wind.
+
+    The states stay within about 1e-13 of the old ones until, in the 15 s expert run, one
+    float32 observation rounds the other way (about 9 s in); from then on they differ by the
+    float32 resolution of a measurement (4e-8 m, measured) and do not grow. Hence: states and
+    returns to 1e-6 (relative and absolute), observations to a few float32 roundings,
+    termination exactly."""
+    import os
+    import sys
+
+    sys.path.insert(0, os.path.join(os.path.dirname(__file__), "data"))
+    import pre_soa_rollouts as pre
+
+    ref = np.load(pre.FIXTURE)
+    cur = pre.rollouts()
+    assert set(ref.files) == set(cur)
+    for k in ref.files:
+        if k.endswith("/terminated"):
+            np.testing.assert_array_equal(cur[k], ref[k], err_msg=k)
+        elif k.endswith("/obs"):
+            np.testing.assert_allclose(cur[k], ref[k], rtol=1e-5, atol=1e-6, err_msg=k)
+        else:
+            np.testing.assert_allclose(cur[k], ref[k], rtol=1e-6, atol=1e-6, err_msg=k)

@@ -24,10 +24,17 @@ evaluated inside every RK4 stage, plus a constant world force::
 
     m v' = -m g e3 + f R e3 + Delta_x(t) + F_w - 1/2 rho C_d A |v - w| (v - w)
 
-Both share the derivative (the plant model) and the constraint checks below (one
-implementation of each); the four-stage RK4 combination is written out in each kernel (as a
-helper, numba's inlining cost the ideal kernel about 35 %, measured). With every option off
-the two give the same numbers.
+Both step each vehicle with one RK4 function on scalars (:func:`_rk4_vehicle` of the plant
+model :func:`_rates`: tuples in and out, so the numbers live in registers) and share the
+constraint checks below (one implementation of each). With every option off the two give
+the same numbers, bit for bit.
+
+:func:`integrate` holds its vehicles in a blocked structure-of-arrays workspace (8 vehicles
+a block, one row per quantity, a group of at most about 256 vehicles at a time) and steps a
+block's vehicles in one loop without calls, branches or run-time offsets, which the compiler
+vectorises across vehicles (:func:`_rk4_blocks`); the state is copied back to ``x`` after every
+step for the checks. :func:`integrate_actuated`, whose actuator logic branches per vehicle,
+steps the vehicles one at a time.
 """
 
 from __future__ import annotations
@@ -45,6 +52,17 @@ POS = slice(0, 3)
 VEL = slice(3, 6)
 QUAT = slice(6, 10)
 OMEGA = slice(10, 13)
+
+# integrate's blocked structure-of-arrays workspace: _LANES vehicles per block, one row per quantity
+_LANES = 8  # two AVX2 vectors of float64
+_GROUP_VEHICLES = 256  # about how many vehicles the workspace holds at a time (110 KB)
+_W_WRENCH = STATE_SIZE  # f, tau (4)
+_W_MASS = _W_WRENCH + 4
+_W_J = _W_MASS + 1  # inertia, row-major (9)
+_W_JINV = _W_J + 9  # its inverse (9)
+_W_DIST = _W_JINV + 9  # the disturbance at the three stage times of the current step (6 each)
+_W_ROWS = _W_DIST + 18
+_W_STRIDE = _W_ROWS * _LANES  # numbers per block (a compile-time constant: see _rk4_blocks)
 
 STATUS_OK = 0
 STATUS_NONFINITE = 1
@@ -68,44 +86,126 @@ def funnel_bounds(t: float, funnel: np.ndarray) -> tuple[float, float]:
 
 
 @nb.njit(cache=True, inline="always", error_model="numpy", fastmath={"contract"})
-def _deriv(x, f, tau, m, jm, jinv, d, kd, air, out):
-    """Time derivative of one vehicle's 13-state; writes ``out``.
+def _rates(s, f, tau, m, jm, ji, d, kd, air):
+    """Time derivative of one vehicle's 13-state: the plant model, on scalars.
 
-    ``kd = 1/2 rho C_d A`` (kg/m) and ``air`` (3, m/s) give the quadratic drag; ``kd = 0`` skips it.
+    ``s``: the state as a 13-tuple; ``f`` (N); ``tau`` (3-tuple, N m, body); ``m`` (kg);
+    ``jm``, ``ji``: the inertia (kg m^2) and its inverse as row-major 9-tuples; ``d``: the
+    disturbance 6-tuple (world force, N; body torque, N m); ``kd = 1/2 rho C_d A`` (kg/m) and
+    ``air`` (3-tuple, m/s, world) give the quadratic drag, ``kd = 0`` skips it. Returns the
+    13-tuple of ``s'``. Tuples in and out, so that a loop over vehicles in the
+    structure-of-arrays kernel keeps everything in registers and vectorises.
     """
-    qw, qx, qy, qz = x[6], x[7], x[8], x[9]
-    wx, wy, wz = x[10], x[11], x[12]
+    qw, qx, qy, qz = s[6], s[7], s[8], s[9]
+    wx, wy, wz = s[10], s[11], s[12]
     # b3 = R e3 from the quaternion.
     b3x = 2.0 * (qx * qz + qw * qy)
     b3y = 2.0 * (qy * qz - qw * qx)
     b3z = 1.0 - 2.0 * (qx * qx + qy * qy)
-    out[0], out[1], out[2] = x[3], x[4], x[5]
     fx = f * b3x + d[0]
     fy = f * b3y + d[1]
     fz = f * b3z + d[2]
     if kd > 0.0:  # quadratic drag on the air-relative velocity
-        rx, ry, rz = x[3] - air[0], x[4] - air[1], x[5] - air[2]
+        rx, ry, rz = s[3] - air[0], s[4] - air[1], s[5] - air[2]
         c = kd * np.sqrt(rx * rx + ry * ry + rz * rz)
         fx -= c * rx
         fy -= c * ry
         fz -= c * rz
-    out[3] = fx / m
-    out[4] = fy / m
-    out[5] = fz / m - GRAVITY
-    out[6] = 0.5 * (-qx * wx - qy * wy - qz * wz)
-    out[7] = 0.5 * (qw * wx + qy * wz - qz * wy)
-    out[8] = 0.5 * (qw * wy - qx * wz + qz * wx)
-    out[9] = 0.5 * (qw * wz + qx * wy - qy * wx)
     # J Omega and the gyroscopic term.
-    jw0 = jm[0, 0] * wx + jm[0, 1] * wy + jm[0, 2] * wz
-    jw1 = jm[1, 0] * wx + jm[1, 1] * wy + jm[1, 2] * wz
-    jw2 = jm[2, 0] * wx + jm[2, 1] * wy + jm[2, 2] * wz
+    jw0 = jm[0] * wx + jm[1] * wy + jm[2] * wz
+    jw1 = jm[3] * wx + jm[4] * wy + jm[5] * wz
+    jw2 = jm[6] * wx + jm[7] * wy + jm[8] * wz
     r0 = -(wy * jw2 - wz * jw1) + tau[0] + d[3]
     r1 = -(wz * jw0 - wx * jw2) + tau[1] + d[4]
     r2 = -(wx * jw1 - wy * jw0) + tau[2] + d[5]
-    out[10] = jinv[0, 0] * r0 + jinv[0, 1] * r1 + jinv[0, 2] * r2
-    out[11] = jinv[1, 0] * r0 + jinv[1, 1] * r1 + jinv[1, 2] * r2
-    out[12] = jinv[2, 0] * r0 + jinv[2, 1] * r1 + jinv[2, 2] * r2
+    return (s[3], s[4], s[5], fx / m, fy / m, fz / m - GRAVITY,
+            0.5 * (-qx * wx - qy * wy - qz * wz),
+            0.5 * (qw * wx + qy * wz - qz * wy),
+            0.5 * (qw * wy - qx * wz + qz * wx),
+            0.5 * (qw * wz + qx * wy - qy * wx),
+            ji[0] * r0 + ji[1] * r1 + ji[2] * r2,
+            ji[3] * r0 + ji[4] * r1 + ji[5] * r2,
+            ji[6] * r0 + ji[7] * r1 + ji[8] * r2)  # fmt: skip
+
+
+@nb.njit(cache=True, inline="always", error_model="numpy", fastmath={"contract"})
+def _lanes13(w, o):
+    """Rows 0..12 of lane ``o`` of a blocked workspace (row stride ``_LANES``) as a tuple."""
+    return (w[o + 0 * _LANES], w[o + 1 * _LANES], w[o + 2 * _LANES], w[o + 3 * _LANES], w[o + 4 * _LANES],
+            w[o + 5 * _LANES], w[o + 6 * _LANES], w[o + 7 * _LANES], w[o + 8 * _LANES], w[o + 9 * _LANES],
+            w[o + 10 * _LANES], w[o + 11 * _LANES], w[o + 12 * _LANES])
+
+
+@nb.njit(cache=True, inline="always", error_model="numpy", fastmath={"contract"})
+def _lanes9(w, o):
+    return (w[o + 0 * _LANES], w[o + 1 * _LANES], w[o + 2 * _LANES], w[o + 3 * _LANES], w[o + 4 * _LANES],
+            w[o + 5 * _LANES], w[o + 6 * _LANES], w[o + 7 * _LANES], w[o + 8 * _LANES])
+
+
+@nb.njit(cache=True, inline="always", error_model="numpy", fastmath={"contract"})
+def _lanes6(w, o):
+    return (w[o + 0 * _LANES], w[o + 1 * _LANES], w[o + 2 * _LANES], w[o + 3 * _LANES], w[o + 4 * _LANES],
+            w[o + 5 * _LANES])
+
+
+@nb.njit(cache=True, inline="always", error_model="numpy", fastmath={"contract"})
+def _store13(w, o, y, inv_qn):
+    """Store the 13-state ``y`` into lane ``o``, its quaternion multiplied by ``inv_qn``."""
+    w[o + 0 * _LANES] = y[0]
+    w[o + 1 * _LANES] = y[1]
+    w[o + 2 * _LANES] = y[2]
+    w[o + 3 * _LANES] = y[3]
+    w[o + 4 * _LANES] = y[4]
+    w[o + 5 * _LANES] = y[5]
+    w[o + 6 * _LANES] = y[6] * inv_qn
+    w[o + 7 * _LANES] = y[7] * inv_qn
+    w[o + 8 * _LANES] = y[8] * inv_qn
+    w[o + 9 * _LANES] = y[9] * inv_qn
+    w[o + 10 * _LANES] = y[10]
+    w[o + 11 * _LANES] = y[11]
+    w[o + 12 * _LANES] = y[12]
+
+
+@nb.njit(cache=True, inline="always", error_model="numpy", fastmath={"contract"})
+def _rk4_sum(x, a, k1, k2, k3, k4):
+    """``x + a (k1 + 2 k2 + 2 k3 + k4)`` for 13-tuples (the RK4 update, ``a = h / 6``)."""
+    return (x[0] + a * (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0]),
+            x[1] + a * (k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1]),
+            x[2] + a * (k1[2] + 2.0 * k2[2] + 2.0 * k3[2] + k4[2]),
+            x[3] + a * (k1[3] + 2.0 * k2[3] + 2.0 * k3[3] + k4[3]),
+            x[4] + a * (k1[4] + 2.0 * k2[4] + 2.0 * k3[4] + k4[4]),
+            x[5] + a * (k1[5] + 2.0 * k2[5] + 2.0 * k3[5] + k4[5]),
+            x[6] + a * (k1[6] + 2.0 * k2[6] + 2.0 * k3[6] + k4[6]),
+            x[7] + a * (k1[7] + 2.0 * k2[7] + 2.0 * k3[7] + k4[7]),
+            x[8] + a * (k1[8] + 2.0 * k2[8] + 2.0 * k3[8] + k4[8]),
+            x[9] + a * (k1[9] + 2.0 * k2[9] + 2.0 * k3[9] + k4[9]),
+            x[10] + a * (k1[10] + 2.0 * k2[10] + 2.0 * k3[10] + k4[10]),
+            x[11] + a * (k1[11] + 2.0 * k2[11] + 2.0 * k3[11] + k4[11]),
+            x[12] + a * (k1[12] + 2.0 * k2[12] + 2.0 * k3[12] + k4[12]))
+
+
+@nb.njit(cache=True, inline="always", error_model="numpy", fastmath={"contract"})
+def _rk4_vehicle(x, f, tau0, tau1, tau2, m, jm, ji, d0, d1, d2, kd, air, h):
+    """One RK4 step ``h`` of one vehicle (tuples in, tuples out; see :func:`_rates`).
+
+    ``f`` (3-tuple) and ``tau0 .. tau2`` are the thrust and torque at the stage times
+    ``t, t + h/2, t + h``, ``d0 .. d2`` the disturbance there. Returns the new state (its
+    quaternion not yet normalised) and ``1 / |q|``. Both kernels step their vehicles with
+    this, so with every actuator option neutral they give the same numbers."""
+    k1 = _rates(x, f[0], tau0, m, jm, ji, d0, kd, air)
+    k2 = _rates(_stage(x, 0.5 * h, k1), f[1], tau1, m, jm, ji, d1, kd, air)
+    k3 = _rates(_stage(x, 0.5 * h, k2), f[1], tau1, m, jm, ji, d1, kd, air)
+    k4 = _rates(_stage(x, h, k3), f[2], tau2, m, jm, ji, d2, kd, air)
+    y = _rk4_sum(x, h / 6.0, k1, k2, k3, k4)
+    return y, 1.0 / np.sqrt(y[6] * y[6] + y[7] * y[7] + y[8] * y[8] + y[9] * y[9])
+
+
+@nb.njit(cache=True, inline="always", error_model="numpy", fastmath={"contract"})
+def _stage(x, a, k):
+    """``x + a k`` for 13-tuples (an RK4 stage's state)."""
+    return (x[0] + a * k[0], x[1] + a * k[1], x[2] + a * k[2], x[3] + a * k[3], x[4] + a * k[4], x[5] + a * k[5],
+            x[6] + a * k[6], x[7] + a * k[7], x[8] + a * k[8], x[9] + a * k[9], x[10] + a * k[10],
+            x[11] + a * k[11], x[12] + a * k[12])  # fmt: skip
 
 
 @nb.njit(cache=True, inline="always", error_model="numpy", fastmath={"contract"})
@@ -175,6 +275,33 @@ def _check_geometry(x, b, n, t_after, edges, edge_d, funnel, min_pair_dist, max_
 
 
 @nb.njit(cache=True, error_model="numpy", fastmath={"contract"})
+def _rk4_blocks(w, n_blk, h):
+    """One RK4 step of ``h`` of every lane of :func:`integrate`'s workspace ``w`` (``n_blk``
+    blocks of ``_W_STRIDE`` numbers), in place; the quaternion re-normalised.
+
+    Every offset here is a compile-time constant: with a run-time block size or disturbance
+    row the compiler cannot tell a lane's loads from the previous lane's stores, and the loop
+    runs about four times slower (measured)."""
+    no_air = (0.0, 0.0, 0.0)
+    d0, d1, d2 = _W_DIST, _W_DIST + 6, _W_DIST + 12
+    for blk in range(n_blk):
+        for lane in range(_LANES):
+            o = blk * _W_STRIDE + lane
+            xi = _lanes13(w, o)
+            f = w[o + _W_WRENCH * _LANES]
+            tau = (w[o + (_W_WRENCH + 1) * _LANES], w[o + (_W_WRENCH + 2) * _LANES],
+                   w[o + (_W_WRENCH + 3) * _LANES])
+            m = w[o + _W_MASS * _LANES]
+            jm = _lanes9(w, o + _W_J * _LANES)
+            ji = _lanes9(w, o + _W_JINV * _LANES)
+            da = _lanes6(w, o + d0 * _LANES)
+            db = _lanes6(w, o + d1 * _LANES)
+            dc = _lanes6(w, o + d2 * _LANES)
+            y, inv_qn = _rk4_vehicle(xi, (f, f, f), tau, tau, tau, m, jm, ji, da, db, dc, 0.0, no_air, h)
+            _store13(w, o, y, inv_qn)
+
+
+@nb.njit(cache=True, error_model="numpy", fastmath={"contract"})
 def integrate(
     x,
     wrench,
@@ -224,49 +351,76 @@ def integrate(
     nb_, n = x.shape[0], x.shape[1]
     ne = edges.shape[0]
     h = sim_dt
-    k1 = np.empty(STATE_SIZE)
-    k2 = np.empty(STATE_SIZE)
-    k3 = np.empty(STATE_SIZE)
-    k4 = np.empty(STATE_SIZE)
-    xs = np.empty(STATE_SIZE)
-    x_start = np.empty((n, STATE_SIZE))
-    no_air = np.zeros(3)
-    # borrowed (quadformation_env._borrow): the per-vehicle views below skip atomic reference counting
+    # The vehicles in a blocked structure-of-arrays workspace, a group of swarms at a time (so
+    # that it stays in cache): vehicle r = (b - b0) N + i of the group is lane r % _LANES of
+    # block r // _LANES, and row k of a block holds quantity k (_W_*) of its lanes. The RK4
+    # loop over a block's lanes has no calls or branches and constant offsets between its
+    # loads and stores, so the compiler vectorises it across vehicles.
+    group = max(1, _GROUP_VEHICLES // n)
+    n_blk_max = (min(group, nb_) * n + _LANES - 1) // _LANES
+    w = np.empty(n_blk_max * _W_STRIDE)
+    x_start = np.empty((min(group, nb_), n, STATE_SIZE))
+    alive = np.empty(nb_, dtype=np.bool_)
+    # borrowed (quadformation_env._borrow): the per-vehicle views skip atomic reference counting
     x, wrench, dist = borrow(x), borrow(wrench), borrow(dist)
     inertia, inertia_inv = borrow(inertia), borrow(inertia_inv)
     for b in range(nb_):
-        x_start[:, :] = x[b]
-        if not _begin(b, n, ne, accumulate, status, min_pair_dist, min_b3z, max_edge_len, funnel_margin):
-            continue
-        for s in range(n_sub):
+        alive[b] = _begin(b, n, ne, accumulate, status, min_pair_dist, min_b3z, max_edge_len, funnel_margin)
+    for b0 in range(0, nb_, group):
+        b1 = min(b0 + group, nb_)
+        nr = (b1 - b0) * n
+        n_blk = (nr + _LANES - 1) // _LANES
+        x_start[: b1 - b0] = x[b0:b1]
+        r = 0
+        for b in range(b0, b1):
             for i in range(n):
-                xi = x[b, i]
-                f = wrench[b, i, 0]
-                tau = wrench[b, i, 1:4]
-                m = mass[b, i]
-                jm = inertia[b, i]
-                ji = inertia_inv[b, i]
-                # RK4 (written out: as a helper function numba's inlining costs about 35 %, measured)
-                _deriv(xi, f, tau, m, jm, ji, dist[b, 2 * s, i], 0.0, no_air, k1)
+                o = (r // _LANES) * _W_STRIDE + r % _LANES
+                xi, ui, ji, jv = x[b, i], wrench[b, i], inertia[b, i], inertia_inv[b, i]
                 for k in range(STATE_SIZE):
-                    xs[k] = xi[k] + 0.5 * h * k1[k]
-                _deriv(xs, f, tau, m, jm, ji, dist[b, 2 * s + 1, i], 0.0, no_air, k2)
-                for k in range(STATE_SIZE):
-                    xs[k] = xi[k] + 0.5 * h * k2[k]
-                _deriv(xs, f, tau, m, jm, ji, dist[b, 2 * s + 1, i], 0.0, no_air, k3)
-                for k in range(STATE_SIZE):
-                    xs[k] = xi[k] + h * k3[k]
-                _deriv(xs, f, tau, m, jm, ji, dist[b, 2 * s + 2, i], 0.0, no_air, k4)
-                for k in range(STATE_SIZE):
-                    xi[k] += h / 6.0 * (k1[k] + 2.0 * k2[k] + 2.0 * k3[k] + k4[k])
-                qn = np.sqrt(xi[6] * xi[6] + xi[7] * xi[7] + xi[8] * xi[8] + xi[9] * xi[9])
-                for k in range(6, 10):
-                    xi[k] /= qn
-            if not _check_state(x, b, n, limits, min_b3z, status):
-                x[b] = x_start
-                break
-            _check_geometry(x, b, n, t0[b] + (s + 1) * h, edges, edge_d, funnel, min_pair_dist, max_edge_len,
-                            funnel_margin)
+                    w[o + k * _LANES] = xi[k]
+                for k in range(4):
+                    w[o + (_W_WRENCH + k) * _LANES] = ui[k]
+                w[o + _W_MASS * _LANES] = mass[b, i]
+                for k in range(3):
+                    for c in range(3):
+                        w[o + (_W_J + 3 * k + c) * _LANES] = ji[k, c]
+                        w[o + (_W_JINV + 3 * k + c) * _LANES] = jv[k, c]
+                r += 1
+        for r in range(nr, n_blk * _LANES):  # padding lanes: a unit vehicle at rest
+            o = (r // _LANES) * _W_STRIDE + r % _LANES
+            for k in range(_W_ROWS):
+                w[o + k * _LANES] = 0.0
+            w[o + 6 * _LANES] = 1.0
+            w[o + _W_MASS * _LANES] = 1.0
+            for k in range(3):
+                w[o + (_W_J + 4 * k) * _LANES] = 1.0
+                w[o + (_W_JINV + 4 * k) * _LANES] = 1.0
+        for s in range(n_sub):
+            r = 0
+            for b in range(b0, b1):  # the disturbance at the step's stage times t, t + h/2, t + h
+                for i in range(n):
+                    o = (r // _LANES) * _W_STRIDE + r % _LANES + _W_DIST * _LANES
+                    for st in range(3):
+                        ds = dist[b, 2 * s + st, i]
+                        for c in range(6):
+                            w[o + (6 * st + c) * _LANES] = ds[c]
+                    r += 1
+            _rk4_blocks(w, n_blk, h)  # every vehicle, alive or not (a failed swarm is not written back)
+            for b in range(b0, b1):
+                if not alive[b]:
+                    continue
+                for i in range(n):
+                    r = (b - b0) * n + i
+                    o = (r // _LANES) * _W_STRIDE + r % _LANES
+                    xi = x[b, i]
+                    for k in range(STATE_SIZE):
+                        xi[k] = w[o + k * _LANES]
+                if not _check_state(x, b, n, limits, min_b3z, status):
+                    x[b] = x_start[b - b0]
+                    alive[b] = False
+                    continue
+                _check_geometry(x, b, n, t0[b] + (s + 1) * h, edges, edge_d, funnel, min_pair_dist, max_edge_len,
+                                funnel_margin)
 
 
 @nb.njit(cache=True, inline="always", error_model="numpy", fastmath={"contract"})
@@ -382,11 +536,6 @@ def integrate_actuated(
     ne = edges.shape[0]
     h = sim_dt
     depth = ring.shape[2]
-    k1 = np.empty(STATE_SIZE)
-    k2 = np.empty(STATE_SIZE)
-    k3 = np.empty(STATE_SIZE)
-    k4 = np.empty(STATE_SIZE)
-    xs = np.empty(STATE_SIZE)
     x_start = np.empty((n, STATE_SIZE))
     u = np.empty(4)
     wd = np.empty(4)
@@ -474,26 +623,17 @@ def integrate_actuated(
                     d1[k] = dist[b, 2 * s + 1, i, k] + f_ext
                     d2[k] = dist[b, 2 * s + 2, i, k] + f_ext
                 # RK4 with the stage wrenches w0 (t), w1 (t + h/2), w2 (t + h); drag inside every stage
-                m = mass[b, i]
-                jm = inertia[b, i]
-                ji = inertia_inv[b, i]
-                kd = drag_k[b, i]
-                ai = air[b, i]
-                _deriv(xi, w0[0], w0[1:4], m, jm, ji, d0, kd, ai, k1)
+                jm, ji, ai = inertia[b, i], inertia_inv[b, i], air[b, i]
+                y, inv_qn = _rk4_vehicle(
+                    (xi[0], xi[1], xi[2], xi[3], xi[4], xi[5], xi[6], xi[7], xi[8], xi[9], xi[10], xi[11], xi[12]),
+                    (w0[0], w1[0], w2[0]), (w0[1], w0[2], w0[3]), (w1[1], w1[2], w1[3]), (w2[1], w2[2], w2[3]),
+                    mass[b, i], (jm[0, 0], jm[0, 1], jm[0, 2], jm[1, 0], jm[1, 1], jm[1, 2], jm[2, 0], jm[2, 1],
+                                       jm[2, 2]),
+                    (ji[0, 0], ji[0, 1], ji[0, 2], ji[1, 0], ji[1, 1], ji[1, 2], ji[2, 0], ji[2, 1], ji[2, 2]),
+                    (d0[0], d0[1], d0[2], d0[3], d0[4], d0[5]), (d1[0], d1[1], d1[2], d1[3], d1[4], d1[5]),
+                    (d2[0], d2[1], d2[2], d2[3], d2[4], d2[5]), drag_k[b, i], (ai[0], ai[1], ai[2]), h)
                 for k in range(STATE_SIZE):
-                    xs[k] = xi[k] + 0.5 * h * k1[k]
-                _deriv(xs, w1[0], w1[1:4], m, jm, ji, d1, kd, ai, k2)
-                for k in range(STATE_SIZE):
-                    xs[k] = xi[k] + 0.5 * h * k2[k]
-                _deriv(xs, w1[0], w1[1:4], m, jm, ji, d1, kd, ai, k3)
-                for k in range(STATE_SIZE):
-                    xs[k] = xi[k] + h * k3[k]
-                _deriv(xs, w2[0], w2[1:4], m, jm, ji, d2, kd, ai, k4)
-                for k in range(STATE_SIZE):
-                    xi[k] += h / 6.0 * (k1[k] + 2.0 * k2[k] + 2.0 * k3[k] + k4[k])
-                qn = np.sqrt(xi[6] * xi[6] + xi[7] * xi[7] + xi[8] * xi[8] + xi[9] * xi[9])
-                for k in range(6, 10):
-                    xi[k] /= qn
+                    xi[k] = y[k] * inv_qn if 6 <= k < 10 else y[k]
                 for k in range(4):
                     wrench_out[b, i, k] = w2[k]
             if depth > 0:
