@@ -371,6 +371,8 @@ def integrate(
         nr = (b1 - b0) * n
         n_blk = (nr + _LANES - 1) // _LANES
         x_start[: b1 - b0] = x[b0:b1]
+        if nr < n_blk * _LANES:  # the last block has padding lanes: zero it (contiguous), then gather
+            w[(n_blk - 1) * _W_STRIDE : n_blk * _W_STRIDE] = 0.0
         r = 0
         for b in range(b0, b1):
             for i in range(n):
@@ -388,8 +390,6 @@ def integrate(
                 r += 1
         for r in range(nr, n_blk * _LANES):  # padding lanes: a unit vehicle at rest
             o = (r // _LANES) * _W_STRIDE + r % _LANES
-            for k in range(_W_ROWS):
-                w[o + k * _LANES] = 0.0
             w[o + 6 * _LANES] = 1.0
             w[o + _W_MASS * _LANES] = 1.0
             for k in range(3):
