@@ -223,6 +223,15 @@ def _begin(b, n, ne, accumulate, status, min_pair_dist, min_b3z, max_edge_len, f
     return status[b] == STATUS_OK
 
 
+@nb.njit(cache=True, error_model="numpy")
+def _tilt_cosine(qx, qy):
+    """``b3_z = 1 - 2 (q_x^2 + q_y^2) = cos(phi) cos(theta)`` of a unit quaternion, every
+    operation rounded on its own: compiled without ``fastmath`` and not inlined by numba, so
+    that the reported tilt margin does not depend on which product a calling kernel's
+    ``contract`` fuses (it did, by 1 ulp, with the compile order and the batch)."""
+    return 1.0 - 2.0 * (qx * qx + qy * qy)
+
+
 @nb.njit(cache=True, inline="always", error_model="numpy", fastmath={"contract"})
 def _check_state(x, b, n, limits, min_b3z, status):
     """Finite, diverged, min b3_z after one physics step; returns False on a numerical failure."""
@@ -236,7 +245,7 @@ def _check_state(x, b, n, limits, min_b3z, status):
         w2 = xi[10] * xi[10] + xi[11] * xi[11] + xi[12] * xi[12]
         if v2 > limits[0] * limits[0] or w2 > limits[1] * limits[1]:
             status[b] = STATUS_DIVERGED
-        b3z = 1.0 - 2.0 * (xi[7] * xi[7] + xi[8] * xi[8])
+        b3z = _tilt_cosine(xi[7], xi[8])
         if b3z < min_b3z[b, i]:
             min_b3z[b, i] = b3z
     if bad:
