@@ -37,7 +37,7 @@ from dataclasses import dataclass
 import numba as nb
 import numpy as np
 
-from .rng import SALT_WIND, gaussians
+from .rng import SALT_WIND, gaussian_rows
 
 AIR_DENSITY = 1.225
 """Sea-level air density of the ISA, kg/m^3 (used for drag when a scenario has no ``Wind``)."""
@@ -147,9 +147,13 @@ def advance_gusts(gust, mean, air, keys, counters, a, s, shared):
     """
     nb_, n = gust.shape[0], gust.shape[1]
     m = 1 if shared else n
-    xi = np.empty(3 * m)
+    salted = np.empty(nb_, dtype=np.uint64)
     for b in range(nb_):
-        gaussians(keys[b] ^ SALT_WIND, counters[b], xi)
+        salted[b] = keys[b] ^ SALT_WIND
+    xi_all = np.empty((nb_, 3 * m))
+    gaussian_rows(salted, counters, xi_all)  # every swarm's draws at once
+    for b in range(nb_):
+        xi = xi_all[b]
         counters[b] += np.uint64(1)
         for i in range(m):
             for k in range(3):
