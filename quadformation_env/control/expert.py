@@ -725,8 +725,8 @@ def command_filter_step(x, zd0, zd1, omega_f, dt):
 # §5.6 anti-windup, one step
 # =============================================================================================
 @njit(cache=True, error_model="numpy")
-def _anti_windup_step(xi, du, ve, gains, dt):
-    """§5.6: advance xi by one control step, in place.
+def _anti_windup_step(xi, du, ve, k_xi, vs, nu, dt):
+    """§5.6: ``xi`` (3-tuple) advanced by one control step; returns the new 3-tuple.
 
     ``|xi| >= nu``: ``xi_dot = -K_xi xi - g_xi xi + varsigma dU``,
     ``g_xi = (|v_e^T dU| + varsigma^2 |dU|^2 / 2) / |xi|^2``;
@@ -735,18 +735,19 @@ def _anti_windup_step(xi, du, ve, gains, dt):
     Forward Euler, except that the state-dependent damping ``g_xi`` is taken implicitly
     (``xi_new = (xi + dt (-K_xi xi + varsigma dU)) / (1 + dt g_xi)``): explicit Euler is
     unstable once ``dt g_xi > 2``, which happens whenever the saturation is active at 500 Hz.
+    Tuples and numbers in and out: an array argument costs this small, per-vehicle call a
+    reference-count call per array on entry and exit (numba keeps them out of line).
     """
-    k_xi = gains[G_K_XI]
-    vs = gains[G_VARSIGMA]
     n2 = xi[0] * xi[0] + xi[1] * xi[1] + xi[2] * xi[2]
     damp = 1.0
-    if math.sqrt(n2) >= gains[G_NU]:
+    if math.sqrt(n2) >= nu:
         vdu = abs(ve[0] * du[0] + ve[1] * du[1] + ve[2] * du[2])
         du2 = du[0] * du[0] + du[1] * du[1] + du[2] * du[2]
         g_xi = (vdu + 0.5 * vs * vs * du2) / n2
         damp = 1.0 / (1.0 + dt * g_xi)
-    for c in range(3):
-        xi[c] = damp * (xi[c] + dt * (-k_xi * xi[c] + vs * du[c]))
+    return (damp * (xi[0] + dt * (-k_xi * xi[0] + vs * du[0])),
+            damp * (xi[1] + dt * (-k_xi * xi[1] + vs * du[1])),
+            damp * (xi[2] + dt * (-k_xi * xi[2] + vs * du[2])))
 
 
 # =============================================================================================
@@ -855,7 +856,9 @@ def _vehicle_law(row, n_slots, applied, st, init, mass, jm, f_max, tau_max, funn
             f_app * st[S_PREV_B3D + 1] - st[S_PREV_U0 + 1],
             f_app * st[S_PREV_B3D + 2] - st[S_PREV_U0 + 2],
         )
-        _anti_windup_step(st[S_XI : S_XI + 3], du, st[S_PREV_VE : S_PREV_VE + 3], gains, dt)
+        st[S_XI], st[S_XI + 1], st[S_XI + 2] = _anti_windup_step(
+            (st[S_XI], st[S_XI + 1], st[S_XI + 2]), du, (st[S_PREV_VE], st[S_PREV_VE + 1], st[S_PREV_VE + 2]),
+            gains[G_K_XI], gains[G_VARSIGMA], gains[G_NU], dt)  # fmt: skip
         # §7.1 command filter (triple pole at -omega_f)
         command_filter_step(st[S_X1 : S_X3 + 2], st[S_PREV_ZETA_D], st[S_PREV_ZETA_D + 1], omega_f, dt)
         # §5.2 target-velocity observer on this vehicle's own measurement s = p_T - p_i

@@ -43,7 +43,6 @@ import numba as nb
 import numpy as np
 
 from .._borrow import borrow
-from .._finite import all_finite
 from .actuators import MODE_CTBR, MODE_ROTOR
 from .vehicle import GRAVITY
 
@@ -236,16 +235,20 @@ def _tilt_cosine(qx, qy):
 def _check_state(x, b, n, limits, min_b3z, status):
     """Finite, diverged, min b3_z after one physics step; returns False on a numerical failure."""
     bad = False
-    for i in range(n):
-        xi = x[b, i]
-        if not all_finite(xi, 0, STATE_SIZE):
+    for i in range(n):  # x[b, i, k] indexed, not a view x[b, i]: a view costs two reference-count calls
+        s0 = s1 = s2 = 0.0  # 0 * v is 0 for a finite v, NaN otherwise (as _finite.all_finite)
+        for k in range(0, 12, 3):
+            s0 += x[b, i, k] * 0.0
+            s1 += x[b, i, k + 1] * 0.0
+            s2 += x[b, i, k + 2] * 0.0
+        if not s0 + s1 + s2 + x[b, i, 12] * 0.0 == 0.0:
             bad = True
             break
-        v2 = xi[3] * xi[3] + xi[4] * xi[4] + xi[5] * xi[5]
-        w2 = xi[10] * xi[10] + xi[11] * xi[11] + xi[12] * xi[12]
+        v2 = x[b, i, 3] * x[b, i, 3] + x[b, i, 4] * x[b, i, 4] + x[b, i, 5] * x[b, i, 5]
+        w2 = x[b, i, 10] * x[b, i, 10] + x[b, i, 11] * x[b, i, 11] + x[b, i, 12] * x[b, i, 12]
         if v2 > limits[0] * limits[0] or w2 > limits[1] * limits[1]:
             status[b] = STATUS_DIVERGED
-        b3z = _tilt_cosine(xi[7], xi[8])
+        b3z = _tilt_cosine(x[b, i, 7], x[b, i, 8])
         if b3z < min_b3z[b, i]:
             min_b3z[b, i] = b3z
     if bad:
@@ -372,7 +375,12 @@ def integrate(
     alive = np.empty(nb_, dtype=np.bool_)
     # borrowed (quadformation_env._borrow): the per-vehicle views skip atomic reference counting
     x, wrench, dist = borrow(x), borrow(wrench), borrow(dist)
-    inertia, inertia_inv = borrow(inertia), borrow(inertia_inv)
+    inertia, inertia_inv, mass, t0 = borrow(inertia), borrow(inertia_inv), borrow(mass), borrow(t0)
+    # (the checks' arrays too: each inlined check otherwise takes and drops a reference to
+    # each of them, atomically, per swarm and step)
+    limits, min_b3z, status, edges = borrow(limits), borrow(min_b3z), borrow(status), borrow(edges)
+    edge_d, funnel, min_pair_dist = borrow(edge_d), borrow(funnel), borrow(min_pair_dist)
+    max_edge_len, funnel_margin = borrow(max_edge_len), borrow(funnel_margin)
     for b in range(nb_):
         alive[b] = _begin(b, n, ne, accumulate, status, min_pair_dist, min_b3z, max_edge_len, funnel_margin)
     for b0 in range(0, nb_, group):
@@ -386,16 +394,15 @@ def integrate(
         for b in range(b0, b1):
             for i in range(n):
                 o = (r // _LANES) * _W_STRIDE + r % _LANES
-                xi, ui, ji, jv = x[b, i], wrench[b, i], inertia[b, i], inertia_inv[b, i]
-                for k in range(STATE_SIZE):
-                    w[o + k * _LANES] = xi[k]
+                for k in range(STATE_SIZE):  # indexed, not through views (see _check_state)
+                    w[o + k * _LANES] = x[b, i, k]
                 for k in range(4):
-                    w[o + (_W_WRENCH + k) * _LANES] = ui[k]
+                    w[o + (_W_WRENCH + k) * _LANES] = wrench[b, i, k]
                 w[o + _W_MASS * _LANES] = mass[b, i]
                 for k in range(3):
                     for c in range(3):
-                        w[o + (_W_J + 3 * k + c) * _LANES] = ji[k, c]
-                        w[o + (_W_JINV + 3 * k + c) * _LANES] = jv[k, c]
+                        w[o + (_W_J + 3 * k + c) * _LANES] = inertia[b, i, k, c]
+                        w[o + (_W_JINV + 3 * k + c) * _LANES] = inertia_inv[b, i, k, c]
                 r += 1
         for r in range(nr, n_blk * _LANES):  # padding lanes: a unit vehicle at rest
             o = (r // _LANES) * _W_STRIDE + r % _LANES
@@ -410,9 +417,8 @@ def integrate(
                 for i in range(n):
                     o = (r // _LANES) * _W_STRIDE + r % _LANES + _W_DIST * _LANES
                     for st in range(3):
-                        ds = dist[b, 2 * s + st, i]
                         for c in range(6):
-                            w[o + (6 * st + c) * _LANES] = ds[c]
+                            w[o + (6 * st + c) * _LANES] = dist[b, 2 * s + st, i, c]
                     r += 1
             _rk4_blocks(w, n_blk, h)  # every vehicle, alive or not (a failed swarm is not written back)
             for b in range(b0, b1):
@@ -421,9 +427,8 @@ def integrate(
                 for i in range(n):
                     r = (b - b0) * n + i
                     o = (r // _LANES) * _W_STRIDE + r % _LANES
-                    xi = x[b, i]
                     for k in range(STATE_SIZE):
-                        xi[k] = w[o + k * _LANES]
+                        x[b, i, k] = w[o + k * _LANES]
                 if not _check_state(x, b, n, limits, min_b3z, status):
                     x[b] = x_start[b - b0]
                     alive[b] = False
