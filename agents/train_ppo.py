@@ -70,6 +70,8 @@ class Args:
     """timesteps between checkpoints (0: at the end only)"""
     torch_threads: int | None = D.torch_threads
     """torch.set_num_threads (None: torch's default)"""
+    env_threads: int = D.env_threads
+    """threads that step the env's swarms (numba; the results do not depend on it)"""
     progress_bar: bool = D.progress_bar
     """progress bar (SB3's with tqdm+rich installed, else a plain line every 10 s)"""
     verbose: int = D.verbose
@@ -87,6 +89,7 @@ def config_from_args(args: Args) -> TrainConfig:
         net_arch=args.net_arch, log_std_init=args.log_std_init, zero_init_action=False,
         eval_every=args.eval_every, eval_seeds=args.eval_seeds, eval_duration=args.eval_duration,
         checkpoint_every=args.checkpoint_every, out_dir=args.out, torch_threads=args.torch_threads,
+        env_threads=args.env_threads,
         progress_bar=args.progress_bar, verbose=args.verbose,
     )
 

@@ -9,7 +9,8 @@ of one shared policy. The logic is :func:`quadformation_env.training.train`; the
 contents are listed there. ``--resume`` continues the run in ``--out`` from its newest
 checkpoint with the saved ``config.json``; only the fields of
 ``training.RESUMABLE_FIELDS`` (``--timesteps``, ``--eval-every``, ``--checkpoint-every``,
-``--torch-threads``, ``--progress-bar``, ``--verbose``) are taken from the command line then.
+``--torch-threads``, ``--env-threads``, ``--progress-bar``, ``--verbose``) are taken from the command
+line then.
 """
 
 from __future__ import annotations
@@ -77,6 +78,8 @@ class Args:
     """timesteps between checkpoints (0: at the end only)"""
     torch_threads: int | None = D.torch_threads
     """torch.set_num_threads (None: torch's default)"""
+    env_threads: int = D.env_threads
+    """threads that step the env's swarms (numba; the results do not depend on it)"""
     progress_bar: bool = D.progress_bar
     """progress bar (SB3's with tqdm+rich installed, else a plain line every 10 s)"""
     verbose: int = D.verbose
@@ -94,7 +97,8 @@ def config_from_args(args: Args) -> TrainConfig:
         gamma=args.gamma, gae_lambda=args.gae_lambda, ent_coef=args.ent_coef, clip_range=args.clip_range,
         n_epochs=args.n_epochs, net_arch=args.net_arch, log_std_init=args.log_std_init, eval_every=args.eval_every,
         eval_seeds=args.eval_seeds, eval_duration=args.eval_duration, checkpoint_every=args.checkpoint_every,
-        out_dir=args.out, torch_threads=args.torch_threads, progress_bar=args.progress_bar, verbose=args.verbose,
+        out_dir=args.out, torch_threads=args.torch_threads,
+        env_threads=args.env_threads, progress_bar=args.progress_bar, verbose=args.verbose,
     )
 
 

@@ -13,7 +13,7 @@ Prints a markdown table and writes ``core.md`` and ``core.json``. Figures:
 * parallel env: agent steps/s of ``parallel_env("paper")`` with hover actions, and the wall
   time of the 60 s paper run with ``ExpertPolicy`` in the loop.
 
-Everything runs on one thread (numba compiles serial kernels; no ``prange``).
+Everything runs on one thread (``FormationSim(threads=1)``, the default: the serial kernels).
 """
 
 from __future__ import annotations

@@ -3,8 +3,9 @@
     python benchmarks/bench_perf.py [--quick] [--out benchmarks/results]
 
 Prints a markdown report and writes ``perf.md``, ``perf.json`` and ``perf_scaling.png``.
-Everything runs in this process on one thread (the kernels are serial numba, no ``prange``),
-except the compile-time probes, which start fresh interpreters.
+Everything runs in this process on one thread (``FormationSim(threads=1)``, the default: the
+serial kernels), except one row with ``threads=2`` (the swarms' chunks on numba's thread pool,
+when numba has two threads) and the compile-time probes, which start fresh interpreters.
 
 Unit: vehicle-physics-steps per second = RK4 steps (1 ms) x vehicles / wall second, with the
 named controller in the loop, as in the issue's table of peers.
@@ -44,6 +45,7 @@ import tempfile
 import time
 import tracemalloc
 
+import numba as nb
 import numpy as np
 from bench_core import bench_physics, paper_run_walls, rate  # the same timing and workloads as bench_core
 
@@ -60,8 +62,8 @@ def _scenario(n: int, noise: bool = True):
     return sc if noise else qf.make_scenario(sc, sensor_noise=None)
 
 
-def _core(sc, b: int, mode: str) -> FormationSim:
-    core = FormationSim(sc, b, action_mode=mode)
+def _core(sc, b: int, mode: str, threads: int = 1) -> FormationSim:
+    core = FormationSim(sc, b, action_mode=mode, threads=threads)
     core.reset([np.random.default_rng(k) for k in range(b)])
     return core
 
@@ -70,9 +72,9 @@ def physics_vps(n: int, b: int, min_time: float) -> float:
     return bench_physics(b, n, min_time, scenario=_scenario(n))
 
 
-def core_vps(n: int, b: int, mode: str, min_time: float, noise: bool = True) -> float:
+def core_vps(n: int, b: int, mode: str, min_time: float, noise: bool = True, threads: int = 1) -> float:
     sc = _scenario(n, noise)
-    core = _core(sc, b, mode)
+    core = _core(sc, b, mode, threads)
     act = core.hover_action() if mode == "wrench" else np.zeros((b, n, core.action_dim))
     return rate(lambda: core.step(act), min_time) * core.samples_per_step * sc.substeps * b * n
 
@@ -193,6 +195,9 @@ def main() -> None:
         {"workload": "expert in the loop at 500 Hz, sensor noise off", "B": big_b, "N": 3,
          "vps": core_vps(3, big_b, "residual", mt, noise=False)},
     ]
+    if nb.config.NUMBA_NUM_THREADS >= 2:  # not the one-core figure the target is about
+        table.append({"workload": "expert in the loop at 500 Hz, sensor noise on, `threads=2` (two cores)",
+                      "B": big_b, "N": 3, "vps": core_vps(3, big_b, "residual", mt, threads=2)})
     table += paper_rows
     ns = (3, 10, 30) if args.quick else (3, 5, 10, 20, 50, 100)
     bs = (1, 64, 1024) if args.quick else (1, 4, 16, 64, 256, 1024, 4096, 16384)

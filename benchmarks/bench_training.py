@@ -1,11 +1,13 @@
 """PPO training throughput and the environment's share of it.
 
-    python benchmarks/bench_training.py [--timesteps 20000] [--swarms 8 32 128] [--threads 1 2]
+    python benchmarks/bench_training.py [--timesteps 20000] [--swarms 8 32 128] [--threads 1 2] [--env-threads 1 2]
 
-For each (swarms, torch threads) trains residual PPO on the paper scenario in
+For each (torch threads, env threads, swarms) trains residual PPO on the paper scenario in
 ``residual_velocity`` mode for ``--timesteps`` with the library's default PPO settings
 (``quadformation_env.training.TrainConfig``) and reads the run's ``timing.json``: training
 steps/s and the share of training wall time spent inside the env (SB3VecEnv step/reset).
+"env threads" is ``FormationSim.threads`` (``TrainConfig.env_threads``): the swarms' chunks
+stepped in parallel on numba's thread pool, while torch waits; 1 and 1 is one core's work.
 Prints a markdown table and writes ``benchmarks/results/training.json``.
 """
 
@@ -23,7 +25,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--timesteps", type=float, default=2e4)
     ap.add_argument("--swarms", type=int, nargs="+", default=[8, 32, 128])
-    ap.add_argument("--threads", type=int, nargs="+", default=[1, 2])
+    ap.add_argument("--threads", type=int, nargs="+", default=[1, 2], help="torch threads")
+    ap.add_argument("--env-threads", type=int, nargs="+", default=[1, 2], help="FormationSim.threads")
     ap.add_argument("--mode", default="residual_velocity")
     ap.add_argument("--batch-size", type=int, default=None, help="PPO minibatch (default: the library's)")
     ap.add_argument("--n-epochs", type=int, default=None, help="PPO epochs (default: the library's)")
@@ -31,20 +34,25 @@ def main() -> None:
     ap.add_argument("--out", default="benchmarks/results")
     args = ap.parse_args()
     rows = []
+    print("| swarms | torch threads | env threads | training steps/s | env share | env share (main-thread CPU) |")
+    print("|---|---|---|---|---|---|")
     for threads in args.threads:
-        for swarms in args.swarms:
-            with tempfile.TemporaryDirectory() as tmp:
-                cfg = TrainConfig(scenario="paper", timesteps=int(args.timesteps), num_envs=swarms, seed=0,
-                                  action_mode=args.mode, out_dir=os.path.join(tmp, "run"), torch_threads=threads,
-                                  eval_every=0, checkpoint_every=0, verbose=0,
-                                  **{k: v for k, v in (("batch_size", args.batch_size), ("n_epochs", args.n_epochs))
-                                     if v is not None})
-                t = train(cfg).timing
-            rows.append({"swarms": swarms, "torch_threads": threads, "steps_per_s": t["steps_per_s"],
-                         "env_share": t["env_share"], "env_share_cpu": t["env_share_cpu"]})
-            r = rows[-1]
-            print(f"| {swarms} | {threads} | {r['steps_per_s']:.0f} | {100 * r['env_share']:.0f} % "
-                  f"| {100 * r['env_share_cpu']:.0f} % |", flush=True)
+        for env_threads in args.env_threads:
+            for swarms in args.swarms:
+                with tempfile.TemporaryDirectory() as tmp:
+                    cfg = TrainConfig(scenario="paper", timesteps=int(args.timesteps), num_envs=swarms, seed=0,
+                                      action_mode=args.mode, out_dir=os.path.join(tmp, "run"),
+                                      torch_threads=threads, env_threads=env_threads, eval_every=0,
+                                      checkpoint_every=0, verbose=0,
+                                      **{k: v for k, v in (("batch_size", args.batch_size),
+                                                           ("n_epochs", args.n_epochs)) if v is not None})
+                    t = train(cfg).timing
+                rows.append({"swarms": swarms, "torch_threads": threads, "env_threads": env_threads,
+                             "steps_per_s": t["steps_per_s"], "env_share": t["env_share"],
+                             "env_share_cpu": t["env_share_cpu"]})
+                r = rows[-1]
+                print(f"| {swarms} | {threads} | {env_threads} | {r['steps_per_s']:.0f} | "
+                      f"{100 * r['env_share']:.0f} % | {100 * r['env_share_cpu']:.0f} % |", flush=True)
     write_json(rows, os.path.join(args.out, f"{args.name}.json"))
 
 

@@ -39,8 +39,8 @@ workers inherit it; ``OMP_NUM_THREADS``, ``MKL_NUM_THREADS``, ``OPENBLAS_NUM_THR
 ``NUMBA_NUM_THREADS`` are 1, torch gets ``set_num_threads(1)`` / ``set_num_interop_threads(1)``
 and XLA ``--xla_cpu_multi_thread_eigen=false`` with ``JAX_PLATFORMS=cpu`` (without that flag the
 crazyflow loop used ~1.4 cores here; with it, or with the affinity mask alone, 1.0). The JSON
-records process CPU time / wall time of every timed loop so a reader can check. This project is
-single-threaded (serial numba kernels, no ``prange``).
+records process CPU time / wall time of every timed loop so a reader can check. This project runs
+with its default ``threads=1`` (the serial kernels).
 
 Peers are never installed by this script. Each peer runs in a subprocess (``PY compare_peers.py
 --worker NAME --seconds S``, which prints one JSON line): with the interpreter given by

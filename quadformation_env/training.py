@@ -192,6 +192,9 @@ class TrainConfig:
     """Run folder."""
     torch_threads: int | None = None
     """``torch.set_num_threads`` (``None``: torch's default)."""
+    env_threads: int = 1
+    """Threads that step the training env's swarms (``FormationSim.threads``; the results do not
+    depend on it)."""
     device: str = "cpu"
     """Torch device."""
     progress_bar: bool = True
@@ -204,7 +207,7 @@ class TrainConfig:
         if self.action_mode not in allowed:
             raise ValueError(f"action_mode must be one of {allowed} (the core's ACTION_MODES {ACTION_MODES} "
                              f"that PPO can drive here), got {self.action_mode!r}")
-        for name in ("timesteps", "num_envs", "n_steps", "batch_size", "n_epochs", "keep_checkpoints"):
+        for name in ("timesteps", "num_envs", "n_steps", "batch_size", "n_epochs", "keep_checkpoints", "env_threads"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
                 raise ValueError(f"TrainConfig.{name} must be a positive integer, got {v!r}")
@@ -230,6 +233,8 @@ class TrainConfig:
     def env_kwargs(self) -> dict[str, Any]:
         """Core keywords and scenario overrides of the training env."""
         kw: dict[str, Any] = {"action_mode": self.action_mode}
+        if self.env_threads != 1:
+            kw["threads"] = int(self.env_threads)
         if self.agent_dt is not None:
             kw["agent_dt"] = float(self.agent_dt)
         if self.residual and self.residual_scale is not None:
@@ -274,7 +279,7 @@ def saved_config(out_dir: str, **changes) -> TrainConfig:
 
 
 RESUMABLE_FIELDS = frozenset({"timesteps", "eval_every", "checkpoint_every", "keep_checkpoints", "out_dir",
-                              "torch_threads", "progress_bar", "verbose", "device"})
+                              "torch_threads", "env_threads", "progress_bar", "verbose", "device"})
 """Fields a resumed run may change; any other difference from the saved config is refused."""
 
 
@@ -843,6 +848,7 @@ def train(config: TrainConfig, resume: bool = False) -> TrainResult:
     timing = {
         "start_timesteps": start_steps, "end_timesteps": steps, "new_timesteps": new_steps,
         "rows": int(vn.num_envs), "num_swarms": c.num_envs, "torch_threads": torch.get_num_threads(),
+        "env_threads": c.env_threads,
         "wall_s": time.perf_counter() - t_start, "learn_wall_s": learn_wall,
         "train_wall_s": ppo_wall, "env_s": env_time,
         "env_share": env_time / ppo_wall if ppo_wall > 0 else None,

@@ -9,6 +9,8 @@ including partial resets. The speed itself is measured by ``benchmarks/``, not h
 
 from __future__ import annotations
 
+import pickle
+
 import numba as nb
 import numpy as np
 import pytest
@@ -201,6 +203,70 @@ def test_chunk_is_validated():
     for bad in (0, -1, 1.5, True, "2"):
         with pytest.raises(ValueError, match="chunk"):
             core.chunk = bad
+
+
+needs_two_threads = pytest.mark.skipif(nb.config.NUMBA_NUM_THREADS < 2, reason="numba has one thread here")
+
+
+@needs_two_threads
+@pytest.mark.parametrize(("name", "mode"), [("paper", "wrench"), ("paper", "residual_velocity"),
+                                            ("degraded_sensing", "residual"), ("crazyflie", "rotor")])
+def test_threads_step_the_chunks_in_parallel_with_the_same_results_bit_for_bit(name, mode):
+    """``threads=2`` (chunks on numba's thread pool, here 2 + 2 + 1 swarms) against one serial
+    call over the batch, through a partial reset; the caller's numba thread count is restored."""
+    b = 5
+    sc = qf.make_scenario(name)
+    par, ser = FormationSim(sc, b, action_mode=mode, threads=2), FormationSim(sc, b, action_mode=mode)
+    par.chunk = 2
+    assert [(b0, b1) for b0, b1, _ in par._chunks] == [(0, 2), (2, 4), (4, 5)] and len(ser._chunks) == 1
+    for core in (par, ser):
+        core.reset([np.random.default_rng(300 + k) for k in range(b)])
+    g = np.random.default_rng(8)
+    before = nb.get_num_threads()
+    for step in range(20):
+        a = g.uniform(-1.2, 1.2, (b, sc.n, par.action_dim))
+        if mode in ("wrench", "rotor"):
+            a = np.clip(a, -0.3, 0.3) + (par.hover_action() if mode == "wrench" else 0.0)
+        if step == 10:
+            mask = np.array([False, True, False, False, True])
+            for core in (par, ser):
+                core.reset([np.random.default_rng(400 + k) for k in range(b)], mask)
+        rp, rs = par.step(a), ser.step(a)
+        np.testing.assert_array_equal(par.x, ser.x, err_msg=f"state, step {step}")
+        np.testing.assert_array_equal(rp.obs, rs.obs)
+        np.testing.assert_array_equal(rp.signals, rs.signals)
+        np.testing.assert_array_equal(rp.reward, rs.reward)
+        np.testing.assert_array_equal(rp.info["termination_reason"], rs.info["termination_reason"])
+        np.testing.assert_array_equal(par.sample_effort, ser.sample_effort)
+        if par.expert is not None:
+            np.testing.assert_array_equal(par.expert.state, ser.expert.state)
+    assert nb.get_num_threads() == before
+
+
+@needs_two_threads
+def test_threads_is_validated_settable_picklable_and_a_bad_action_still_changes_nothing():
+    sc = qf.make_scenario("paper")
+    core = FormationSim(sc, 4, threads=2)
+    assert core.threads == 2 and [(b0, b1) for b0, b1, _ in core._chunks] == [(0, 2), (2, 4)]
+    core.threads = 1
+    assert len(core._chunks) == 1 and core._chunk_list is None
+    core.threads = 2
+    for bad in (0, -1, 1.5, True, "2", nb.config.NUMBA_NUM_THREADS + 1):
+        with pytest.raises(ValueError, match="threads"):
+            core.threads = bad
+        with pytest.raises(ValueError, match="threads"):
+            FormationSim(sc, 2, threads=bad)
+    core.reset([np.random.default_rng(k) for k in range(4)])
+    x0 = core.x.copy()
+    a = core.hover_action()
+    a[3, 1, 0] = np.inf  # in the second chunk: the first must not move either
+    with pytest.raises(ValueError, match=r"quad_1 \(swarm 3\) is not finite"):
+        core.step(a)
+    np.testing.assert_array_equal(core.x, x0)
+    twin = pickle.loads(pickle.dumps(core))
+    assert twin.threads == 2
+    h = core.hover_action()
+    np.testing.assert_array_equal(twin.step(h).obs, core.step(h).obs)
 
 
 def test_changing_residual_scale_or_safety_after_construction_takes_effect():

@@ -19,6 +19,7 @@ pytest.importorskip("stable_baselines3")
 from quadformation_env import rl_eval  # noqa: E402
 from quadformation_env.envs import ACTION_MODES  # noqa: E402
 from quadformation_env.training import (  # noqa: E402
+    RESUMABLE_FIELDS,
     CheckpointError,
     TrainConfig,
     latest_checkpoint,
@@ -174,6 +175,10 @@ def test_train_config_validation():
         TrainConfig(timesteps=0)
     with pytest.raises(TypeError, match="unknown"):
         TrainConfig.from_dict({"nope": 1})
+    with pytest.raises(ValueError, match="env_threads"):
+        TrainConfig(env_threads=0)
+    assert "threads" not in TrainConfig().env_kwargs() and TrainConfig(env_threads=2).env_kwargs()["threads"] == 2
+    assert "env_threads" in RESUMABLE_FIELDS  # the results do not depend on it
 
 
 def test_dataclass_cli():

@@ -39,7 +39,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numba as nb
 import numpy as np
+from numba.typed import List as TypedList
 
 from .. import obs_layout as ol
 from ..control.expert import NDIAG, NGAINS
@@ -62,6 +64,7 @@ from .fused import (
     ACTION_KINDS,
     STEP_FIELDS,
     advance,
+    advance_chunks,
     clip_actions,
     clock_table,
     pack_chunks,
@@ -91,6 +94,15 @@ DEFAULT_RESIDUAL_SCALE = 0.05
 """Default residual gain of ``residual`` mode, action units (a fraction of each actuator range)."""
 DEFAULT_VELOCITY_RESIDUAL_SCALE = 0.5
 """Default bound of ``residual_velocity`` mode, m/s per component (``dv = scale * a``)."""
+
+def _checked_threads(value) -> int:
+    """``value`` as a thread count for :attr:`FormationSim.threads`, or a ValueError."""
+    top = nb.config.NUMBA_NUM_THREADS
+    if not (isinstance(value, (int, np.integer)) and not isinstance(value, bool) and 1 <= value <= top):
+        raise ValueError(f"threads must be an integer from 1 to numba.config.NUMBA_NUM_THREADS = {top}, "
+                         f"got {value!r}")
+    return int(value)
+
 
 CHUNK_VEHICLES = 192
 """A batch of more than ``max(1, CHUNK_VEHICLES // N)`` swarms steps chunk by chunk of that
@@ -127,6 +139,11 @@ class FormationSim:
         residual_scale: Residual gain in action units (residual modes only).
         expert_gains: :class:`quadformation_env.control.ExpertGains` for the hosted expert
             (default: the scenario's ``expert_gains`` overrides).
+        threads: Threads that share the swarms of a step (default 1: the calling thread
+            only). With ``threads > 1`` and more than one swarm, the batch is cut into at
+            least ``threads`` chunks that numba's thread pool steps in parallel
+            (:func:`envs.fused.advance_chunks`); the results are bitwise the same for any
+            value. At most ``numba.config.NUMBA_NUM_THREADS``; settable.
 
     Attributes (beyond the batch state ``x``, ``t``, ``obs``):
         params: Nominal vehicle parameters ``(B, N, ...)``: ``mass``, ``inertia``,
@@ -154,6 +171,7 @@ class FormationSim:
         residual_scale: float | None = None,
         expert_gains=None,
         safety=None,
+        threads: int = 1,
     ) -> None:
         if not isinstance(scenario, Scenario):
             raise TypeError(f"scenario must be a Scenario, got {type(scenario).__name__}")
@@ -220,6 +238,7 @@ class FormationSim:
 
         self.funnel = scenario.funnel.as_array()
         self._chunk = max(1, CHUNK_VEHICLES // n)
+        self._threads = _checked_threads(threads)
         c = scenario.constraints
         self.limits = np.array([c.max_speed, c.max_rate])
         self.cos_tilt_limit = math.cos(math.radians(c.tilt_limit_deg))
@@ -319,6 +338,17 @@ class FormationSim:
         if not (isinstance(value, (int, np.integer)) and not isinstance(value, bool) and value >= 1):
             raise ValueError(f"chunk must be an integer >= 1, got {value!r}")
         self._chunk = int(value)
+        self._fused_arguments()
+
+    @property
+    def threads(self) -> int:
+        """Threads that step the swarms' chunks in parallel (1: serial; settable, the results
+        do not depend on it)."""
+        return self._threads
+
+    @threads.setter
+    def threads(self, value: int) -> None:
+        self._threads = _checked_threads(value)
         self._fused_arguments()
 
     @property
@@ -547,7 +577,15 @@ class FormationSim:
             bad = advance(self._chunks[0][2], a, tk, sig, reward, icpt, code, effort, terminated, truncated)
         else:  # every action checked first, so that a bad one changes nothing
             bad = clip_actions(a, self._clipped)
-            if bad < 0:
+            if bad < 0 and self._chunk_list is not None:  # threads > 1
+                before = nb.get_num_threads()  # the calling thread's setting, restored after
+                nb.set_num_threads(self._threads)
+                try:
+                    advance_chunks(self._chunk_list, self._chunk_bounds, self._clipped, tk, sig, reward, icpt, code,
+                                   effort, terminated, truncated)
+                finally:
+                    nb.set_num_threads(before)
+            elif bad < 0:
                 for b0, b1, args in self._chunks:
                     c = self._clipped[b0:b1]
                     advance(args, c, tk[b0:b1], sig[b0:b1], reward[b0:b1], icpt[b0:b1], code[b0:b1], effort[b0:b1],
@@ -565,7 +603,7 @@ class FormationSim:
 
     def __getstate__(self) -> dict:
         state = self.__dict__.copy()
-        del state["_chunks"]  # compiled objects over this instance's arrays: packed again on load
+        del state["_chunks"], state["_chunk_list"]  # compiled objects over this instance's arrays: packed again
         return state
 
     def __setstate__(self, state: dict) -> None:
@@ -638,7 +676,12 @@ class FormationSim:
         values = head + phys + actuation + gusts + sense + expert + signals + (self.steps, self.max_steps, self.done)
         values = dict(zip(STEP_FIELDS, values, strict=True))
         self._clipped = values["clipped"]
-        self._chunks = pack_chunks(values, b, self._chunk)  # one chunk, the whole batch, when B <= chunk
+        chunk = self._chunk if self._threads == 1 else min(self._chunk, -(-b // self._threads))
+        self._chunks = pack_chunks(values, b, chunk)  # one chunk, the whole batch, when B <= chunk
+        self._chunk_list = self._chunk_bounds = None
+        if self._threads > 1 and len(self._chunks) > 1:  # advance_chunks' arguments
+            self._chunk_list = TypedList([args for _, _, args in self._chunks])
+            self._chunk_bounds = np.array([(b0, b1) for b0, b1, _ in self._chunks], dtype=np.int64)
 
     def _table_args(self) -> tuple:
         """:func:`envs.fused.advance`'s ``dist_compiled ... target_prm``: the disturbance and

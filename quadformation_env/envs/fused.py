@@ -277,6 +277,24 @@ def clip_actions(a, out):
     return -1
 
 
+@nb.njit(cache=True, parallel=True, error_model="numpy")
+def advance_chunks(chunks, bounds, clipped, tk, sig, reward, icpt, reason, effort, terminated, truncated):
+    """:func:`advance` of every chunk of swarms, the chunks shared out over numba's thread
+    pool (``prange``; as many threads as ``numba.set_num_threads`` allows the caller).
+
+    ``chunks`` is a typed list of :class:`StepArgs` of consecutive swarms ``bounds[c, 0] <=
+    b < bounds[c, 1]`` (:func:`pack_chunks`); ``clipped`` ``(B, N, A)`` holds the actions
+    already clipped and checked finite (:func:`clip_actions`; the chunks' ``clipped`` fields
+    are its views), and ``tk ... truncated`` are :func:`advance`'s outputs for the whole
+    batch. Swarms are independent and every chunk writes only its own rows, so the result is
+    bitwise that of the chunks one after another, for any number of threads.
+    """
+    for c in nb.prange(bounds.shape[0]):
+        b0, b1 = bounds[c, 0], bounds[c, 1]
+        advance(chunks[np.int64(c)], clipped[b0:b1], tk[b0:b1], sig[b0:b1], reward[b0:b1], icpt[b0:b1], reason[b0:b1],
+                effort[b0:b1], terminated[b0:b1], truncated[b0:b1])
+
+
 # ---------------------------------------------------------------------------------------------
 # The persistent arguments of advance, packed once
 # ---------------------------------------------------------------------------------------------
