@@ -1,6 +1,6 @@
 """Closed-loop throughput, cost growth, memory and compile time (the performance issue's figures).
 
-    python benchmarks/bench_perf.py [--quick] [--out benchmarks/results]
+    python benchmarks/bench_perf.py [--quick] [--repeat 5] [--out benchmarks/results]
 
 Prints a markdown report and writes ``perf.md``, ``perf.json`` and ``perf_scaling.png``.
 Everything runs in this process on one thread (``FormationSim(threads=1)``, the default: the
@@ -19,7 +19,10 @@ Workloads (``paper`` vehicles; B x N = 4098 unless stated):
   stages, noisy observations, constraint signals, rewards);
 * expert in the loop: ``FormationSim(action_mode="residual")`` with a zero residual: the
   env hosts the full expert at its 500 Hz (every 2 ms control sample) inside a 20 ms agent
-  step, RK4 at 1 ms, sensor noise on (and, second row, off);
+  step, RK4 at 1 ms, sensor noise on (and, second row, off; third, on with ``threads=2``);
+* these four rows (and the physics kernel's) report the best of ``--repeat`` timing windows of
+  1.5 s, as ``timeit`` does (the host can only slow a window down), with the median and every
+  window in ``perf.json``; the cost-growth rows below are one window each;
 * ParallelEnv: the 60 s paper run through ``parallel_env("paper")`` with ``ExpertPolicy``
   (wrench mode, 2 ms agent step: 30 000 ``step`` calls) and in residual mode (the env hosts
   the expert at 500 Hz, 3 000 ``step`` calls of 20 ms); the fastest of 5 runs, as ``timeit``
@@ -72,11 +75,25 @@ def physics_vps(n: int, b: int, min_time: float) -> float:
     return bench_physics(b, n, min_time, scenario=_scenario(n))
 
 
-def core_vps(n: int, b: int, mode: str, min_time: float, noise: bool = True, threads: int = 1) -> float:
+def core_vps(n: int, b: int, mode: str, min_time: float, noise: bool = True, threads: int = 1,
+             windows: list | None = None, repeat: int = 1) -> float:
+    """The best of ``repeat`` timing windows of ``min_time`` s (each window's figure appended to
+    ``windows`` when given)."""
     sc = _scenario(n, noise)
     core = _core(sc, b, mode, threads)
     act = core.hover_action() if mode == "wrench" else np.zeros((b, n, core.action_dim))
-    return rate(lambda: core.step(act), min_time) * core.samples_per_step * sc.substeps * b * n
+    per_call = core.samples_per_step * sc.substeps * b * n
+    rates = [rate(lambda: core.step(act), min_time) * per_call for _ in range(repeat)]
+    if windows is not None:
+        windows.extend(rates)
+    return max(rates)
+
+
+def _best_of(repeat: int, measure) -> dict:
+    """``{"vps": best, "windows": [...]}`` of ``measure(windows)`` (which appends its windows)."""
+    windows: list = []
+    measure(windows)
+    return {"vps": max(windows), "vps_median": float(np.median(windows)), "windows": windows}
 
 
 def _arrays(obj, seen: dict, depth: int = 0) -> None:
@@ -172,7 +189,10 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="short timings and fewer sizes (smoke test)")
     ap.add_argument("--no-compile", action="store_true", help="skip the fresh-interpreter compile probes")
     ap.add_argument("--out", default="benchmarks/results")
+    ap.add_argument("--repeat", type=int, default=5, help="timing windows of each headline row (the best is reported)")
     args = ap.parse_args()
+    if args.repeat < 1:
+        ap.error("--repeat must be >= 1")
     mt = 0.2 if args.quick else 1.5
     big_b = 1366  # B x N = 4098
     # the single-swarm runs first, in a process that has not yet held the large batches
@@ -185,19 +205,25 @@ def main() -> None:
                                        f"{wall:.2f} s wall, fastest of {len(walls)}; median "
                                        f"{np.median(walls):.2f} s)", "B": 1, "N": 3, "vps": 60000 * 3 / wall,
                            "wall_s": wall, "target_wall_s": TARGETS["paper_60s_wall_s"]})
+    k = args.repeat  # the headline rows: the best of k windows, as timeit reports (the host only slows a run)
     table = [
         {"workload": "physics kernel alone: RK4 1 ms + constraint checks, hover", "B": big_b, "N": 3,
-         "vps": physics_vps(3, big_b, mt), "target": TARGETS["physics_vps"]},
+         **_best_of(k, lambda w: w.extend(physics_vps(3, big_b, mt) for _ in range(k))),
+         "target": TARGETS["physics_vps"]},
         {"workload": "core, wrench mode: wind, noisy observations, signals, hover actions", "B": big_b, "N": 3,
-         "vps": core_vps(3, big_b, "wrench", mt)},
+         **_best_of(k, lambda w: core_vps(3, big_b, "wrench", mt, windows=w, repeat=k))},
         {"workload": "expert in the loop at 500 Hz (hosted, zero residual), sensor noise on", "B": big_b, "N": 3,
-         "vps": core_vps(3, big_b, "residual", mt), "target": TARGETS["expert_loop_vps"]},
+         **_best_of(k, lambda w: core_vps(3, big_b, "residual", mt, windows=w, repeat=k)),
+         "target": TARGETS["expert_loop_vps"]},
         {"workload": "expert in the loop at 500 Hz, sensor noise off", "B": big_b, "N": 3,
-         "vps": core_vps(3, big_b, "residual", mt, noise=False)},
+         **_best_of(k, lambda w: core_vps(3, big_b, "residual", mt, noise=False, windows=w, repeat=k))},
     ]
     if nb.config.NUMBA_NUM_THREADS >= 2:  # not the one-core figure the target is about
         table.append({"workload": "expert in the loop at 500 Hz, sensor noise on, `threads=2` (two cores)",
-                      "B": big_b, "N": 3, "vps": core_vps(3, big_b, "residual", mt, threads=2)})
+                      "B": big_b, "N": 3,
+                      **_best_of(k, lambda w: core_vps(3, big_b, "residual", mt, threads=2, windows=w, repeat=k))})
+    for row in table:
+        row["workload"] += f" (best of {k} windows of {mt:g} s; median {row['vps_median']:.3g})"
     table += paper_rows
     ns = (3, 10, 30) if args.quick else (3, 5, 10, 20, 50, 100)
     bs = (1, 64, 1024) if args.quick else (1, 4, 16, 64, 256, 1024, 4096, 16384)

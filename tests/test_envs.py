@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import pickle
 
+import numba
 import numpy as np
 import pytest
 from pettingzoo.test import api_test, parallel_api_test, parallel_seed_test
@@ -156,6 +157,22 @@ def test_vector_env_next_step_autoreset():
     # Same seeds continue: the reset observation differs from the first episode's (new noise draw).
     assert obs[:, :, ol.TIME].max() == 0.0
     assert not np.array_equal(obs, first)
+
+
+@pytest.mark.skipif(numba.config.NUMBA_NUM_THREADS < 2, reason="numba has one thread here")
+def test_vector_env_threads_change_nothing_but_the_threads():
+    a = qf.vector_env(4, "paper", action_mode="residual_velocity")
+    b = qf.vector_env(4, "paper", action_mode="residual_velocity", threads=2)
+    assert b.core.threads == 2 and len(b.core._chunks) == 2
+    oa, _ = a.reset(seed=3)
+    ob, _ = b.reset(seed=3)
+    g = np.random.default_rng(0)
+    for _ in range(5):
+        act = g.uniform(-1, 1, (4, 3, 3)).astype(np.float32)
+        ra, rb = a.step(act), b.step(act)
+        np.testing.assert_array_equal(ra[0], rb[0])
+        np.testing.assert_array_equal(ra[1], rb[1])
+        np.testing.assert_array_equal(ra[4]["cost"], rb[4]["cost"])
 
 
 # ----------------------------------------------------------------------------- constraints

@@ -33,6 +33,8 @@ class FormationVectorEnv(VectorEnv):
         num_envs: Number of swarms ``B``.
         scenario, action_mode, agent_dt, max_steps, residual_scale, expert_gains,
         **scenario_overrides: As for :func:`quadformation_env.parallel_env`.
+        threads: Threads that step the swarms (``FormationSim.threads``; default 1, the
+            calling thread only; the results are bitwise the same for any value).
     """
 
     metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": []}
@@ -48,10 +50,11 @@ class FormationVectorEnv(VectorEnv):
         residual_scale: float | None = None,
         expert_gains=None,
         safety=None,
+        threads: int = 1,
         **scenario_overrides,
     ) -> None:
         sc = make_scenario(scenario, **scenario_overrides)
-        kwargs = {"residual_scale": residual_scale, "safety": safety}
+        kwargs = {"residual_scale": residual_scale, "safety": safety, "threads": threads}
         self.core = FormationSim(
             sc, num_envs, action_mode=action_mode, agent_dt=agent_dt, max_steps=max_steps,
             expert_gains=expert_gains, **kwargs,
