@@ -147,9 +147,9 @@ def test_compiled_disturbance_and_target_equal_their_tables():
         r0, r1 = cores[0].step(a), cores[1].step(a)
         np.testing.assert_array_equal(cores[0].x, cores[1].x)
         np.testing.assert_array_equal(r0.obs, r1.obs)
-        np.testing.assert_array_equal(cores[0]._dist, cores[1]._dist)
         np.testing.assert_array_equal(cores[0]._tpos, cores[1]._tpos)
-    assert np.any(cores[0]._dist != 0.0) and np.any(cores[0].phase != 0.0)
+    # the kernel evaluates the sinusoids sample by sample and keeps no table; the other's is filled
+    assert cores[0]._dist.shape[1] == 0 and np.any(cores[1]._dist != 0.0) and np.any(cores[0].phase != 0.0)
 
 
 def test_clock_table_is_the_repeated_addition_of_the_step():

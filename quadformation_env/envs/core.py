@@ -270,11 +270,13 @@ class FormationSim:
         self._tstage = np.arange(2 * scenario.substeps + 1) * (0.5 * scenario.sim_dt)
         m, ts = self.samples_per_step, len(self._tstage)
         self._times = np.zeros((b, m, ts))  # disturbance clock of the RK4 stages of every sample
-        self._dist = np.zeros((b, m, ts, n, 6))  # disturbance at those times
-        self._tpos = np.zeros((b, m, 3))  # target position at the end of every sample
         sinusoids = scenario.disturbance.sinusoids()
         self._dist_sinusoids = None if sinusoids is None else tuple(
             np.ascontiguousarray(v, dtype=np.float64) for v in sinusoids)
+        # the disturbance at those times, tabulated here for a kind the kernel does not evaluate
+        # (a sinusoidal one it evaluates sample by sample in a scratch of its own: no table)
+        self._dist = np.zeros((b, m if self._dist_sinusoids is None else 0, ts, n, 6))
+        self._tpos = np.zeros((b, m, 3))  # target position at the end of every sample
         self._target_compiled = scenario.target.compiled() if isinstance(scenario.target, Target) else None
         self._thresholds = np.array([c.collision_distance, c.sensing_range, self.cos_tilt_limit])
         w = scenario.reward

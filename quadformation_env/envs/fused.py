@@ -91,15 +91,17 @@ def advance(s, actions, tk, sig, reward, icpt, reason, effort, terminated, trunc
         c_hi_cmd: ``(B, N, 4)`` rotor-channel maxima (``rotor``).
         res, applied, cmd: ``(B, N, 4)`` scratch: residual, applied action, setpoint.
         x, t: the batch state ``(B, N, 13)`` and clocks ``(B,)``.
-        dist: ``(B, M, 2 n_sub + 1, N, 6)`` disturbance at the RK4 stage times of every sample.
+        dist: ``(B, M, 2 n_sub + 1, N, 6)`` disturbance at the RK4 stage times of every sample
+            (``(B, 0, ...)`` and unused when ``dist_compiled``).
         tpos: ``(B, M, 3)`` target position at the end of every sample, m.
         tk: ``(B, M + 1)`` out: the sample boundary times; times: ``(B, M, 2 n_sub + 1)``
             scratch: the disturbance clock (both by :func:`clock_table` of ``t``, ``phase``,
             ``tstage``).
-        dist_compiled, dist_bias ... dist_sin: when set, ``dist`` is filled here by
-            :func:`dynamics.disturbances.sinusoids_into` of these arrays; otherwise it holds the
-            table the caller evaluated. target_compiled, target_code, target_prm: the same for
-            ``tpos`` and :func:`scenarios.targets.target_into`.
+        dist_compiled, dist_bias ... dist_sin: when set, the disturbance is evaluated here by
+            :func:`dynamics.disturbances.sinusoids_into` of these arrays, sample by sample;
+            otherwise ``dist`` holds the table the caller evaluated. target_compiled,
+            target_code, target_prm: for ``tpos`` and :func:`scenarios.targets.target_into`, all
+            samples at once.
         mass ... status: the plant and the constraint outputs of :func:`dynamics.integrate`.
         actuated ... produced: :func:`dynamics.integrate_actuated`'s extra arguments, used
             when ``actuated``.
@@ -148,9 +150,12 @@ def advance(s, actions, tk, sig, reward, icpt, reason, effort, terminated, trunc
     done = s.done
     nb_, n, na = a.shape
     clock_table(t, phase, control_dt, tstage, tk, times)
-    if dist_compiled:
-        sinusoids_into(times.reshape(-1), dist_bias, dist_freqs, dist_cos, dist_sin,
-                       dist.reshape((-1, n, dist.shape[4])))
+    # a sinusoidal disturbance is evaluated for one sample at a time, just before its physics,
+    # into a scratch that stays in cache (a table of all M samples, 2 400 bytes a vehicle in
+    # residual mode, was written and read back from beyond the cache at large B)
+    ts = times.shape[2]
+    d_times = np.empty(nb_ * ts if dist_compiled else 0)
+    d_scratch = np.empty((nb_ if dist_compiled else 0, 1, ts, n, 6))
     if target_compiled:
         for b in range(nb_):
             target_into(target_code, 0, target_prm, tk[b, 1:], tpos[b])
@@ -205,7 +210,14 @@ def advance(s, actions, tk, sig, reward, icpt, reason, effort, terminated, trunc
         if expert:
             ex_applied[:] = cmd
         # physics: n_sub RK4 steps with the constraint checks
-        dk = dist[:, k]
+        if dist_compiled:
+            for b in range(nb_):
+                for st in range(ts):
+                    d_times[b * ts + st] = times[b, k, st]
+            sinusoids_into(d_times, dist_bias, dist_freqs, dist_cos, dist_sin, d_scratch.reshape((-1, n, 6)))
+            dk = d_scratch[:, 0]
+        else:
+            dk = dist[:, k]
         if actuated:
             integrate_actuated(x, cmd, act_mode, mass, inertia, inertia_inv, dk, t, sim_dt, n_sub, edges, edge_d,
                                funnel, limits, min_pair, max_edge, funnel_m, min_b3z, status, k > 0, motors, alloc,
