@@ -95,6 +95,7 @@ DEFAULT_RESIDUAL_SCALE = 0.05
 DEFAULT_VELOCITY_RESIDUAL_SCALE = 0.5
 """Default bound of ``residual_velocity`` mode, m/s per component (``dv = scale * a``)."""
 
+
 def _checked_threads(value) -> int:
     """``value`` as a thread count for :attr:`FormationSim.threads`, or a ValueError."""
     top = nb.config.NUMBA_NUM_THREADS
@@ -609,6 +610,7 @@ class FormationSim:
         return state
 
     def __setstate__(self, state: dict) -> None:
+        state.setdefault("_threads", 1)  # pickled before the option existed
         self.__dict__.update(state)
         self._fused_arguments()
 
