@@ -89,8 +89,8 @@ def core_vps(n: int, b: int, mode: str, min_time: float, noise: bool = True, thr
     return max(rates)
 
 
-def _best_of(repeat: int, measure) -> dict:
-    """``{"vps": best, "windows": [...]}`` of ``measure(windows)`` (which appends its windows)."""
+def _best_of(measure) -> dict:
+    """``{"vps": best, "vps_median": ..., "windows": [...]}`` of the windows ``measure(windows)`` appends."""
     windows: list = []
     measure(windows)
     return {"vps": max(windows), "vps_median": float(np.median(windows)), "windows": windows}
@@ -208,20 +208,20 @@ def main() -> None:
     k = args.repeat  # the headline rows: the best of k windows, as timeit reports (the host only slows a run)
     table = [
         {"workload": "physics kernel alone: RK4 1 ms + constraint checks, hover", "B": big_b, "N": 3,
-         **_best_of(k, lambda w: w.extend(physics_vps(3, big_b, mt) for _ in range(k))),
+         **_best_of(lambda w: w.extend(physics_vps(3, big_b, mt) for _ in range(k))),
          "target": TARGETS["physics_vps"]},
         {"workload": "core, wrench mode: wind, noisy observations, signals, hover actions", "B": big_b, "N": 3,
-         **_best_of(k, lambda w: core_vps(3, big_b, "wrench", mt, windows=w, repeat=k))},
+         **_best_of(lambda w: core_vps(3, big_b, "wrench", mt, windows=w, repeat=k))},
         {"workload": "expert in the loop at 500 Hz (hosted, zero residual), sensor noise on", "B": big_b, "N": 3,
-         **_best_of(k, lambda w: core_vps(3, big_b, "residual", mt, windows=w, repeat=k)),
+         **_best_of(lambda w: core_vps(3, big_b, "residual", mt, windows=w, repeat=k)),
          "target": TARGETS["expert_loop_vps"]},
         {"workload": "expert in the loop at 500 Hz, sensor noise off", "B": big_b, "N": 3,
-         **_best_of(k, lambda w: core_vps(3, big_b, "residual", mt, noise=False, windows=w, repeat=k))},
+         **_best_of(lambda w: core_vps(3, big_b, "residual", mt, noise=False, windows=w, repeat=k))},
     ]
     if nb.config.NUMBA_NUM_THREADS >= 2:  # not the one-core figure the target is about
         table.append({"workload": "expert in the loop at 500 Hz, sensor noise on, `threads=2` (two cores)",
                       "B": big_b, "N": 3,
-                      **_best_of(k, lambda w: core_vps(3, big_b, "residual", mt, threads=2, windows=w, repeat=k))})
+                      **_best_of(lambda w: core_vps(3, big_b, "residual", mt, threads=2, windows=w, repeat=k))})
     for row in table:
         row["workload"] += f" (best of {k} windows of {mt:g} s; median {row['vps_median']:.3g})"
     table += paper_rows

@@ -43,6 +43,7 @@ import numba as nb
 import numpy as np
 
 from .._borrow import borrow
+from .._finite import all_finite
 from .actuators import MODE_CTBR, MODE_ROTOR
 from .vehicle import GRAVITY
 
@@ -235,13 +236,8 @@ def _tilt_cosine(qx, qy):
 def _check_state(x, b, n, limits, min_b3z, status):
     """Finite, diverged, min b3_z after one physics step; returns False on a numerical failure."""
     bad = False
-    for i in range(n):  # x[b, i, k] indexed, not a view x[b, i]: a view costs two reference-count calls
-        s0 = s1 = s2 = 0.0  # 0 * v is 0 for a finite v, NaN otherwise (as _finite.all_finite)
-        for k in range(0, 12, 3):
-            s0 += x[b, i, k] * 0.0
-            s1 += x[b, i, k + 1] * 0.0
-            s2 += x[b, i, k + 2] * 0.0
-        if not s0 + s1 + s2 + x[b, i, 12] * 0.0 == 0.0:
+    for i in range(n):
+        if not all_finite(x[b, i], 0, STATE_SIZE):
             bad = True
             break
         v2 = x[b, i, 3] * x[b, i, 3] + x[b, i, 4] * x[b, i, 4] + x[b, i, 5] * x[b, i, 5]
