@@ -29,6 +29,7 @@ import numba as nb
 import numpy as np
 from numba.experimental import structref
 
+from .._borrow import borrow
 from .._structs import FieldStructRef, read_only_view
 from ..control.hosted import expert_sample
 from ..control.safety import limit_velocity_residual, scale_wrench_residual
@@ -122,32 +123,43 @@ def advance(s, actions, tk, sig, reward, icpt, reason, effort, terminated, trunc
         terminated, truncated, done: ``(B,)`` bool out: ``reason != 0``; ``steps >= max_steps``
             and not terminated; either.
     """
-    a = s.clipped
+    # every field borrowed (quadformation_env._borrow; s holds them for the whole call): the calls
+    # below then pass the arrays without atomic reference counting, which cost a fixed time per
+    # call (about 15 % of a one-swarm step) and, with threads, contention on the counts of the
+    # parameters that the chunks share
+    a = borrow(s.clipped)
     bad = clip_actions(actions, a)
     if bad >= 0:
         return bad
     kind, samples, control_dt, residual_scale = s.kind, s.samples, s.control_dt, s.residual_scale
-    safety_on, safety_param, d_c, r_c, safety_it = s.safety_on, s.safety_param, s.d_c, s.r_c, s.safety_it
-    safety_am, sf_it, sf_am, f_nom, tau_nom, max_rate = s.safety_am, s.sf_it, s.sf_am, s.f_nom, s.tau_nom, s.max_rate
-    c_hi_cmd, res, applied, cmd, x, t, dist, tpos = s.c_hi_cmd, s.res, s.applied, s.cmd, s.x, s.t, s.dist, s.tpos
-    phase, tstage, times, dist_compiled, dist_bias = s.phase, s.tstage, s.times, s.dist_compiled, s.dist_bias
-    dist_freqs, dist_cos, dist_sin, target_compiled = s.dist_freqs, s.dist_cos, s.dist_sin, s.target_compiled
-    target_code, target_prm, mass, inertia = s.target_code, s.target_prm, s.mass, s.inertia
-    inertia_inv, sim_dt, n_sub, edges, edge_d, funnel = s.inertia_inv, s.sim_dt, s.n_sub, s.edges, s.edge_d, s.funnel
-    limits, min_pair, max_edge, funnel_m, min_b3z = s.limits, s.min_pair, s.max_edge, s.funnel_m, s.min_b3z
-    status, actuated, act_mode, motors, alloc, mix = s.status, s.actuated, s.act_mode, s.motors, s.alloc, s.mix
-    c_lo, c_hi, lag_half, c_state, ring, ring_pos = s.c_lo, s.c_hi, s.lag_half, s.c_state, s.ring, s.ring_pos
-    rate_kp, j_nom, drag_k, air, ext_force, produced = s.rate_kp, s.j_nom, s.drag_k, s.air, s.ext_force, s.produced
-    gusts, gust, wind_mean, wind_counters, gust_a = s.gusts, s.gust, s.wind_mean, s.wind_counters, s.gust_a
-    gust_s, gust_shared, keys, counters, noise = s.gust_s, s.gust_shared, s.keys, s.counters, s.noise
-    slot_nbr, slot_d, leader, obs, sensing = s.slot_nbr, s.slot_d, s.leader, s.obs, s.sensing
-    sense_ring, sense_pos, dropout, n_slots, rows_all = s.sense_ring, s.sense_pos, s.dropout, s.n_slots, s.rows_all
-    rows_none, expert, ex_applied, ex_mu, ex_offset = s.rows_none, s.expert, s.ex_applied, s.ex_mu, s.ex_offset
-    ex_state, ex_init, ex_mass, ex_inertia, ex_fmax = s.ex_state, s.ex_init, s.ex_mass, s.ex_inertia, s.ex_fmax
-    ex_taumax, ex_gains, ex_dt, ex_obs64, ex_scaled = s.ex_taumax, s.ex_gains, s.ex_dt, s.ex_obs64, s.ex_scaled
-    ex_wrench, ex_flags, ex_diag, ex_action = s.ex_wrench, s.ex_flags, s.ex_diag, s.ex_action
-    thresholds, weights, term_cols, steps, max_steps = s.thresholds, s.weights, s.term_cols, s.steps, s.max_steps
-    done = s.done
+    safety_on, safety_param, d_c, r_c, dist_compiled = s.safety_on, s.safety_param, s.d_c, s.r_c, s.dist_compiled
+    target_compiled, target_code, sim_dt, n_sub = s.target_compiled, s.target_code, s.sim_dt, s.n_sub
+    actuated, act_mode, motors, gusts, gust_a = s.actuated, s.act_mode, s.motors, s.gusts, s.gust_a
+    gust_shared, leader, sensing, dropout, n_slots = s.gust_shared, s.leader, s.sensing, s.dropout, s.n_slots
+    expert, ex_dt, max_steps = s.expert, s.ex_dt, s.max_steps
+    safety_it, safety_am, sf_it, sf_am = borrow(s.safety_it), borrow(s.safety_am), borrow(s.sf_it), borrow(s.sf_am)
+    f_nom, tau_nom, max_rate, c_hi_cmd = borrow(s.f_nom), borrow(s.tau_nom), borrow(s.max_rate), borrow(s.c_hi_cmd)
+    res, applied, cmd, x, t = borrow(s.res), borrow(s.applied), borrow(s.cmd), borrow(s.x), borrow(s.t)
+    dist, tpos, phase, tstage = borrow(s.dist), borrow(s.tpos), borrow(s.phase), borrow(s.tstage)
+    times, dist_bias, dist_freqs = borrow(s.times), borrow(s.dist_bias), borrow(s.dist_freqs)
+    dist_cos, dist_sin, target_prm, mass = borrow(s.dist_cos), borrow(s.dist_sin), borrow(s.target_prm), borrow(s.mass)
+    inertia, inertia_inv, edges, edge_d = borrow(s.inertia), borrow(s.inertia_inv), borrow(s.edges), borrow(s.edge_d)
+    funnel, limits, min_pair, max_edge = borrow(s.funnel), borrow(s.limits), borrow(s.min_pair), borrow(s.max_edge)
+    funnel_m, min_b3z, status, alloc = borrow(s.funnel_m), borrow(s.min_b3z), borrow(s.status), borrow(s.alloc)
+    mix, c_lo, c_hi, lag_half = borrow(s.mix), borrow(s.c_lo), borrow(s.c_hi), borrow(s.lag_half)
+    c_state, ring, ring_pos, rate_kp = borrow(s.c_state), borrow(s.ring), borrow(s.ring_pos), borrow(s.rate_kp)
+    j_nom, drag_k, air, ext_force = borrow(s.j_nom), borrow(s.drag_k), borrow(s.air), borrow(s.ext_force)
+    produced, gust, wind_mean = borrow(s.produced), borrow(s.gust), borrow(s.wind_mean)
+    wind_counters, gust_s, keys = borrow(s.wind_counters), borrow(s.gust_s), borrow(s.keys)
+    counters, noise, slot_nbr, slot_d = borrow(s.counters), borrow(s.noise), borrow(s.slot_nbr), borrow(s.slot_d)
+    obs, sense_ring, sense_pos, rows_all = borrow(s.obs), borrow(s.sense_ring), borrow(s.sense_pos), borrow(s.rows_all)
+    rows_none, ex_applied, ex_mu = borrow(s.rows_none), borrow(s.ex_applied), borrow(s.ex_mu)
+    ex_offset, ex_state, ex_init = borrow(s.ex_offset), borrow(s.ex_state), borrow(s.ex_init)
+    ex_mass, ex_inertia, ex_fmax = borrow(s.ex_mass), borrow(s.ex_inertia), borrow(s.ex_fmax)
+    ex_taumax, ex_gains, ex_obs64 = borrow(s.ex_taumax), borrow(s.ex_gains), borrow(s.ex_obs64)
+    ex_scaled, ex_wrench, ex_flags = borrow(s.ex_scaled), borrow(s.ex_wrench), borrow(s.ex_flags)
+    ex_diag, ex_action, thresholds = borrow(s.ex_diag), borrow(s.ex_action), borrow(s.thresholds)
+    weights, term_cols, steps, done = borrow(s.weights), borrow(s.term_cols), borrow(s.steps), borrow(s.done)
     nb_, n, na = a.shape
     clock_table(t, phase, control_dt, tstage, tk, times)
     # a sinusoidal disturbance is evaluated for one sample at a time, just before its physics,
