@@ -1,6 +1,6 @@
 """PPO training throughput and the environment's share of it.
 
-    python benchmarks/bench_training.py [--timesteps 20000] [--swarms 8 32 128] [--threads 1 2] [--env-threads 1 2]
+    python benchmarks/bench_training.py [--timesteps 200000] [--swarms 8 32 128] [--threads 1 2] [--env-threads 1 2]
 
 For each (torch threads, env threads, swarms) trains residual PPO on the paper scenario in
 ``residual_velocity`` mode for ``--timesteps`` with the library's default PPO settings
@@ -9,6 +9,12 @@ steps/s and the share of training wall time spent inside the env (SB3VecEnv step
 "env threads" is ``FormationSim.threads`` (``TrainConfig.env_threads``): the swarms' chunks
 stepped in parallel on numba's thread pool, while torch waits; 1 and 1 is one core's work.
 Prints a markdown table and writes ``benchmarks/results/training.json``.
+
+The default 2e5 steps (4 PPO iterations at 128 swarms, 65 at 8; 5-15 s a run) keep the
+one-time costs of a run (the first reset, the first calls of the kernels and of torch) small
+against the steady state that a training run of 1e6 steps and more sees: at 32 swarms they
+were about 30 ms of the env's 190 ms in a 2e4-step run, and at 128 swarms such a run is a
+single rollout and update.
 """
 
 from __future__ import annotations
@@ -23,7 +29,7 @@ from quadformation_env.training import TrainConfig, train
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--timesteps", type=float, default=2e4)
+    ap.add_argument("--timesteps", type=float, default=2e5)
     ap.add_argument("--swarms", type=int, nargs="+", default=[8, 32, 128])
     ap.add_argument("--threads", type=int, nargs="+", default=[1, 2], help="torch threads")
     ap.add_argument("--env-threads", type=int, nargs="+", default=[1, 2], help="FormationSim.threads")
