@@ -1,6 +1,7 @@
 """The env's step with other work between the steps, as inside PPO training.
 
-    python benchmarks/bench_between.py [--swarms 32] [--threads 1 2] [--steps 500] [--repeat 3]
+    python benchmarks/bench_between.py [--swarms 32] [--threads 1 2] [--kinds ...] [--steps 500] [--repeat 3]
+                                        [--name between]
 
 ``SB3VecEnv`` in ``residual_velocity`` mode (paper scenario, the info keys the training uses,
 zero actions), stepped in a loop with one kind of work between two steps:
@@ -15,7 +16,7 @@ zero actions), stepped in a loop with one kind of work between two steps:
 
 Only the env's step is timed: microseconds per agent step (one row of one step), the best of
 ``--repeat`` runs of ``--steps`` steps after a warm-up. Prints a markdown table and writes
-``benchmarks/results/between.json``.
+``benchmarks/results/<--name>.json`` (default ``between``).
 """
 
 from __future__ import annotations
@@ -32,8 +33,8 @@ from quadformation_env.wrappers.sb3 import SB3VecEnv
 KINDS = ("none", "busy 2 ms", "mlp", "sweep 4 MB")
 
 
-def _between(kind: str):
-    """A callable ``f(obs)`` doing the named work."""
+def _between(kind: str, obs_dim: int, action_dim: int):
+    """A callable ``f(obs)`` doing the named work (``obs``: ``(rows, obs_dim)`` float32)."""
     if kind == "none":
         return lambda obs: None
     if kind == "busy 2 ms":
@@ -55,7 +56,8 @@ def _between(kind: str):
 
         torch.set_num_threads(1)
         nets = [torch.nn.Sequential(torch.nn.Linear(d_in, 64), torch.nn.Tanh(), torch.nn.Linear(64, 64),
-                                    torch.nn.Tanh(), torch.nn.Linear(64, d_out)) for d_in, d_out in ((42, 3), (42, 1))]
+                                    torch.nn.Tanh(), torch.nn.Linear(64, d_out))
+                for d_in, d_out in ((obs_dim, action_dim), (obs_dim, 1))]
 
         def mlp(obs):
             with torch.no_grad():
@@ -72,7 +74,7 @@ def measure(swarms: int, threads: int, kind: str, steps: int, repeat: int) -> fl
                     action_mode="residual_velocity", threads=threads)
     obs = env.reset()
     actions = np.zeros((env.num_envs, env.core.action_dim), np.float32)
-    work = _between(kind)
+    work = _between(kind, obs.shape[1], env.core.action_dim)
     for _ in range(20):  # warm-up: the kernels' first calls, the thread pool
         work(obs)
         obs = env.step(actions)[0]
@@ -92,20 +94,22 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--swarms", type=int, default=32)
     ap.add_argument("--threads", type=int, nargs="+", default=[1, 2], help="FormationSim.threads")
+    ap.add_argument("--kinds", nargs="+", default=list(KINDS), choices=KINDS, help="work between the steps")
     ap.add_argument("--steps", type=int, default=500)
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--name", default="between", help="result file name (<out>/<name>.json)")
     ap.add_argument("--out", default="benchmarks/results")
     args = ap.parse_args()
     rows = []
     print(f"| between two steps ({args.swarms} swarms) | " + " | ".join(f"threads={k}" for k in args.threads) + " |")
     print("|---|" + "---|" * len(args.threads))
-    for kind in KINDS:
+    for kind in args.kinds:
         us = [measure(args.swarms, k, kind, args.steps, args.repeat) for k in args.threads]
         rows += [{"between": kind, "threads": k, "us_per_agent_step": u} for k, u in zip(args.threads, us, strict=True)]
         print(f"| {kind} | " + " | ".join(f"{u:.2f} us" for u in us) + " |", flush=True)
     os.makedirs(args.out, exist_ok=True)
     write_json({"swarms": args.swarms, "mode": "residual_velocity", "steps": args.steps, "repeat": args.repeat,
-                "rows": rows}, os.path.join(args.out, "between.json"))
+                "rows": rows}, os.path.join(args.out, f"{args.name}.json"))
 
 
 if __name__ == "__main__":
