@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import os
 import pickle
 import subprocess
 import sys
@@ -198,6 +199,33 @@ def test_same_seed_same_rollout_in_fresh_interpreters():
     out = [subprocess.run([sys.executable, "-c", ROLLOUT], capture_output=True, text=True, check=True).stdout
            for _ in range(2)]
     assert out[0] == out[1] and len(out[0]) > 100
+
+
+SIGNALS = """
+import hashlib, numpy as np, quadformation_env as qf
+from quadformation_env.envs import FormationSim
+h = hashlib.sha1()
+for name in ("tetrahedron", "gusty_wind"):  # the ideal-actuator kernel and the actuator/wind one
+    core = FormationSim(qf.make_scenario(name), 2, action_mode="wrench")
+    core.reset([np.random.default_rng(5 + k) for k in range(2)])
+    rng = np.random.default_rng(3)
+    for _ in range(40):
+        r = core.step(core.hover_action() + 0.05 * rng.standard_normal(core.hover_action().shape))
+        h.update(np.ascontiguousarray(r.signals).tobytes())
+print(h.hexdigest())
+"""
+
+
+@pytest.mark.slow
+def test_compiling_process_and_cache_loading_process_agree(tmp_path):
+    """Bitwise the same constraint signals from the process that compiles the kernels (an
+    empty numba cache) and from one that loads them from that cache. Until ``_tilt_cosine``
+    set ``fastmath=False`` it inherited the ``contract`` of whichever kernel compiled it
+    first, and this gave ``margin_overturn`` 1 ulp apart between the two processes."""
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "numba_cache"))
+    out = [subprocess.run([sys.executable, "-c", SIGNALS], capture_output=True, text=True, check=True,
+                          env=env).stdout for _ in range(2)]
+    assert out[0] == out[1] and len(out[0].strip()) == 40
 
 
 def test_envs_and_factories_pickle():

@@ -223,12 +223,16 @@ def _begin(b, n, ne, accumulate, status, min_pair_dist, min_b3z, max_edge_len, f
     return status[b] == STATUS_OK
 
 
-@nb.njit(cache=True, error_model="numpy")
+@nb.njit(cache=True, error_model="numpy", fastmath=False)
 def _tilt_cosine(qx, qy):
     """``b3_z = 1 - 2 (q_x^2 + q_y^2) = cos(phi) cos(theta)`` of a unit quaternion, every
-    operation rounded on its own: compiled without ``fastmath`` and not inlined by numba, so
-    that the reported tilt margin does not depend on which product a calling kernel's
-    ``contract`` fuses (it did, by 1 ulp, with the compile order and the batch)."""
+    operation rounded on its own, so that the reported tilt margin does not depend on which
+    product a calling kernel's ``contract`` fuses (it did, by 1 ulp, with the compile order
+    and the batch). Not inlined by numba, and ``fastmath=False`` given explicitly: a function
+    that leaves ``fastmath`` unset inherits its caller's (numba's ``inherit_if_not_set``), so
+    it was compiled with ``contract`` or without depending on which kernel compiled it first
+    in a process, and a process that loaded the kernels from the cache could report a margin
+    1 ulp away from the process that had compiled them."""
     return 1.0 - 2.0 * (qx * qx + qy * qy)
 
 
