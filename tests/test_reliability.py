@@ -208,9 +208,9 @@ h = hashlib.sha1()
 for name in ("tetrahedron", "gusty_wind"):  # the ideal-actuator kernel and the actuator/wind one
     core = FormationSim(qf.make_scenario(name), 2, action_mode="wrench")
     core.reset([np.random.default_rng(5 + k) for k in range(2)])
-    rng = np.random.default_rng(3)
+    hover, rng = core.hover_action(), np.random.default_rng(3)
     for _ in range(40):
-        r = core.step(core.hover_action() + 0.05 * rng.standard_normal(core.hover_action().shape))
+        r = core.step(hover + 0.05 * rng.standard_normal(hover.shape))
         h.update(np.ascontiguousarray(r.signals).tobytes())
 print(h.hexdigest())
 """
