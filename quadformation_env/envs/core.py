@@ -246,6 +246,11 @@ class FormationSim:
         self.terminate_on = tuple(c.terminate_on)
         sn = scenario.sensor_noise
         self.noise = np.array([sn.pos, sn.vel, sn.att, sn.rate, sn.target], dtype=np.float64)
+        # The initial state's fixed part, once: the nominal positions (N, 3) and attitudes as unit
+        # quaternions (N, 4), which a reset copies (it draws only the jitter and random tilts)
+        ini = scenario.initial
+        self._pos0 = np.asarray(ini.positions, dtype=np.float64).copy()
+        self._quat0 = rotation_to_quaternion(ini.nominal_rotations())
 
         self.obs_dim = ol.obs_dim(k, with_expert=action_mode in RESIDUAL_MODES)
         self.action_dim = 3 if action_mode == "residual_velocity" else 4
@@ -479,19 +484,18 @@ class FormationSim:
         b = self.num_swarms
         mask = np.ones(b, dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
         ini = self.scenario.initial
-        r_nom = ini.nominal_rotations()
         idx = np.flatnonzero(mask)
         for bi in idx:  # only at reset: per-swarm generators keep rows independent of B
             rng = rngs[bi]
-            pos = np.asarray(ini.positions, dtype=np.float64).copy()
-            if ini.position_jitter > 0:
-                pos += rng.uniform(-ini.position_jitter, ini.position_jitter, size=pos.shape)
-            rot = r_nom
-            if ini.random_tilt_deg is not None:
-                rot = _random_upright(rng, self.n, math.radians(ini.random_tilt_deg))
             self.x[bi] = 0.0
-            self.x[bi, :, 0:3] = pos
-            self.x[bi, :, 6:10] = rotation_to_quaternion(rot)
+            self.x[bi, :, 0:3] = self._pos0
+            if ini.position_jitter > 0:
+                self.x[bi, :, 0:3] += rng.uniform(-ini.position_jitter, ini.position_jitter, size=self._pos0.shape)
+            if ini.random_tilt_deg is None:
+                self.x[bi, :, 6:10] = self._quat0
+            else:
+                self.x[bi, :, 6:10] = rotation_to_quaternion(_random_upright(rng, self.n,
+                                                                             math.radians(ini.random_tilt_deg)))
             self.phase[bi] = rng.uniform(0.0, self.scenario.disturbance_phase_range) if (
                 self.scenario.disturbance_phase_range > 0
             ) else 0.0
