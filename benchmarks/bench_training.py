@@ -8,7 +8,16 @@ For each (torch threads, env threads, swarms) trains residual PPO on the paper s
 steps/s and the share of training wall time spent inside the env (SB3VecEnv step/reset).
 "env threads" is ``FormationSim.threads`` (``TrainConfig.env_threads``): the swarms' chunks
 stepped in parallel on numba's thread pool, while torch waits; 1 and 1 is one core's work.
-Prints a markdown table and writes ``benchmarks/results/training.json``.
+Prints a markdown table and writes ``benchmarks/results/<name>.json``.
+
+Pure PPO as ``agents/train_ppo.py`` trains it (wrench mode, the action layer not zeroed, its
+initial log std of -1)::
+
+    python benchmarks/bench_training.py --mode wrench --log-std-init -1 --name training_wrench
+
+A pure PPO policy that is still learning crashes early and often, so episode ends (the
+partial resets of SB3's autoreset) are part of the env's time there; ``bench_reset.py``
+times one.
 
 The default 2e5 steps (4 PPO iterations at 128 swarms, 65 at 8; 5-15 s a run) keep the
 one-time costs of a run (the first reset, the first calls of the kernels and of torch) small
@@ -36,6 +45,8 @@ def main() -> None:
     ap.add_argument("--mode", default="residual_velocity")
     ap.add_argument("--batch-size", type=int, default=None, help="PPO minibatch (default: the library's)")
     ap.add_argument("--n-epochs", type=int, default=None, help="PPO epochs (default: the library's)")
+    ap.add_argument("--log-std-init", type=float, default=None,
+                    help="initial log std of the policy (default: the library's; agents/train_ppo.py uses -1)")
     ap.add_argument("--name", default="training", help="result file name (benchmarks/results/<name>.json)")
     ap.add_argument("--out", default="benchmarks/results")
     args = ap.parse_args()
@@ -51,7 +62,8 @@ def main() -> None:
                                       torch_threads=threads, env_threads=env_threads, eval_every=0,
                                       checkpoint_every=0, verbose=0,
                                       **{k: v for k, v in (("batch_size", args.batch_size),
-                                                           ("n_epochs", args.n_epochs)) if v is not None})
+                                                           ("n_epochs", args.n_epochs),
+                                                           ("log_std_init", args.log_std_init)) if v is not None})
                     t = train(cfg).timing
                 rows.append({"swarms": swarms, "torch_threads": threads, "env_threads": env_threads,
                              "steps_per_s": t["steps_per_s"], "env_share": t["env_share"],
