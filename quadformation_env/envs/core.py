@@ -246,11 +246,7 @@ class FormationSim:
         self.terminate_on = tuple(c.terminate_on)
         sn = scenario.sensor_noise
         self.noise = np.array([sn.pos, sn.vel, sn.att, sn.rate, sn.target], dtype=np.float64)
-        # The initial state's fixed part, once: the nominal positions (N, 3) and attitudes as unit
-        # quaternions (N, 4), which a reset copies (it draws only the jitter and random tilts)
-        ini = scenario.initial
-        self._pos0 = np.asarray(ini.positions, dtype=np.float64).copy()
-        self._quat0 = rotation_to_quaternion(ini.nominal_rotations())
+        self._nominal_pose()
 
         self.obs_dim = ol.obs_dim(k, with_expert=action_mode in RESIDUAL_MODES)
         self.action_dim = 3 if action_mode == "residual_velocity" else 4
@@ -616,7 +612,17 @@ class FormationSim:
     def __setstate__(self, state: dict) -> None:
         state.setdefault("_threads", 1)  # pickled before the option existed
         self.__dict__.update(state)
+        if "_quat0" not in state:  # pickled before reset kept the nominal pose
+            self._nominal_pose()
         self._fused_arguments()
+
+    def _nominal_pose(self) -> None:
+        """The initial state's fixed part, computed once: the nominal positions ``(N, 3)`` (m,
+        world) and attitudes as unit quaternions ``(N, 4)`` after the overturn clip, which
+        :meth:`reset` copies (it draws only the position jitter and random tilts)."""
+        ini = self.scenario.initial
+        self._pos0 = np.asarray(ini.positions, dtype=np.float64).copy()
+        self._quat0 = rotation_to_quaternion(ini.nominal_rotations())
 
     def _fused_arguments(self) -> None:
         """The persistent arguments of :func:`envs.fused.advance`, packed once into a
