@@ -267,11 +267,16 @@ def test_close_is_idempotent_and_reset_reopens():
 @pytest.mark.slow
 @pytest.mark.parametrize("view", ["parallel", "vector"])
 def test_soak_short(view):
-    """A shorter version of ``benchmarks/soak.py``: 60k env steps with autoreset."""
+    """A shorter version of ``benchmarks/soak.py``: 60k env steps with autoreset.
+
+    Drift: the soaked env steps no slower than twice a fresh one, the two stepped in
+    alternating blocks. (The first against the last tenth of the run compared the host's
+    speed at two moments as well: on a host whose speed doubled or halved for seconds at a
+    time, it failed with either code.)"""
     from quadformation_env.reliability import soak
 
     r = soak(view, 60_000, num_envs=16)
     assert r.nonfinite == 0
     assert r.episodes > 100 and r.terminations > 0
     assert r.memory_end_kib - r.memory_start_kib < 2048  # no growth beyond 2 MiB over the run
-    assert r.step_time_last_us < 2.0 * r.step_time_first_us  # no drift
+    assert r.step_time_soaked_us < 2.0 * r.step_time_fresh_us  # no drift
