@@ -270,9 +270,10 @@ def test_soak_short(view):
     """A shorter version of ``benchmarks/soak.py``: 60k env steps with autoreset.
 
     Drift: the soaked env steps no slower than twice a fresh one, the two stepped in
-    alternating blocks. (The first against the last tenth of the run compared the host's
-    speed at two moments as well: on a host whose speed doubled or halved for seconds at a
-    time, it failed with either code.)"""
+    alternating blocks. (The first against the last tenth of the run also compared the
+    host's speed at two moments, and failed in CI on a host whose speed doubled or halved for
+    seconds at a time.) A slowdown of the whole process, shared by both envs, is not caught
+    by this; growing memory is, by the tracemalloc check."""
     from quadformation_env.reliability import soak
 
     r = soak(view, 60_000, num_envs=16)
