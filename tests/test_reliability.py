@@ -228,6 +228,81 @@ def test_compiling_process_and_cache_loading_process_agree(tmp_path):
     assert out[0] == out[1] and len(out[0].strip()) == 40
 
 
+def _package_kernels():
+    """Every numba dispatcher defined in the package (modules that import, SB3's optional)."""
+    import importlib
+    import pkgutil
+
+    from numba.core.registry import CPUDispatcher
+
+    kernels = {}
+    for info in pkgutil.walk_packages(qf.__path__, "quadformation_env."):
+        try:
+            mod = importlib.import_module(info.name)
+        except ImportError:
+            continue
+        for obj in vars(mod).values():
+            if isinstance(obj, CPUDispatcher) and obj.py_func.__module__.startswith("quadformation_env"):
+                kernels[(obj.py_func.__module__, obj.py_func.__qualname__)] = obj
+    return kernels
+
+
+def _callees(kernel):
+    """The dispatchers a kernel's source names, directly or as ``module.name`` (static)."""
+    import types
+
+    from numba.core.registry import CPUDispatcher
+
+    def names(code):
+        out = set(code.co_names)
+        for const in code.co_consts:
+            if isinstance(const, types.CodeType):
+                out |= names(const)
+        return out
+
+    glb, used = kernel.py_func.__globals__, names(kernel.py_func.__code__)
+    found = []
+    for name in used:
+        obj = glb.get(name)
+        if isinstance(obj, CPUDispatcher):
+            found.append(obj)
+        elif isinstance(obj, types.ModuleType):
+            found += [getattr(obj, a) for a in used if isinstance(getattr(obj, a, None), CPUDispatcher)]
+    return found
+
+
+def test_no_kernel_inherits_fastmath_from_its_caller():
+    """A jitted function that leaves ``fastmath`` unset is compiled with the flags of the
+    caller being compiled (numba's ``Flags.inherit_if_not_set``), so a function called from a
+    ``fastmath`` kernel and from elsewhere compiles to whichever variant the process needed
+    first: results that depend on the compile order (the 1-ulp ``margin_overturn`` that
+    ``_tilt_cosine`` gave before it set ``fastmath=False``). Every function a ``fastmath`` kernel reaches
+    must therefore set ``fastmath`` itself, ``False`` included, unless it is
+    ``inline="always"`` (its code becomes the caller's, with the caller's flags; what it calls
+    is then checked as the caller's). The compile-order slow test above checks two scenarios'
+    outputs; this checks the call graph."""
+    kernels = _package_kernels()
+    assert len(kernels) > 50  # the walk found the package's kernels
+    unset = {}
+    for root in kernels.values():
+        if not root.targetoptions.get("fastmath"):
+            continue
+        stack, seen = [root], set()
+        while stack:
+            k = stack.pop()
+            if id(k) in seen:
+                continue
+            seen.add(id(k))
+            for c in _callees(k):
+                explicit = "fastmath" in c.targetoptions
+                inlined = c.targetoptions.get("inline") == "always"
+                if not explicit and not inlined:
+                    unset.setdefault(c.py_func.__qualname__, set()).add(root.py_func.__qualname__)
+                if inlined or not explicit:
+                    stack.append(c)
+    assert not unset, f"set fastmath explicitly on these (callee: fastmath kernels reaching it): {unset}"
+
+
 def test_envs_and_factories_pickle():
     for make in (lambda: qf.parallel_env("paper"), lambda: qf.vector_env(2, "paper"),
                  lambda: qf.parallel_env("paper", action_mode="residual")):
