@@ -3,15 +3,19 @@
 from __future__ import annotations
 
 import dataclasses
+import importlib
 import os
 import pickle
+import pkgutil
 import subprocess
 import sys
+import types
 
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from numba.core.registry import CPUDispatcher
 
 import quadformation_env as qf
 from quadformation_env.dynamics import NO_DISTURBANCE, VehicleParams
@@ -230,11 +234,6 @@ def test_compiling_process_and_cache_loading_process_agree(tmp_path):
 
 def _package_kernels():
     """Every numba dispatcher defined in the package (modules that import, SB3's optional)."""
-    import importlib
-    import pkgutil
-
-    from numba.core.registry import CPUDispatcher
-
     kernels = {}
     for info in pkgutil.walk_packages(qf.__path__, "quadformation_env."):
         try:
@@ -249,9 +248,6 @@ def _package_kernels():
 
 def _callees(kernel):
     """The dispatchers a kernel's source names, directly or as ``module.name`` (static)."""
-    import types
-
-    from numba.core.registry import CPUDispatcher
 
     def names(code):
         out = set(code.co_names)
@@ -276,8 +272,8 @@ def test_no_kernel_inherits_fastmath_from_its_caller():
     caller being compiled (numba's ``Flags.inherit_if_not_set``), so a function called from a
     ``fastmath`` kernel and from elsewhere compiles to whichever variant the process needed
     first: results that depend on the compile order (the 1-ulp ``margin_overturn`` that
-    ``_tilt_cosine`` gave before it set ``fastmath=False``). Every function a ``fastmath`` kernel reaches
-    must therefore set ``fastmath`` itself, ``False`` included, unless it is
+    ``_tilt_cosine`` gave before it set ``fastmath=False``). Every function a ``fastmath``
+    kernel reaches must therefore set ``fastmath`` itself, ``False`` included, unless it is
     ``inline="always"`` (its code becomes the caller's, with the caller's flags; what it calls
     is then checked as the caller's). The compile-order slow test above checks two scenarios'
     outputs; this checks the call graph."""
@@ -298,7 +294,7 @@ def test_no_kernel_inherits_fastmath_from_its_caller():
                 inlined = c.targetoptions.get("inline") == "always"
                 if not explicit and not inlined:
                     unset.setdefault(c.py_func.__qualname__, set()).add(root.py_func.__qualname__)
-                if inlined or not explicit:
+                if inlined or not explicit:  # compiled with the root's flags: what it calls is too
                     stack.append(c)
     assert not unset, f"set fastmath explicitly on these (callee: fastmath kernels reaching it): {unset}"
 
