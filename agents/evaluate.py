@@ -28,6 +28,12 @@ logic is :mod:`quadformation_env.rl_eval`; outputs in ``--out``: ``results.md``,
 3D replay (:mod:`quadformation_env.replay`) of the first held-out seed of ``--video-policy``
 (default: the first policy evaluated). Progress (a bar per policy in simulated seconds) goes to
 stderr, the table to stdout.
+
+``--ray-address`` (``local`` starts Ray here, ``auto`` joins the running cluster) splits every
+policy's held-out seeds over Ray tasks (:func:`quadformation_env.distributed.evaluate`,
+``--chunks`` per policy, default one per CPU); the per-episode results are those of the
+single-process run. ``--model`` also takes the ``best/`` or ``final/`` of an RLlib run
+(``agents/train_rllib.py`` exports them in the same form).
 """
 
 from __future__ import annotations
@@ -98,6 +104,10 @@ class Args:
     """write an interactive 3D replay (self-contained HTML) of the first held-out seed of --video-policy"""
     video_policy: str | None = None
     """the policy (its row label, e.g. expert, residual_ppo) of --video and --replay (default: the first)"""
+    ray_address: str | None = None
+    """split each policy's seeds over Ray tasks: local (start Ray here), auto (the running cluster), host:port"""
+    chunks: int | None = None
+    """Ray tasks per policy (default: the cluster's CPUs)"""
 
 
 def _run_label(path: str) -> str:
@@ -260,10 +270,20 @@ def main(args: Args) -> rl_eval.EvalResult:
         bars.close()
         status(f"  {name}: {pe.episodes} episodes in {pe.wall_time:.1f} s")
 
-    try:
-        result = rl_eval.evaluate(specs, args.scenario, seeds, args.duration, progress=progress, on_step=bars)
-    finally:
-        bars.close()
+    if args.ray_address:
+        from quadformation_env import distributed
+
+        remote = {k: dataclasses.replace(s, model_dir=os.path.abspath(s.model_dir)) if s.model_dir else s
+                  for k, s in specs.items()}  # the workers' working folder may differ
+        result = distributed.evaluate(remote, args.scenario, seeds, args.duration, chunks=args.chunks,
+                                      address=args.ray_address, progress=progress)
+        for k, pe in result.policies.items():
+            pe.spec = specs[k].describe()
+    else:
+        try:
+            result = rl_eval.evaluate(specs, args.scenario, seeds, args.duration, progress=progress, on_step=bars)
+        finally:
+            bars.close()
     for kind in ("residual", "residual_ppo", "ppo"):
         for off in (False, True):
             runs = [k for k in specs if k.startswith(kind + "[") and k.endswith("[safety off]") == off]

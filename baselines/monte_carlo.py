@@ -9,6 +9,11 @@ batch) goes to stderr, the table to stdout::
 
     python baselines/monte_carlo.py --runs 200
     python baselines/monte_carlo.py --runs 50 --duration 30 --scenario tetrahedron
+    python baselines/monte_carlo.py --runs 2000 --ray-address auto     # split over a Ray cluster's CPUs
+
+``--ray-address`` (``local`` starts Ray here, ``auto`` joins the running cluster) splits the
+swarms over Ray tasks (:func:`quadformation_env.distributed.monte_carlo`, ``--chunks`` of them,
+default one per CPU); the results are those of the single batch for the same seeds.
 """
 
 from __future__ import annotations
@@ -34,6 +39,10 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--phase-range", type=float, default=math.pi, help="disturbance phase range, s")
     p.add_argument("--out", default=os.path.join("outputs", "monte_carlo"), help="output folder")
     p.add_argument("--no-plots", action="store_true", help="skip the histogram figure")
+    p.add_argument("--ray-address", default=None,
+                   help="split the swarms over Ray tasks: local (start Ray here), auto (the running cluster), "
+                   "host:port")
+    p.add_argument("--chunks", type=int, default=None, help="Ray tasks (default: the cluster's CPUs)")
     return p.parse_args(argv)
 
 
@@ -41,10 +50,16 @@ def main(argv=None) -> int:
     args = parse_args(argv)
     status(f"monte_carlo: {args.runs} swarms of '{args.scenario}' in one batch, {args.duration:g} s each; "
            f"outputs to {args.out}")
-    with SimTimeBar(f"{args.runs} swarms") as on_step:
-        res = monte_carlo(args.scenario, args.runs, duration=args.duration, seed=args.seed,
-                          position_jitter=args.jitter, max_tilt_deg=args.max_tilt, phase_range=args.phase_range,
-                          on_step=on_step)
+    kw = dict(duration=args.duration, seed=args.seed, position_jitter=args.jitter, max_tilt_deg=args.max_tilt,
+              phase_range=args.phase_range)
+    if args.ray_address:
+        from quadformation_env import distributed
+
+        res = distributed.monte_carlo(args.scenario, args.runs, chunks=args.chunks, address=args.ray_address,
+                                      on_done=lambda i, r: status(f"  chunk {i}: {r.runs} swarms done"), **kw)
+    else:
+        with SimTimeBar(f"{args.runs} swarms") as on_step:
+            res = monte_carlo(args.scenario, args.runs, on_step=on_step, **kw)
     summary = res.summary()
     print(f"## Monte Carlo: {res.runs} runs of '{args.scenario}', {args.duration:g} s\n")
     print(format_table({k: v for k, v in summary.items() if k != "settings"}))

@@ -8,6 +8,7 @@ one's simulated time) goes to stderr, the table to stdout::
     python baselines/scenario_table.py                        # registry + stress rows, 4 runs each
     python baselines/scenario_table.py --scenarios paper mismatch --runs 8
     python baselines/scenario_table.py --no-stress --out outputs/scenario_table
+    python baselines/scenario_table.py --runs 64 --ray-address auto   # every scenario's runs over a Ray cluster
 
 Episode lengths are each scenario's own (60 s) except ``swarm9`` (40 s) and the stress rows
 (30 s); ``--duration`` sets one length for all.
@@ -35,6 +36,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--seed", type=int, default=0, help="base seed")
     p.add_argument("--duration", type=float, default=None, help="one episode length for all, s")
     p.add_argument("--out", default=os.path.join("outputs", "scenario_table"), help="output folder")
+    p.add_argument("--ray-address", default=None, help="split every scenario's runs over Ray tasks: local (start "
+                   "Ray here), auto (the running cluster), host:port (quadformation_env.distributed)")
+    p.add_argument("--chunks", type=int, default=None, help="Ray tasks per scenario (default: CPUs / scenarios)")
     return p.parse_args(argv)
 
 
@@ -44,6 +48,13 @@ def main(argv=None) -> int:
     durations = None if args.duration is None else {n: args.duration for n in names}
     t0 = time.perf_counter()
     status(f"scenario_table: {len(names)} scenarios, {args.runs} swarms each; outputs to {args.out}")
+    if args.ray_address:
+        from quadformation_env import distributed
+
+        results = distributed.scenario_table(names, runs=args.runs, seed=args.seed, durations=durations,
+                                             chunks=args.chunks, address=args.ray_address,
+                                             progress=lambda res: status(f"  {res.name}: {res.wall_s:.1f} s"))
+        return report(args, results, time.perf_counter() - t0)
     index = {name: k for k, name in enumerate(names)}
     with bar(len(names), "scenarios", "scenario", bar_format="{desc}: {percentage:3.0f}%|{bar}| "
              "{n:.1f}/{total} [{elapsed}<{remaining}, {rate_fmt}{postfix}]") as progress_bar:
@@ -58,8 +69,12 @@ def main(argv=None) -> int:
 
         results = scenario_table(names, runs=args.runs, seed=args.seed, durations=durations, progress=progress,
                                  on_step=on_step)
+    return report(args, results, time.perf_counter() - t0)
+
+
+def report(args: argparse.Namespace, results, total: float) -> int:
+    """Print the table and write ``scenario_table.md`` and ``scenario_table.json`` into ``args.out``."""
     md = format_markdown(results)
-    total = time.perf_counter() - t0
     print(f"## the expert across the scenarios ({args.runs} runs each, seeds {args.seed}..{args.seed + args.runs - 1}, "
           f"{total:.0f} s wall)\n")
     print(md)
