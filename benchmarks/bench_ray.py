@@ -1,7 +1,7 @@
 """Ray on one machine: RLlib env-runner throughput, Monte Carlo local against Ray, overhead per task.
 
     python benchmarks/bench_ray.py                       # about 4 minutes on 2 cores; benchmarks/results/ray.{md,json}
-    python benchmarks/bench_ray.py --runners 1 2 --iterations 3 --mc-runs 64 --mc-duration 30
+    python benchmarks/bench_ray.py --runners 1 2 --iterations 3 --mc-runs 256 --mc-duration 60
 
 Three measurements, each on a local Ray instance of ``--cpus`` CPUs (default: all):
 
@@ -18,7 +18,7 @@ Three measurements, each on a local Ray instance of ``--cpus`` CPUs (default: al
 * **Monte Carlo**: :func:`quadformation_env.evaluation.monte_carlo` of ``--mc-runs`` swarms of
   ``"paper"`` for ``--mc-duration`` s in this process, against
   :func:`quadformation_env.distributed.monte_carlo` with one chunk per CPU (Ray already
-  started; the start is reported apart). The results are checked equal.
+  started, its workers warm; the start is reported apart). The results are checked equal.
 * **Overhead per task**: ``--tasks`` tasks of a function that returns at once through
   :func:`quadformation_env.distributed.map_chunks` (submission, scheduling, a result back),
   wall time per task with the workers already started.
@@ -78,7 +78,8 @@ def bench_runners(runners: int, iterations: int) -> dict:
         algo.train()
         iter_rates.append(rollout / (time.perf_counter() - t0))
     algo.stop()
-    return {"env_runners": runners, "swarms_per_runner": c.num_envs // max(1, runners),
+    return {"load_average": list(os.getloadavg()), "env_runners": runners,
+            "swarms_per_runner": c.num_envs // max(1, runners),
             "agent_steps_per_iteration": rollout,
             "sampling_agent_steps_per_s": float(np.median(sample_rates)),
             "iteration_agent_steps_per_s": float(np.median(iter_rates)), "iterations": iterations}
@@ -89,8 +90,8 @@ def main() -> None:
     p.add_argument("--cpus", type=int, default=None, help="CPUs of the local Ray instance (default: all)")
     p.add_argument("--runners", type=int, nargs="+", default=[1, 2], help="env-runner counts to measure")
     p.add_argument("--iterations", type=int, default=3, help="measured PPO iterations per runner count")
-    p.add_argument("--mc-runs", type=int, default=64, help="Monte Carlo swarms")
-    p.add_argument("--mc-duration", type=float, default=30.0, help="Monte Carlo episode length, s")
+    p.add_argument("--mc-runs", type=int, default=256, help="Monte Carlo swarms")
+    p.add_argument("--mc-duration", type=float, default=60.0, help="Monte Carlo episode length, s")
     p.add_argument("--tasks", type=int, default=200, help="no-op tasks for the overhead per task")
     p.add_argument("--out", default=os.path.join("benchmarks", "results"))
     args = p.parse_args()
@@ -124,13 +125,15 @@ def main() -> None:
     t0 = time.perf_counter()
     loc = monte_carlo("paper", args.mc_runs, duration=args.mc_duration, seed=0)
     local_s = time.perf_counter() - t0
-    distributed.map_chunks(_noop, [{}] * cpus)  # workers started and the package imported
+    # workers started, the package imported and the kernels loaded from the cache
+    distributed.monte_carlo("paper", cpus, duration=1.0, seed=0, chunks=cpus)
     t0 = time.perf_counter()
     rem = distributed.monte_carlo("paper", args.mc_runs, duration=args.mc_duration, seed=0, chunks=cpus)
     ray_s = time.perf_counter() - t0
     same = json.dumps(to_jsonable(loc.per_run()), sort_keys=True) == json.dumps(to_jsonable(rem.per_run()),
                                                                                   sort_keys=True)
-    out["monte_carlo"] = {"runs": args.mc_runs, "duration_s": args.mc_duration, "chunks": cpus,
+    out["monte_carlo"] = {"load_average": list(os.getloadavg()), "runs": args.mc_runs, "duration_s": args.mc_duration,
+                          "chunks": cpus,
                           "local_s": local_s, "ray_s": ray_s, "speedup": local_s / ray_s, "results_equal": same}
     print(f"Monte Carlo {args.mc_runs} x {args.mc_duration:g} s: local {local_s:.1f} s, Ray ({cpus} chunks) "
           f"{ray_s:.1f} s, x{local_s / ray_s:.2f}, results equal: {same}")
@@ -139,6 +142,7 @@ def main() -> None:
     distributed.map_chunks(_noop, [{}] * args.tasks)
     per = (time.perf_counter() - t0) / args.tasks
     out["overhead_per_task_ms"] = 1e3 * per
+    out["overhead_load_average"] = list(os.getloadavg())
     print(f"overhead per task: {1e3 * per:.2f} ms ({args.tasks} no-op tasks)")
     out["load_average_at_end"] = list(os.getloadavg())
     ray.shutdown()
