@@ -7,9 +7,10 @@ still hold the old callee (or a module constant it froze in). At import, this mo
 the source files of the simulation layers and, when the hash differs from the one recorded
 beside the cache, deletes the package's cached kernels (``__pycache__/*.nbi, *.nbc``) so
 they are compiled afresh. It costs about a millisecond; a read-only installation is left
-alone. The modules of :data:`ABOVE_KERNELS` (the training and evaluation harness and the
-SB3 adapter) are left out of the hash: no kernel and no module a kernel imports imports
-them (``tests/test_layers.py`` checks it), so editing them keeps the cache.
+alone. The modules of :data:`ABOVE_KERNELS` (the training and evaluation harness, the Ray
+split and the SB3 and RLlib adapters) are left out of the hash: no kernel and no module a
+kernel imports imports them (``tests/test_layers.py`` checks it), so editing them keeps the
+cache.
 
 The first run after installing (or after such a drop) compiles the kernels, which takes
 minutes: :func:`compile_with_notice` says so on stderr before it starts and how long it took
@@ -26,7 +27,8 @@ from collections.abc import Callable, Iterable
 
 _STAMP = "kernel_sources.sha1"
 ABOVE_KERNELS = ("benchmark_policies.py", "evaluation.py", "plotting.py", "reliability.py", "rl_eval.py",
-                 "residual_study.py", "scenario_report.py", "training.py", "replay.py", "wrappers", "harness")
+                 "residual_study.py", "scenario_report.py", "training.py", "replay.py", "wrappers", "harness",
+                 "distributed.py", "rllib_training.py")
 """Top-level modules and folders of the package that no kernel depends on (not hashed)."""
 
 
