@@ -12,6 +12,7 @@ import sys
 
 import numpy as np
 import pytest
+from _scripts import load_script
 
 from quadformation_env.distributed import chunk_bounds
 
@@ -191,3 +192,28 @@ def test_rllib_resume_continues_the_iteration_count_and_exports_the_sb3_form(loc
     ref, _ = actor.predict(norm_rllib(obs))
     assert act.shape == (16, 3) and np.abs(ref).max() > 0
     np.testing.assert_allclose(act, ref, rtol=0, atol=1e-5)
+
+
+def test_scripts_ray_address_flags_give_the_local_results(local_ray, tmp_path, capsys):
+    ev = load_script("agents/evaluate.py", "evaluate_script")
+    kw = dict(policies=("expert", "hover"), episodes=2, duration=1.0, figures=False)
+    loc = ev.main(ev.Args(out=str(tmp_path / "loc"), **kw))
+    rem = ev.main(ev.Args(out=str(tmp_path / "ray"), ray_address="local", chunks=2, **kw))
+    assert _jsonable(loc.to_dict(timing=False)) == _jsonable(rem.to_dict(timing=False))
+
+    mc = load_script("baselines/monte_carlo.py", "monte_carlo_script")
+    common = ["--runs", "3", "--duration", "1", "--no-plots"]
+    assert mc.main([*common, "--out", str(tmp_path / "mc_loc")]) == 0
+    assert mc.main([*common, "--out", str(tmp_path / "mc_ray"), "--ray-address", "local", "--chunks", "2"]) == 0
+    runs = [json.load(open(tmp_path / d / "monte_carlo.json"))["per_run"] for d in ("mc_loc", "mc_ray")]
+    assert runs[0] == runs[1]
+
+    st = load_script("baselines/scenario_table.py", "scenario_table_script")
+    args = ["--scenarios", "paper", "--runs", "2", "--duration", "1"]
+    assert st.main([*args, "--out", str(tmp_path / "st_loc")]) == 0
+    assert st.main([*args, "--out", str(tmp_path / "st_ray"), "--ray-address", "local"]) == 0
+    rows = [json.load(open(tmp_path / d / "scenario_table.json"))["scenarios"] for d in ("st_loc", "st_ray")]
+    for r in rows:
+        for s in r:
+            s.pop("wall_s")
+    assert rows[0] == rows[1]
