@@ -55,6 +55,8 @@ class Args:
     """let the policy see the clock"""
     duration: float | None = D.duration
     """training episode length in s (None: the scenario's)"""
+    reward_target: float | None = D.reward_target
+    """weight of the interception term in the training reward (None: the scenario's)"""
     reward: tuple[str, ...] = D.reward
     """changes of the training reward, field=value of RewardWeights"""
     out: str = "runs/rllib_ppo"
@@ -69,6 +71,12 @@ class Args:
     """Adam learning rate"""
     gamma: float = D.gamma
     """discount per agent step"""
+    gae_lambda: float = D.gae_lambda
+    """GAE lambda"""
+    ent_coef: float = D.ent_coef
+    """entropy coefficient"""
+    clip_range: float = D.clip_range
+    """PPO clip range"""
     n_epochs: int = D.n_epochs
     """epochs per rollout"""
     net_arch: tuple[int, ...] = D.net_arch
@@ -93,8 +101,9 @@ def config_from_args(args: Args) -> TrainConfig:
     return TrainConfig(
         scenario=args.scenario, action_mode=args.action_mode, timesteps=args.timesteps, num_envs=args.num_envs,
         seed=args.seed, residual_scale=args.residual_scale, agent_dt=args.agent_dt, observe_time=args.observe_time,
-        duration=args.duration, reward=args.reward, n_steps=args.n_steps, batch_size=args.batch_size,
-        learning_rate=args.learning_rate, gamma=args.gamma, n_epochs=args.n_epochs, net_arch=args.net_arch,
+        duration=args.duration, reward_target=args.reward_target, reward=args.reward, n_steps=args.n_steps,
+        batch_size=args.batch_size, learning_rate=args.learning_rate, gamma=args.gamma, gae_lambda=args.gae_lambda,
+        ent_coef=args.ent_coef, clip_range=args.clip_range, n_epochs=args.n_epochs, net_arch=args.net_arch,
         log_std_init=args.log_std_init, eval_every=args.eval_every, eval_duration=args.eval_duration,
         checkpoint_every=args.checkpoint_every, keep_checkpoints=args.keep_checkpoints, out_dir=args.out,
         torch_threads=args.torch_threads,
