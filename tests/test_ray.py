@@ -52,6 +52,25 @@ def test_chunk_bounds_cover_the_seeds_in_order(n, k):
     assert max(sizes) - min(sizes) <= 1
 
 
+def test_train_rllib_script_passes_every_recipe_flag_to_the_config():
+    import dataclasses
+
+    from quadformation_env.training import TrainConfig
+
+    tr = load_script("agents/train_rllib.py", "train_rllib_script")
+    names = {f.name for f in dataclasses.fields(TrainConfig)}
+    changes = {"timesteps": 1234, "num_envs": 4, "seed": 9, "learning_rate": 1e-3, "gamma": 0.9, "gae_lambda": 0.8,
+               "ent_coef": 0.01, "clip_range": 0.3, "n_epochs": 2, "n_steps": 10, "batch_size": 64,
+               "log_std_init": -2.0, "eval_every": 7, "checkpoint_every": 8, "keep_checkpoints": 2,
+               "reward_target": 2.0, "duration": 30.0, "eval_duration": 20.0, "residual_scale": 0.5,
+               "agent_dt": 0.1, "net_arch": (32,), "reward": ("control=0.1",), "torch_threads": 2}
+    args = tr.Args(out="x", **changes)
+    c = tr.config_from_args(args)
+    assert c.out_dir == "x"
+    for k, v in changes.items():
+        assert k in names and getattr(c, k) == v, k
+
+
 # ----------------------------------------------------------------------------- RLlib env
 def test_rllib_env_passes_rllibs_checks_and_rows_map_to_the_sb3_adapter():
     pytest.importorskip("ray")
