@@ -57,7 +57,6 @@ count; ``progress.csv`` and ``evaluations.json`` are cut back to that step.
 from __future__ import annotations
 
 import csv
-import json
 import math
 import os
 import shutil
@@ -81,8 +80,8 @@ from .training import (
     remove_temporaries,
 )
 
-__all__ = ["RLLIB_FILE", "RLlibResult", "TorchActor", "build_ppo_config", "export_policy", "init_ray",
-           "latest_rllib_checkpoint", "train_rllib"]
+__all__ = ["RLLIB_FILE", "RLlibResult", "TorchActor", "build_ppo_config", "current_policy", "export_policy",
+           "init_ray", "latest_rllib_checkpoint", "train_rllib"]
 
 RLLIB_FILE = "rllib.json"
 STATE_FILE = "state.json"
@@ -314,6 +313,9 @@ class _ProgressCSV:
 
 @dataclass
 class RLlibResult:
+    """What :func:`train_rllib` returns: the run folder, the iteration and agent-step counts
+    reached, the best selection key, every selection evaluation and the ``timing.json`` dict."""
+
     out_dir: str
     iteration: int
     num_timesteps: int
@@ -532,8 +534,3 @@ def train_rllib(config: TrainConfig, num_env_runners: int = 1, *, resume: bool =
     algo.stop()
     return RLlibResult(out_dir=c.out_dir, iteration=iteration, num_timesteps=steps, best_key=best_key,
                        evaluations=evaluations, timing=timing)
-
-
-def read_json(path: str) -> Any:
-    with open(path) as fh:
-        return json.load(fh)
