@@ -58,13 +58,12 @@ def bench_env_alone(swarms: int, steps: int = 100) -> float:
 def bench_runners(runners: int, iterations: int) -> dict:
     from ray.rllib.execution.rollout_ops import synchronous_parallel_sample
 
-    from quadformation_env.rllib_training import _init_weights, build_ppo_config
+    from quadformation_env.rllib_training import build_ppo_config
     from quadformation_env.training import TrainConfig
 
     c = TrainConfig()
     rollout = c.n_steps * c.num_envs * 3
     algo = build_ppo_config(c, runners).build_algo()
-    _init_weights(algo, c)
     algo.train()  # warm-up: the workers' first episode, torch's first update
     sample_rates, iter_rates = [], []
     for _ in range(iterations):

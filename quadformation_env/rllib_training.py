@@ -57,6 +57,7 @@ count; ``progress.csv`` and ``evaluations.json`` are cut back to that step.
 from __future__ import annotations
 
 import csv
+import functools
 import math
 import os
 import shutil
@@ -143,6 +144,8 @@ def build_ppo_config(config: TrainConfig, num_env_runners: int = 1):
                   entropy_coeff=config.ent_coef, grad_clip=config.max_grad_norm, grad_clip_by="global_norm",
                   use_kl_loss=False, kl_coeff=0.0, vf_clip_param=math.inf)
         .rl_module(rl_module_spec=MultiRLModuleSpec(rl_module_specs={POLICY_ID: RLModuleSpec(model_config=model)}))
+        .callbacks(on_algorithm_init=functools.partial(_on_algorithm_init, log_std_init=float(config.log_std_init),
+                                                       zero_init=bool(config.zero_init)))
         .debugging(seed=config.seed, log_level="ERROR")
         .reporting(metrics_num_episodes_for_smoothing=config.num_envs * n)
     )
@@ -160,18 +163,20 @@ def _module(algo):
     return algo.learner_group._learner.module[POLICY_ID]
 
 
-def _init_weights(algo, config: TrainConfig) -> None:
-    """Set the initial log std to ``log_std_init`` and (residual modes) zero the action layer; push to the runners."""
+def _on_algorithm_init(*, algorithm, log_std_init: float, zero_init: bool, **kwargs) -> None:
+    """RLlib's ``on_algorithm_init`` callback: set the initial log std to ``log_std_init`` and
+    (``zero_init``) zero the action layer, then push the weights to the env runners. A restored
+    checkpoint overwrites both afterwards."""
     import torch
 
-    mod = _module(algo)
+    mod = _module(algorithm)
     with torch.no_grad():
-        mod.pi.log_std.fill_(float(config.log_std_init))
-        if config.zero_init:
+        mod.pi.log_std.fill_(log_std_init)
+        if zero_init:
             last = mod.pi.net.mlp[-1]
             last.weight.zero_()
             last.bias.zero_()
-    algo.env_runner_group.sync_weights(from_worker_or_learner_group=algo.learner_group, inference_only=True)
+    algorithm.env_runner_group.sync_weights(from_worker_or_learner_group=algorithm.learner_group, inference_only=True)
 
 
 class TorchActor:
@@ -402,7 +407,6 @@ def train_rllib(config: TrainConfig, num_env_runners: int = 1, *, resume: bool =
         progress = _ProgressCSV(os.path.join(c.out_dir, "progress.csv"), keep_until=steps)
         log(f"resumed {c.out_dir} at iteration {iteration}, {steps:,} agent-steps (RLlib's count: {algo.iteration})")
     else:
-        _init_weights(algo, c)
         steps, iteration, best_key, evaluations = 0, 0, None, []
         progress = _ProgressCSV(os.path.join(c.out_dir, "progress.csv"), keep_until=None)
 

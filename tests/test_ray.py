@@ -175,12 +175,21 @@ def test_ray_evaluate_and_scenario_table_equal_local(local_ray):
 def test_rllib_resume_continues_the_iteration_count_and_exports_the_sb3_form(local_ray, tmp_path):
     pytest.importorskip("stable_baselines3")
     from quadformation_env.benchmark_policies import ObsNormalizer, sb3_spec
-    from quadformation_env.rllib_training import current_policy, train_rllib
+    from quadformation_env.rllib_training import build_ppo_config, current_policy, train_rllib
     from quadformation_env.training import TrainConfig, load_model
 
     out = str(tmp_path / "run")
     base = dict(num_envs=2, n_steps=5, batch_size=30, n_epochs=1, eval_every=30, checkpoint_every=30,
                 eval_seeds=(1000,), eval_duration=1.0, duration=1.0, out_dir=out, progress_bar=False)
+    # a fresh algorithm starts at the zero residual with log std log_std_init, on the learner and the runners
+    algo = build_ppo_config(TrainConfig(timesteps=60, **base), 0).build_algo()
+    try:
+        actor, _ = current_policy(algo)
+        d = actor.observation_space.shape[0]
+        assert np.all(actor.predict(np.random.default_rng(0).normal(size=(5, d)).astype(np.float32))[0] == 0.0)
+        assert np.all(actor.log_std == -1.0)
+    finally:
+        algo.stop()
     first = train_rllib(TrainConfig(timesteps=60, **base), num_env_runners=0, log=lambda s: None)
     assert (first.iteration, first.num_timesteps) == (2, 60)
     with pytest.raises(FileExistsError):

@@ -1,6 +1,7 @@
 """A local multi-node Ray cluster (a head and one more node, each its own raylet and workers):
 a distributed Monte Carlo that loses a worker and still equals the local run, one RLlib
-training iteration, shutdown. Slow (about a minute on 2 cores once the kernels are cached)."""
+training iteration, a Tune grid of two trials, shutdown. Slow (under a minute on 2 cores once
+the kernels are cached)."""
 
 from __future__ import annotations
 
@@ -64,3 +65,15 @@ def test_cluster_monte_carlo_survives_a_killed_worker_and_rllib_trains_one_itera
     assert (res.iteration, res.num_timesteps) == (1, 30)
     assert os.path.isfile(tmp_path / "rllib" / "final" / "model.zip")
     assert np.isfinite(res.evaluations[-1]["interception_mean_m"])
+
+
+def test_cluster_tune_sweep_runs_its_grid(cluster, tmp_path):
+    pytest.importorskip("ray.tune")
+    from _scripts import load_script
+
+    sw = load_script("agents/sweep_rllib.py", "sweep_rllib_script")
+    rows = sw.main(sw.Args(address="auto", learning_rates=(1e-4, 3e-4), seeds=(0,), iterations=1, num_envs=2,
+                           n_steps=5, batch_size=30, duration=1.0, out=str(tmp_path / "sweep")))
+    assert sorted(r["lr"] for r in rows) == [1e-4, 3e-4]
+    assert all(r["error"] is None and r["iterations"] == 1 and np.isfinite(r["episode_return_mean"]) for r in rows)
+    assert os.path.isfile(tmp_path / "sweep" / "sweep.json")
