@@ -9,7 +9,7 @@
 
 Policies (``--policies``): ``expert`` (the paper's expert, wrench mode, 2 ms), ``expert_retuned``
 (the expert with its interception gain ``k_T`` chosen by a grid search on the *selection* seeds,
-:func:`quadformation_env.rl_eval.retune_interception_gain`; ``--retuned-k-t`` skips the search),
+:func:`quadformation_env.harness.rl_eval.retune_interception_gain`; ``--retuned-k-t`` skips the search),
 ``residual`` (alias ``residual_ppo``: every ``--model`` folder), ``ppo`` (every ``--ppo-model``
 folder), ``hover``, ``random``, ``gradient`` (the classical baseline). A pure PPO policy whose
 model folder is not given is skipped with a note; ``residual`` without ``--model`` flies the
@@ -21,11 +21,11 @@ disabled (``SafetyLayer(enabled=False)``; same model, same seeds), label suffix 
 
 Episodes run on held-out seeds ``--seed-base, --seed-base + 1, ...`` (default 100000...),
 disjoint from the selection seeds the checkpoints and the re-tuned gain were chosen on. The
-logic is :mod:`quadformation_env.rl_eval`; outputs in ``--out``: ``results.md``,
+logic is :mod:`quadformation_env.harness.rl_eval`; outputs in ``--out``: ``results.md``,
 ``results.csv``, ``episodes.csv``, ``results.json``, ``series.npz``, ``retune.json``,
 ``bars.png``, ``trajectories.png`` and (``--learning-curves``) ``learning_curves.png``;
 ``--video PATH.mp4`` adds an MP4 (real time, 25 fps) and ``--replay PATH.html`` an interactive
-3D replay (:mod:`quadformation_env.replay`) of the first held-out seed of ``--video-policy``
+3D replay (:mod:`quadformation_env.harness.replay`) of the first held-out seed of ``--video-policy``
 (default: the first policy evaluated). Progress (a bar per policy in simulated seconds) goes to
 stderr, the table to stdout.
 """
@@ -36,21 +36,20 @@ import dataclasses
 import os
 from dataclasses import dataclass
 
-from quadformation_env import rl_eval
-from quadformation_env.benchmark_policies import (
+from quadformation_env.control.hosted import scenario_gains
+from quadformation_env.control.safety import SafetyLayer
+from quadformation_env.harness import rl_eval
+from quadformation_env.harness.policies import (
     expert_spec,
     gradient_spec,
     hover_spec,
     random_spec,
-    read_run_config,
     sb3_spec,
 )
-from quadformation_env.control.hosted import scenario_gains
-from quadformation_env.control.safety import SafetyLayer
-from quadformation_env.evaluation import write_json
-from quadformation_env.progress import SimTimeBar, status
+from quadformation_env.harness.progress import SimTimeBar, status
+from quadformation_env.harness.runs import read_run_config, write_json
+from quadformation_env.harness.training import parse_dataclass_args
 from quadformation_env.scenarios import make_scenario
-from quadformation_env.training import parse_dataclass_args
 
 ALL_POLICIES = ("expert", "expert_retuned", "residual", "ppo", "hover", "random", "gradient")
 MIN_REPORT_EPISODES = 32
@@ -164,7 +163,7 @@ def write_example(result: rl_eval.EvalResult, name: str, scenario: str, video: s
         with SimTimeBar(f"video of {name}") as frames:
             written.append(write_video(video, sc, ex["t"], ex["positions"], target=ex["target"], progress=frames)[0])
     if replay:
-        from quadformation_env.replay import write_replay
+        from quadformation_env.harness.replay import write_replay
 
         status(f"writing the replay of {name} ...")
         written.append(write_replay(replay, sc, ex["t"], ex["positions"], ex["target"],

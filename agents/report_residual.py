@@ -9,7 +9,7 @@ its interception gain re-tuned on the selection seeds, and every run's ``best/``
 ``--episodes`` held-out seeds. Writes ``summary.md`` (the tables and whether the bar is met),
 ``summary.json`` (every figure, per training seed too), one folder of evaluation files per
 scenario and horizon, ``error_over_time_<T>s.png`` and ``learning_curves.png``. The logic is
-:mod:`quadformation_env.residual_study`.
+:mod:`quadformation_env.harness.residual_study`.
 """
 
 from __future__ import annotations
@@ -18,9 +18,9 @@ import os
 import sys
 from dataclasses import dataclass
 
-from quadformation_env import rl_eval
-from quadformation_env.residual_study import run_study
-from quadformation_env.training import parse_dataclass_args
+from quadformation_env.harness import rl_eval
+from quadformation_env.harness.residual_study import run_study
+from quadformation_env.harness.training import parse_dataclass_args
 
 
 @dataclass

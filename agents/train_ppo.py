@@ -20,7 +20,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from quadformation_env.training import TrainConfig, TrainResult, parse_dataclass_args, resume_config, train
+from quadformation_env.harness.training import TrainConfig, TrainResult, parse_dataclass_args, resume_config, train
 
 D = TrainConfig
 

@@ -8,7 +8,7 @@ The defaults are the recipe the README's results come from: a ``residual_velocit
 ``randomized_mismatch`` (mass, inertia, lag and wind drawn anew per episode), 60 s
 episodes, a 200 ms agent step, gamma 0.95, without the clock in the observation. The policy
 starts at the expert (zeroed action layer); every agent is a row of one shared policy. The
-logic is :func:`quadformation_env.training.train`; the run folder's contents are listed there.
+logic is :func:`quadformation_env.harness.training.train`; the run folder's contents are listed there.
 ``--resume`` continues the run in ``--out`` from its newest checkpoint with the saved
 ``config.json``; only the fields of ``training.RESUMABLE_FIELDS`` (``--timesteps``,
 ``--eval-every``, ``--checkpoint-every``, ``--torch-threads``, ``--env-threads``,
@@ -20,7 +20,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from quadformation_env.training import TrainConfig, TrainResult, parse_dataclass_args, resume_config, train
+from quadformation_env.harness.training import TrainConfig, TrainResult, parse_dataclass_args, resume_config, train
 
 D = TrainConfig  # defaults live in one place
 

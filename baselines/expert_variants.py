@@ -28,8 +28,9 @@ from gymnasium.utils import seeding
 
 from quadformation_env.control import ExpertGains
 from quadformation_env.envs.core import FormationSim
-from quadformation_env.evaluation import settle_time, write_json
-from quadformation_env.progress import status
+from quadformation_env.harness.evaluation import settle_time
+from quadformation_env.harness.progress import status
+from quadformation_env.harness.runs import write_json
 from quadformation_env.scenarios import Funnel, make_scenario
 
 GAIN_VARIANTS: tuple[tuple[str, dict, dict], ...] = (

@@ -18,8 +18,9 @@ import math
 import os
 import sys
 
-from quadformation_env.evaluation import format_table, monte_carlo, write_json
-from quadformation_env.progress import SimTimeBar, status
+from quadformation_env.harness.evaluation import format_table, monte_carlo
+from quadformation_env.harness.progress import SimTimeBar, status
+from quadformation_env.harness.runs import write_json
 from quadformation_env.scenarios import all_scenario_names
 
 
@@ -52,7 +53,7 @@ def main(argv=None) -> int:
     path = write_json({"summary": summary, "per_run": res.per_run()}, os.path.join(args.out, "monte_carlo.json"))
     print(f"\nwrote {path}")
     if not args.no_plots:
-        from quadformation_env.plotting import plot_monte_carlo
+        from quadformation_env.harness.plotting import plot_monte_carlo
 
         print(f"wrote {plot_monte_carlo(res, os.path.join(args.out, 'monte_carlo.png'))}")
     status(f"done: outputs in {os.path.abspath(args.out)}")

@@ -4,7 +4,7 @@ Runs :class:`quadformation_env.ExpertPolicy` through the PettingZoo ``parallel_e
 mode, every 2 ms sample logged), prints the ``docs/controller.md`` §12 metrics as a markdown table,
 and writes ``metrics.json`` and the counterparts of the paper's Figures 5-10 into ``--out``;
 ``--video`` adds an MP4 of the run (real time, 25 fps) and ``--replay`` an interactive 3D
-replay (one self-contained HTML file, :mod:`quadformation_env.replay`). Progress goes to
+replay (one self-contained HTML file, :mod:`quadformation_env.harness.replay`). Progress goes to
 stderr, the table to stdout::
 
     python baselines/run_expert.py --scenario paper
@@ -18,8 +18,9 @@ import argparse
 import os
 import sys
 
-from quadformation_env.evaluation import PAPER_REFERENCE, format_table, run_expert, write_json
-from quadformation_env.progress import SimTimeBar, bar, status
+from quadformation_env.harness.evaluation import PAPER_REFERENCE, format_table, run_expert
+from quadformation_env.harness.progress import SimTimeBar, bar, status
+from quadformation_env.harness.runs import write_json
 from quadformation_env.scenarios import all_scenario_names, make_scenario
 
 
@@ -53,7 +54,7 @@ def main(argv=None) -> int:
     print(f"\nwrote {path}")
     written = [path]
     if not args.no_plots:
-        from quadformation_env.plotting import FIGURE_FILES, plot_expert_run
+        from quadformation_env.harness.plotting import FIGURE_FILES, plot_expert_run
 
         with bar(len(FIGURE_FILES), "figures", "figure") as figures:
             paths = plot_expert_run(run, out, dpi=args.dpi, progress=lambda _: figures.update())
@@ -69,7 +70,7 @@ def main(argv=None) -> int:
         print(f"wrote {video}")
         written.append(video)
     if args.replay:
-        from quadformation_env.replay import write_replay
+        from quadformation_env.harness.replay import write_replay
 
         status("writing the replay ...")
         replay = write_replay(args.replay, sc, run.t, run.pos, run.target_pos)

@@ -1,6 +1,6 @@
 """The expert on every named scenario: settle time, formation and interception errors, violations.
 
-Runs :func:`quadformation_env.scenario_report.scenario_table` (``--runs`` swarms per scenario,
+Runs :func:`quadformation_env.harness.scenario_report.scenario_table` (``--runs`` swarms per scenario,
 batched, swarm ``b`` seeded with ``seed + b``), prints the markdown table and writes it with
 the per-scenario summaries as JSON. Progress (one bar over the scenarios, advancing with each
 one's simulated time) goes to stderr, the table to stdout::
@@ -20,9 +20,9 @@ import os
 import sys
 import time
 
-from quadformation_env.evaluation import write_json
-from quadformation_env.progress import bar, status
-from quadformation_env.scenario_report import STRESS_VARIANTS, format_markdown, scenario_table
+from quadformation_env.harness.progress import bar, status
+from quadformation_env.harness.runs import write_json
+from quadformation_env.harness.scenario_report import STRESS_VARIANTS, format_markdown, scenario_table
 from quadformation_env.scenarios import SCENARIOS
 
 

@@ -27,7 +27,7 @@ import time
 
 import numpy as np
 
-from quadformation_env.evaluation import write_json
+from quadformation_env.harness.runs import write_json
 from quadformation_env.wrappers.sb3 import SB3VecEnv
 
 KINDS = ("none", "busy 2 ms", "mlp", "sweep 4 MB")

@@ -29,7 +29,7 @@ import quadformation_env as qf
 from quadformation_env.control.hosted import BatchedExpert
 from quadformation_env.dynamics import integrate
 from quadformation_env.envs import FormationSim
-from quadformation_env.evaluation import atomic_write, write_json
+from quadformation_env.harness.runs import atomic_write, write_json
 
 
 def rate(fn, min_time: float) -> float:

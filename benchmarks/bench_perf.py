@@ -54,7 +54,7 @@ from bench_core import bench_physics, paper_run_walls, rate  # the same timing a
 
 import quadformation_env as qf
 from quadformation_env.envs import FormationSim
-from quadformation_env.evaluation import atomic_write, write_json
+from quadformation_env.harness.runs import atomic_write, write_json
 from quadformation_env.scenarios import rigid_swarm_scenario
 
 TARGETS = {"expert_loop_vps": 3e6, "physics_vps": 1e7, "paper_60s_wall_s": 1.0}

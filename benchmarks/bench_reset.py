@@ -21,7 +21,7 @@ import os
 import numpy as np
 from bench_core import rate  # the same timing as the other benchmarks
 
-from quadformation_env.evaluation import write_json
+from quadformation_env.harness.runs import write_json
 from quadformation_env.wrappers.sb3 import build_core
 
 CASES = (("paper", "wrench"), ("paper", "residual_velocity"), ("combined_mismatch", "residual_velocity"))

@@ -28,7 +28,7 @@ import time
 
 import numpy as np
 
-from quadformation_env.evaluation import atomic_write, write_json
+from quadformation_env.harness.runs import atomic_write, write_json
 from quadformation_env.wrappers.sb3 import SB3VecEnv
 
 TARGET = 1e4

@@ -4,7 +4,7 @@
 
 For each (torch threads, env threads, swarms) trains residual PPO on the paper scenario in
 ``residual_velocity`` mode for ``--timesteps`` with the library's default PPO settings
-(``quadformation_env.training.TrainConfig``) and reads the run's ``timing.json``: training
+(``quadformation_env.harness.training.TrainConfig``) and reads the run's ``timing.json``: training
 steps/s and the share of training wall time spent inside the env (SB3VecEnv step/reset).
 "env threads" is ``FormationSim.threads`` (``TrainConfig.env_threads``): the swarms' chunks
 stepped in parallel on numba's thread pool, while torch waits; 1 and 1 is one core's work.
@@ -32,8 +32,8 @@ import argparse
 import os
 import tempfile
 
-from quadformation_env.evaluation import write_json
-from quadformation_env.training import TrainConfig, train
+from quadformation_env.harness.runs import write_json
+from quadformation_env.harness.training import TrainConfig, train
 
 
 def main() -> None:

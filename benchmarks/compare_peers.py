@@ -542,7 +542,7 @@ def main(argv=None) -> None:
         "peer_versions": {n: p.get("versions") for n, p in peers.items()},
         "note": "provisional: figures depend on the machine and on concurrent load",
     }
-    from quadformation_env.evaluation import atomic_write, write_json  # the parent only: workers run in peer venvs
+    from quadformation_env.harness.runs import atomic_write, write_json  # the parent only: workers run in peer venvs
 
     atomic_write(os.path.join(args.out, "compare_peers.md"), lambda fh: fh.write(md + "\n"))
     write_json(res, os.path.join(args.out, "compare_peers.json"))

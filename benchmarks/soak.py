@@ -11,8 +11,8 @@ from __future__ import annotations
 import argparse
 import os
 
-from quadformation_env.evaluation import write_json
-from quadformation_env.reliability import soak
+from quadformation_env.harness.reliability import soak
+from quadformation_env.harness.runs import write_json
 
 
 def main() -> None:

@@ -25,8 +25,7 @@ import time
 from collections.abc import Callable, Iterable
 
 _STAMP = "kernel_sources.sha1"
-ABOVE_KERNELS = ("benchmark_policies.py", "evaluation.py", "plotting.py", "reliability.py", "rl_eval.py",
-                 "residual_study.py", "scenario_report.py", "training.py", "replay.py", "wrappers", "harness")
+ABOVE_KERNELS = ("harness", "wrappers")
 """Top-level modules and folders of the package that no kernel depends on (not hashed)."""
 
 

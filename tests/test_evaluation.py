@@ -1,4 +1,4 @@
-"""The analytic baseline's evaluation library, figures and scripts (``quadformation_env.evaluation``).
+"""The analytic baseline's evaluation library, figures and scripts (``quadformation_env.harness.evaluation``).
 
 Fast tests use runs of a few seconds. The ``slow`` ones (``pytest -m slow``) check the closed
 loop against ``docs/controller.md`` §12: the full 60 s paper run, the tetrahedron, and a Monte Carlo
@@ -18,16 +18,15 @@ import numpy as np
 import pytest
 from gymnasium.error import DependencyNotInstalled
 
-from quadformation_env.evaluation import (
+from quadformation_env.harness.evaluation import (
     PAPER_REFERENCE,
     ExpertRun,
     format_table,
     monte_carlo,
     run_expert,
-    settle_time,
-    to_jsonable,
-    write_json,
 )
+from quadformation_env.harness.metrics import settle_time
+from quadformation_env.harness.runs import to_jsonable, write_json
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -132,7 +131,7 @@ def test_run_expert_rejects_residual_mode():
 
 def test_plots_write_six_pngs(short_run, tmp_path):
     pytest.importorskip("matplotlib")
-    from quadformation_env.plotting import FIGURE_FILES, plot_expert_run
+    from quadformation_env.harness.plotting import FIGURE_FILES, plot_expert_run
 
     paths = plot_expert_run(short_run, tmp_path)
     assert sorted(os.path.basename(p) for p in paths) == sorted(FIGURE_FILES.values())
@@ -160,7 +159,7 @@ def test_monte_carlo_small_batch(tmp_path):
     back = json.loads(Path(write_json({"summary": s, "per_run": res.per_run()}, tmp_path / "mc.json")).read_text())
     assert back["summary"]["runs"] == 4 and len(back["per_run"]["min_distance_m"]) == 4
     try:
-        from quadformation_env.plotting import plot_monte_carlo
+        from quadformation_env.harness.plotting import plot_monte_carlo
 
         png = plot_monte_carlo(res, tmp_path / "mc.png")
     except DependencyNotInstalled:  # no matplotlib, no figure

@@ -84,5 +84,5 @@ def test_the_checks_see_imports():
     """The import walk finds a known relative import (so the two tests above can fail)."""
     rel = os.path.join("envs", "core.py")
     assert "control" in _imports(os.path.join(PKG, rel), rel)
-    rel = "training.py"
-    assert "rl_eval.py" in _imports(os.path.join(PKG, rel), rel)
+    rel = os.path.join("harness", "training.py")
+    assert "envs" in _imports(os.path.join(PKG, rel), rel)

@@ -9,7 +9,7 @@ import sys
 
 import numpy as np
 
-from quadformation_env.scenario_report import STRESS_VARIANTS, format_markdown, run_scenario, stress_scenario
+from quadformation_env.harness.scenario_report import STRESS_VARIANTS, format_markdown, run_scenario, stress_scenario
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 

@@ -345,7 +345,7 @@ def test_soak_short(view):
     host's speed at two moments, and failed in CI on a host whose speed doubled or halved for
     seconds at a time.) A slowdown of the whole process, shared by both envs, is not caught
     by this; growing memory is, by the tracemalloc check."""
-    from quadformation_env.reliability import soak
+    from quadformation_env.harness.reliability import soak
 
     r = soak(view, 60_000, num_envs=16)
     assert r.nonfinite == 0
@@ -567,7 +567,8 @@ def _fake_checkpoint(root, files):
 
 def test_malformed_state_and_config_files_raise_checkpoint_errors(tmp_path):
     pytest.importorskip("stable_baselines3")
-    from quadformation_env.training import CheckpointError, TrainConfig, saved_config, train, verify_checkpoint
+    from quadformation_env.harness.runs import CheckpointError, verify_checkpoint
+    from quadformation_env.harness.training import TrainConfig, saved_config, train
 
     for k, files in enumerate(([], {"model.zip": {"size": 10}, "vecnormalize.pkl": {"size": 10}},
                                {"model.zip": "x", "vecnormalize.pkl": "y"})):
@@ -650,7 +651,7 @@ def test_check_memory_refuses_what_does_not_fit(monkeypatch):
 
 def test_remove_temporaries_deletes_what_a_killed_run_left(tmp_path):
     pytest.importorskip("stable_baselines3")
-    from quadformation_env.training import remove_temporaries
+    from quadformation_env.harness.runs import remove_temporaries
 
     out = tmp_path / "run"
     (out / "checkpoints" / "step_5").mkdir(parents=True)

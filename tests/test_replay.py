@@ -15,7 +15,7 @@ pytest.importorskip("matplotlib")
 
 import quadformation_env as qf  # noqa: E402
 from quadformation_env.envs.render import edge_legend, frame_indices, funnel_margin  # noqa: E402
-from quadformation_env.evaluation import run_expert  # noqa: E402
+from quadformation_env.harness.evaluation import run_expert  # noqa: E402
 
 CHROMIUM = "/usr/bin/chromium"
 
@@ -80,7 +80,7 @@ def test_frame_indices_are_real_time():
 
 def write_replay(run, path):
     pytest.importorskip("plotly")
-    from quadformation_env.replay import write_replay
+    from quadformation_env.harness.replay import write_replay
 
     return write_replay(path, qf.make_scenario("paper"), run.t, run.pos, run.target_pos)
 

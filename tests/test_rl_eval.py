@@ -1,4 +1,4 @@
-"""The evaluation harness (``quadformation_env.rl_eval``) and its policy registry."""
+"""The evaluation harness (``quadformation_env.harness.rl_eval``) and its policy registry."""
 
 from __future__ import annotations
 
@@ -11,17 +11,18 @@ import os
 import numpy as np
 import pytest
 
-from quadformation_env import rl_eval
-from quadformation_env.benchmark_policies import (
-    ObsNormalizer,
+from quadformation_env.control.gains import ExpertGains
+from quadformation_env.envs import ACTION_MODES
+from quadformation_env.harness import rl_eval
+from quadformation_env.harness.metrics import student_t975, t_interval, wilson_interval
+from quadformation_env.harness.policies import (
     PolicySpec,
     expert_spec,
     gradient_spec,
     hover_spec,
     random_spec,
 )
-from quadformation_env.control.gains import ExpertGains
-from quadformation_env.envs import ACTION_MODES
+from quadformation_env.harness.runs import ObsNormalizer
 
 SEEDS = (11, 12)
 DURATION = 2.0
@@ -113,7 +114,7 @@ def test_zero_residual_model_evaluates_as_the_expert(mode):
     pytest.importorskip("stable_baselines3")
     from stable_baselines3.common.vec_env import VecNormalize
 
-    from quadformation_env.training import TrainConfig, make_model
+    from quadformation_env.harness.training import TrainConfig, make_model
     from quadformation_env.wrappers.sb3 import SB3VecEnv
 
     cfg = TrainConfig(action_mode=mode, num_envs=1, n_steps=8, batch_size=8, seed=None or 0, out_dir="unused")
@@ -153,14 +154,19 @@ def test_retune_interception_gain_picks_the_lowest_feasible():
 
 
 def test_intervals():
-    lo, hi = rl_eval.wilson_interval(0, 10)
+    lo, hi = wilson_interval(0, 10)
     assert lo == 0.0 and hi == pytest.approx(0.2775, abs=1e-4)
-    lo, hi = rl_eval.wilson_interval(5, 10)
+    lo, hi = wilson_interval(5, 10)
     assert (lo, hi) == pytest.approx((0.2366, 0.7634), abs=1e-4)
-    assert rl_eval._t975(1) == 12.706 and rl_eval._t975(60) == pytest.approx(2.0003, abs=2e-4)
-    assert rl_eval._t975(120) == pytest.approx(1.9799, abs=2e-4)
-    lo, hi = rl_eval.t_interval([1.0, 2.0, 3.0, np.nan])
-    assert (lo, hi) == pytest.approx((2.0 - 4.303 / math.sqrt(3), 2.0 + 4.303 / math.sqrt(3)))
+    assert wilson_interval(10, 10)[1] == 1.0 and all(math.isnan(v) for v in wilson_interval(0, 0))
+    # Student's t 97.5 % quantiles as printed in tables (3 decimals) and beyond 30 df
+    assert student_t975(1) == pytest.approx(12.706, abs=5e-4) and student_t975(2) == pytest.approx(4.303, abs=5e-4)
+    assert student_t975(60) == pytest.approx(2.0003, abs=2e-4)
+    assert student_t975(120) == pytest.approx(1.9799, abs=2e-4)
+    lo, hi = t_interval([1.0, 2.0, 3.0, np.nan])
+    h = student_t975(2) / math.sqrt(3)
+    assert (lo, hi) == pytest.approx((2.0 - h, 2.0 + h), rel=1e-12)
+    assert (lo, hi) == pytest.approx((2.0 - 4.303 / math.sqrt(3), 2.0 + 4.303 / math.sqrt(3)), abs=5e-4)
 
 
 def _pe(end, failed, ret):

@@ -18,8 +18,9 @@ pytest.importorskip("stable_baselines3")
 
 from _scripts import load_script  # noqa: E402
 
-from quadformation_env import rl_eval  # noqa: E402
-from quadformation_env.benchmark_policies import PolicySpec, read_run_config, sb3_spec  # noqa: E402
+from quadformation_env.harness import rl_eval  # noqa: E402
+from quadformation_env.harness.policies import PolicySpec, sb3_spec  # noqa: E402
+from quadformation_env.harness.runs import read_run_config  # noqa: E402
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 SHIPPED = os.path.join(ROOT, "agents", "checkpoints", "residual_velocity_randomized_mismatch")

@@ -1,4 +1,4 @@
-"""Training library and scripts (``quadformation_env.training``, ``agents/train_*.py``): smoke runs,
+"""Training library and scripts (``quadformation_env.harness.training``, ``agents/train_*.py``): smoke runs,
 outputs, resume, checkpoint integrity."""
 
 from __future__ import annotations
@@ -18,18 +18,15 @@ pytest.importorskip("stable_baselines3")
 
 from _scripts import load_script  # noqa: E402
 
-from quadformation_env import rl_eval  # noqa: E402
 from quadformation_env.envs import ACTION_MODES  # noqa: E402
-from quadformation_env.training import (  # noqa: E402
+from quadformation_env.harness import rl_eval  # noqa: E402
+from quadformation_env.harness.runs import CheckpointError, latest_checkpoint, load_model, verify_checkpoint  # noqa: E402
+from quadformation_env.harness.training import (  # noqa: E402
     RESUMABLE_FIELDS,
-    CheckpointError,
     TrainConfig,
-    latest_checkpoint,
-    load_model,
     parse_dataclass_args,
     saved_config,
     train,
-    verify_checkpoint,
 )
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -92,7 +89,7 @@ def test_residual_script_writes_and_reloads_its_outputs(residual_run):
             "episodes/terminated_overturn", "eval/interception_mean_m"} <= tags, tags
     # The step-0 evaluation is the zero residual, i.e. the expert (hosted at the same agent step)
     # on the selection seeds.
-    from quadformation_env.benchmark_policies import PolicySpec
+    from quadformation_env.harness.policies import PolicySpec
 
     ref = rl_eval.run_policy(PolicySpec("expert", action_mode="residual", agent_dt=cfg.agent_dt), "paper",
                              (1000, 1001), 2.0, metric_dt=cfg.agent_dt)
@@ -100,7 +97,7 @@ def test_residual_script_writes_and_reloads_its_outputs(residual_run):
     # Reload the final and the best model and fly them through the harness.
     model, normalizer, config = load_model(out)
     assert model.num_timesteps == 3072 and normalizer is not None and config["action_mode"] == "residual"
-    from quadformation_env.benchmark_policies import sb3_spec
+    from quadformation_env.harness.policies import sb3_spec
 
     res = rl_eval.evaluate({"final": sb3_spec(out), "best": sb3_spec(os.path.join(out, "best"))}, "paper",
                            (7,), 1.0)
@@ -111,7 +108,7 @@ def test_residual_script_writes_and_reloads_its_outputs(residual_run):
 def test_a_policy_flies_a_horizon_longer_than_its_training_one(residual_run):
     """The run trained on 4 s episodes (without the clock in its observation) is evaluated over
     10 s: it runs to the end and every metric, the steady-state ones included, is reported."""
-    from quadformation_env.benchmark_policies import sb3_spec
+    from quadformation_env.harness.policies import sb3_spec
 
     assert saved_config(residual_run).duration == 4.0
     res = rl_eval.evaluate({"residual": sb3_spec(os.path.join(residual_run, "best"))}, "paper", (7, 8), 10.0)
@@ -226,7 +223,7 @@ def test_dataclass_cli():
 
     a = parse_dataclass_args(Args, ["--timesteps", "2e6", "--scale", "None", "--arch", "32", "16", "--resume"])
     assert (a.timesteps, a.scale, a.arch, a.resume, a.name) == (2_000_000, None, (32, 16), True, "x")
-    from quadformation_env.training import given_fields
+    from quadformation_env.harness.training import given_fields
 
     assert given_fields(a) == {"timesteps", "scale", "arch", "resume"}
     assert given_fields(Args(name="y")) == {"name"}
@@ -332,8 +329,8 @@ def test_reward_target_changes_only_the_training_reward():
 
 
 def test_common_metric_dt():
-    from quadformation_env.benchmark_policies import PolicySpec
-    from quadformation_env.rl_eval import METRIC_DT, common_metric_dt
+    from quadformation_env.harness.policies import PolicySpec
+    from quadformation_env.harness.rl_eval import METRIC_DT, common_metric_dt
 
     assert common_metric_dt([PolicySpec("expert", action_mode="wrench")]) == METRIC_DT
     specs = [PolicySpec("expert", action_mode="wrench"), PolicySpec("hover", action_mode="wrench", agent_dt=0.2)]

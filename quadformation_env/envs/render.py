@@ -11,7 +11,7 @@ matplotlib and imageio are imported lazily (the ``viz`` extra).
 
 >>> from quadformation_env import make_scenario
 >>> from quadformation_env.envs.render import write_video
->>> from quadformation_env.evaluation import run_expert
+>>> from quadformation_env.harness.evaluation import run_expert
 >>> run = run_expert("paper", duration=10.0)                                         # doctest: +SKIP
 >>> write_video("paper.mp4", make_scenario("paper"), run.t, run.pos, run.rot, run.target_pos)  # doctest: +SKIP
 """
@@ -258,7 +258,7 @@ def write_video(path: str, scenario: Scenario, t: np.ndarray, pos: np.ndarray, r
     ``(T, 3)`` (default: the scenario's target). Samples after the last finite one (an episode
     that ended early) are left out. The camera covers the whole trajectory. ``progress(t, t_end)``
     is called after each frame with its simulated time (a
-    :class:`~quadformation_env.progress.SimTimeBar`). Returns the path and the number of frames.
+    :class:`~quadformation_env.harness.progress.SimTimeBar`). Returns the path and the number of frames.
     """
     try:
         import imageio.v2 as imageio

@@ -32,9 +32,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .control.policy import ExpertPolicy
-from .envs import vector_env
-from .scenarios import CONSTRAINT_NAMES, Scenario, all_scenario_names, make_scenario
+from ..control.policy import ExpertPolicy
+from ..envs import vector_env
+from ..scenarios import CONSTRAINT_NAMES, Scenario, all_scenario_names, make_scenario
 
 __all__ = [
     "DEFAULT_DURATIONS",
@@ -55,8 +55,8 @@ DEFAULT_DURATIONS: dict[str, float] = {"swarm9": 40.0}
 
 
 def _stress_variants() -> dict[str, Scenario]:
-    from .dynamics import Actuation
-    from .scenarios import Randomization, Sensing
+    from ..dynamics import Actuation
+    from ..scenarios import Randomization, Sensing
 
     paper = make_scenario("paper", duration=30.0)
 
@@ -218,7 +218,7 @@ def scenario_table(names: list[str] | None = None, *, runs: int = 4, seed: int =
 
     ``progress(result)`` is called after each scenario, ``on_step(name, t, t_end)`` after every
     agent step of each (s)."""
-    from .scenarios import SCENARIOS
+    from ..scenarios import SCENARIOS
 
     names = list(SCENARIOS) if names is None else list(names)
     unknown = sorted(set(names) - set(all_scenario_names()) - set(STRESS_VARIANTS))

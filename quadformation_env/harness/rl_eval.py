@@ -1,7 +1,7 @@
 """Evaluation harness: learned and analytic policies on the same seeds, under the same constraints.
 
->>> from quadformation_env import rl_eval
->>> from quadformation_env.benchmark_policies import expert_spec, hover_spec
+>>> from quadformation_env.harness import rl_eval
+>>> from quadformation_env.policies import expert_spec, hover_spec
 >>> res = rl_eval.evaluate({"expert": expert_spec(), "hover": hover_spec()}, "paper",
 ...                        seeds=rl_eval.held_out_seeds(32), duration=20.0)   # doctest: +SKIP
 >>> print(res.markdown())                                                     # doctest: +SKIP
@@ -10,7 +10,7 @@
 How a policy is run
 ===================
 
-Each policy (:class:`~quadformation_env.benchmark_policies.PolicySpec`) gets its own batched
+Each policy (:class:`~quadformation_env.policies.PolicySpec`) gets its own batched
 core of ``S = len(seeds)`` swarms in its own action mode; swarm ``b`` is reset from
 ``gymnasium.utils.seeding.np_random(seeds[b])``, exactly as ``parallel_env().reset(seed=s)``.
 The sensor noise is counter-based per swarm (keyed at reset, advanced once per control
@@ -35,7 +35,7 @@ flies the expert's trajectory bitwise, and so the metrics are bitwise the expert
   (dominated by the initial transient).
 * ``interception_ss_m`` / ``interception_mean_m``: ``|p_leader - p_T|`` averaged over the last
   10 s / the whole episode.
-* ``settle_time_s``: :func:`quadformation_env.evaluation.settle_time` of ``max |e_ij|`` on the grid.
+* ``settle_time_s``: :func:`quadformation_env.harness.evaluation.settle_time` of ``max |e_ij|`` on the grid.
 * ``control_effort``: mean over control samples and agents of ``|a|^2``, ``a`` the *applied*
   action in action units (after the residual is added and clipped; the thrust channel is 0 at
   half ``f_max``, the paper vehicle's hover), from the core's per-sample record
@@ -76,10 +76,11 @@ from typing import Any
 
 import numpy as np
 
-from .benchmark_policies import PolicySpec, build_actor, expert_spec, seeded_generators
-from .envs.core import FormationSim
-from .evaluation import atomic_write, settle_time, to_jsonable, write_json
-from .scenarios import CONSTRAINT_NAMES, make_scenario
+from ..envs.core import FormationSim
+from ..scenarios import CONSTRAINT_NAMES, make_scenario
+from .metrics import EPS_T, settle_time, t_interval, wilson_interval
+from .policies import PolicySpec, build_actor, expert_spec, seeded_generators
+from .runs import atomic_write, to_jsonable, write_json
 
 __all__ = [
     "BOOL_METRICS",
@@ -98,9 +99,7 @@ __all__ = [
     "plot_trajectories",
     "retune_interception_gain",
     "selection_key",
-    "t_interval",
     "trajectories_figure",
-    "wilson_interval",
 ]
 
 METRIC_DT = 0.02
@@ -115,7 +114,6 @@ RETUNE_GRID: tuple[float, ...] = (0.5, 0.6, 0.75, 1.0, 1.5, 2.0)
 """``k_T`` values (1/s) searched by :func:`retune_interception_gain` (the default is 0.5). The
 steps below 1 are there because the constraint usually binds early: in ``combined_mismatch``
 ``k_T = 0.75`` already leaves the funnel on 3 of the 8 selection seeds and ``k_T = 1`` on all 8."""
-_EPS_T = 1e-9
 
 FLOAT_METRICS = (
     "formation_mean_m", "formation_ss_m", "formation_rms_m", "interception_mean_m", "interception_ss_m",
@@ -132,48 +130,6 @@ def held_out_seeds(n: int, base: int = HELD_OUT_BASE) -> tuple[int, ...]:
     if n < 1:
         raise ValueError(f"need at least one held-out seed, got {n}")
     return tuple(range(base, base + int(n)))
-
-
-# ---------------------------------------------------------------------------------------------
-# Intervals
-# ---------------------------------------------------------------------------------------------
-_T975 = (12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179, 2.160, 2.145,
-         2.131, 2.120, 2.110, 2.101, 2.093, 2.086, 2.080, 2.074, 2.069, 2.064, 2.060, 2.056, 2.052, 2.048,
-         2.045, 2.042)
-_Z975 = 1.959963984540054
-
-
-def _t975(df: int) -> float:
-    """Two-sided 95 % quantile of Student's t (table to 30 df, Cornish-Fisher beyond: error < 1e-4)."""
-    if df <= 30:
-        return _T975[df - 1]
-    z = _Z975
-    return z + (z**3 + z) / (4 * df) + (5 * z**5 + 16 * z**3 + 3 * z) / (96 * df**2)
-
-
-def t_interval(x) -> tuple[float, float]:
-    """95 % t-interval of the mean of the finite values of ``x`` (NaNs if fewer than 2)."""
-    x = np.asarray(x, dtype=np.float64)
-    x = x[np.isfinite(x)]
-    if len(x) < 2:
-        m = float(x[0]) if len(x) else math.nan
-        return (m, m) if len(x) else (math.nan, math.nan)
-    m, s = float(x.mean()), float(x.std(ddof=1))
-    h = _t975(len(x) - 1) * s / math.sqrt(len(x))
-    return m - h, m + h
-
-
-def wilson_interval(k: int, n: int, z: float = _Z975) -> tuple[float, float]:
-    """Wilson score interval for ``k`` successes in ``n`` trials (95 % by default)."""
-    if n <= 0:
-        return math.nan, math.nan
-    p = k / n
-    den = 1.0 + z * z / n
-    centre = (p + z * z / (2 * n)) / den
-    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
-    lo = 0.0 if k == 0 else max(0.0, centre - half)  # exact ends: rounding gave 7e-18 for 0/50
-    hi = 1.0 if k == n else min(1.0, centre + half)
-    return lo, hi
 
 
 # ---------------------------------------------------------------------------------------------
@@ -269,7 +225,7 @@ class _SampleRecorder:
             if self.wrench:
                 tau = core.sample_torque_peak[:, k]
                 self.tau_peak = np.where(live, np.maximum(self.tau_peak, tau), self.tau_peak)
-                late = live & (core.sample_times[:, k] > 1.0 + _EPS_T)
+                late = live & (core.sample_times[:, k] > 1.0 + EPS_T)
                 self.count1 += late
                 self.tau_peak1 = np.where(late, np.maximum(self.tau_peak1, tau), self.tau_peak1)
 
@@ -378,7 +334,7 @@ def run_policy(spec: PolicySpec, scenario="paper", seeds: Sequence[int] = SELECT
         end_time[alive] = core.t[alive]
 
     truncated = reason == "truncated"
-    window = t_grid >= t_end - steady_window - _EPS_T
+    window = t_grid >= t_end - steady_window - EPS_T
     metrics: dict[str, np.ndarray] = {}
     # Reductions over time episode by episode on 1-D rows, so a seed's numbers do not depend on the
     # batch it ran in (numpy's summation order over an axis of a 2-D array depends on its shape).
@@ -625,7 +581,7 @@ def retune_interception_gain(scenario="paper", seeds: Sequence[int] = SELECTION_
     gains stay the scenario's.
     ``on_step`` as in :func:`evaluate` (one policy per ``k_T``, named ``k_T=<value>``).
     """
-    from .control.hosted import scenario_gains
+    from ..control.hosted import scenario_gains
 
     base = scenario_gains(make_scenario(scenario)) if base_gains is None else base_gains
     values = sorted({float(k) for k in grid} | {float(base.k_T)})

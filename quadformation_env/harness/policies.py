@@ -4,7 +4,7 @@ A :class:`PolicySpec` says *what* flies (``kind``) and *through which action int
 (``action_mode``, ``agent_dt``, ``residual_scale``, extra core keywords); :func:`build_actor`
 turns it into a batched actor ``act(obs (B, N, D) float32) -> (B, N, 4)`` for one
 :class:`~quadformation_env.envs.core.FormationSim`. The harness
-(:mod:`quadformation_env.rl_eval`) builds one env per spec, so specs in different action modes
+(:mod:`quadformation_env.harness.rl_eval`) builds one env per spec, so specs in different action modes
 are compared on the same seeds (and therefore the same noise draws).
 
 ==================  ===============  ==========================================================
@@ -24,15 +24,13 @@ kind                action mode      what
 
 Named constructors for the evaluation script: :func:`expert_spec`, :func:`gradient_spec`,
 :func:`hover_spec`, :func:`random_spec`, :func:`sb3_spec` (from a run folder written by
-:func:`quadformation_env.training.train`). Only the ``sb3`` kind imports stable-baselines3.
+:func:`quadformation_env.harness.training.train`). Only the ``sb3`` kind imports stable-baselines3.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import json
 import os
-import pickle
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
@@ -40,15 +38,15 @@ from typing import Any
 import numpy as np
 from gymnasium.utils import seeding
 
-from . import obs_layout as ol
-from .control.classical import GradientFormationPolicy, GradientGains
-from .control.gains import ExpertGains
-from .control.policy import ExpertPolicy
-from .dynamics.vehicle import GRAVITY, wrench_to_action
+from .. import obs_layout as ol
+from ..control.classical import GradientFormationPolicy, GradientGains
+from ..control.gains import ExpertGains
+from ..control.policy import ExpertPolicy
+from ..dynamics.vehicle import GRAVITY, wrench_to_action
+from .runs import ObsNormalizer, load_model, read_run_config
 
 __all__ = [
     "POLICY_KINDS",
-    "ObsNormalizer",
     "PolicySpec",
     "build_actor",
     "expert_spec",
@@ -57,14 +55,6 @@ __all__ = [
     "random_spec",
     "sb3_spec",
 ]
-
-MODEL_FILE = "model.zip"
-"""File name of the SB3 model inside a run / checkpoint folder."""
-VECNORM_FILE = "vecnormalize.pkl"
-"""File name of the pickled ``VecNormalize`` (observation and reward statistics)."""
-CONFIG_FILE = "config.json"
-"""File name of the training configuration (``TrainConfig`` as JSON)."""
-
 
 @dataclass(frozen=True, eq=False)
 class PolicySpec:
@@ -188,39 +178,6 @@ class _Wrapped:
         return self.policy.act(obs)
 
 
-@dataclass(frozen=True)
-class ObsNormalizer:
-    """The observation half of a ``VecNormalize``: ``clip((obs - mean) / sqrt(var + eps), +-clip)``.
-
-    The same formula, in the same precision, as ``VecNormalize.normalize_obs`` (float64, then
-    float32), so a model sees exactly what it saw in training.
-    """
-
-    mean: np.ndarray
-    var: np.ndarray
-    clip_obs: float
-    epsilon: float
-
-    @classmethod
-    def from_vecnormalize(cls, vn) -> ObsNormalizer | None:
-        """A copy of ``vn``'s observation statistics (``None`` if it does not normalise observations)."""
-        if not getattr(vn, "norm_obs", False):
-            return None
-        return cls(np.array(vn.obs_rms.mean, dtype=np.float64), np.array(vn.obs_rms.var, dtype=np.float64),
-                   float(vn.clip_obs), float(vn.epsilon))
-
-    @classmethod
-    def load(cls, path: str | os.PathLike) -> ObsNormalizer | None:
-        """From a ``vecnormalize.pkl`` written by ``VecNormalize.save`` (needs stable-baselines3)."""
-        with open(path, "rb") as fh:
-            vn = pickle.load(fh)  # noqa: S301 - our own training output
-        return cls.from_vecnormalize(vn)
-
-    def __call__(self, obs: np.ndarray) -> np.ndarray:
-        return np.clip((obs - self.mean) / np.sqrt(self.var + self.epsilon), -self.clip_obs,
-                       self.clip_obs).astype(np.float32)
-
-
 class SB3Actor:
     """A stable-baselines3 model flying every agent (parameter sharing: rows ``b N + i``).
 
@@ -286,8 +243,6 @@ def _sb3(spec: PolicySpec, core, seeds) -> SB3Actor:
     if spec.model is not None:
         model, normalizer = spec.model
     else:
-        from .training import load_model  # SB3 is imported there, inside functions
-
         model, normalizer, _ = load_model(spec.model_dir)
     return SB3Actor(model, normalizer, core.obs_dim, spec.observe_time)
 
@@ -328,18 +283,6 @@ def hover_spec(label: str = "hover", **kw) -> PolicySpec:
 def random_spec(label: str = "random", seed: int = 0, action_mode: str = "wrench", **kw) -> PolicySpec:
     """Uniform random actions (wrench mode by default)."""
     return PolicySpec("random", label=label, seed=seed, action_mode=action_mode, **kw)
-
-
-def read_run_config(model_dir: str | os.PathLike) -> dict[str, Any]:
-    """The ``config.json`` of a run, best or checkpoint folder (searched there and one level up)."""
-    model_dir = os.fspath(model_dir)
-    for cand in (model_dir, os.path.dirname(os.path.abspath(model_dir)),
-                 os.path.dirname(os.path.dirname(os.path.abspath(model_dir)))):
-        path = os.path.join(cand, CONFIG_FILE)
-        if os.path.isfile(path):
-            with open(path) as fh:
-                return json.load(fh)
-    raise FileNotFoundError(f"no {CONFIG_FILE} in {model_dir!r} or its parent folders: not a training run folder")
 
 
 def sb3_spec(model_dir: str | os.PathLike, label: str | None = None, **kw) -> PolicySpec:

@@ -11,7 +11,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from .envs import parallel_env, vector_env
+from ..envs import parallel_env, vector_env
 
 
 @dataclass

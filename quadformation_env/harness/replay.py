@@ -14,8 +14,8 @@ It is an optional integration at the edge of the package: only the scripts that 
 replay import this module (``pip install "quadformation_env[viz]"``).
 
 >>> from quadformation_env import make_scenario
->>> from quadformation_env.evaluation import run_expert
->>> from quadformation_env.replay import write_replay
+>>> from quadformation_env.harness.evaluation import run_expert
+>>> from quadformation_env.harness.replay import write_replay
 >>> run = run_expert("paper", duration=20.0)                                   # doctest: +SKIP
 >>> write_replay("paper.html", make_scenario("paper"), run.t, run.pos, run.target_pos)  # doctest: +SKIP
 """
@@ -27,8 +27,8 @@ import os
 import numpy as np
 from gymnasium.error import DependencyNotInstalled
 
-from .envs.render import final_half_width, frame_indices, funnel_margin
-from .scenarios import Scenario
+from ..envs.render import final_half_width, frame_indices, funnel_margin
+from ..scenarios import Scenario
 
 __all__ = ["REPLAY_RATE", "write_replay"]
 

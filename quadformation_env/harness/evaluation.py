@@ -1,9 +1,9 @@
 """Evaluation of the analytic baseline: logged expert rollouts, the ``docs/controller.md`` §12 metrics,
 batched Monte Carlo validation, and an atomic JSON writer.
 
-Numpy only (the figures are in :mod:`quadformation_env.plotting`).
+Numpy only (the figures are in :mod:`quadformation_env.harness.plotting`).
 
->>> from quadformation_env.evaluation import run_expert, monte_carlo
+>>> from quadformation_env.harness.evaluation import run_expert, monte_carlo
 >>> run = run_expert("paper", duration=5.0)          # ExpertPolicy through parallel_env, wrench mode
 >>> run.metrics()["min_distance_m"]                   # doctest: +SKIP
 >>> mc = monte_carlo("paper", runs=8, duration=5.0)   # one batched vector_env, one batched ExpertPolicy
@@ -25,41 +25,29 @@ Sampling and time conventions (both functions):
 
 from __future__ import annotations
 
-import json
-import math
-import os
-import tempfile
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from .control import expert as _ex
-from .control.policy import ExpertPolicy
-from .dynamics import GRAVITY, action_to_wrench, rotation_to_euler_zyx
-from .envs import parallel_env, vector_env
-from .envs.parallel import warm_up
-from .scenarios import CONSTRAINT_NAMES, InitialState, make_scenario
+from ..control import expert as _ex
+from ..control.policy import ExpertPolicy
+from ..dynamics import GRAVITY, action_to_wrench, rotation_to_euler_zyx
+from ..envs import parallel_env, vector_env
+from ..envs.parallel import warm_up
+from ..scenarios import CONSTRAINT_NAMES, InitialState, make_scenario
+from .metrics import EPS_T, SETTLE_TOL, edge_labels, pair_min_distance, settle_time, wrap_angle
+from .runs import json_float
 
 __all__ = [
     "PAPER_REFERENCE",
-    "SETTLE_TOL",
     "ExpertRun",
     "MonteCarloResult",
-    "edge_labels",
     "format_table",
     "monte_carlo",
     "run_expert",
-    "settle_time",
-    "to_jsonable",
-    "write_json",
 ]
-
-SETTLE_TOL = 0.05
-"""``|e_ij|`` (m) below which an edge counts as settled (``docs/controller.md`` §12)."""
-
-_EPS_T = 1e-9  # tolerance on time-window boundaries (the env's clock accumulates float error)
 
 PAPER_REFERENCE: dict[str, str] = {
     "initial_edge_error_m": "15.3, 14.6, 5.0",
@@ -89,107 +77,6 @@ PAPER_REFERENCE: dict[str, str] = {
 }
 """The independent reference values of the paper's scenario in ``docs/controller.md`` §12.1, keyed like
 :meth:`ExpertRun.metrics`."""
-
-
-# ---------------------------------------------------------------------------------------------
-# Helpers
-# ---------------------------------------------------------------------------------------------
-def edge_labels(edges: np.ndarray) -> list[str]:
-    """``["e12", "e13", ...]`` (1-based vehicle numbers as in the paper) for ``(E, 2)`` edges."""
-    n = int(np.max(edges)) + 1 if len(edges) else 0
-    sep = "" if n < 10 else "_"
-    return [f"e{int(i) + 1}{sep}{int(j) + 1}" for i, j in edges]
-
-
-def settle_time(t: np.ndarray, abs_err_max: np.ndarray, tol: float = SETTLE_TOL) -> float | None:
-    """First time of ``t`` after which ``abs_err_max < tol`` holds at every later sample.
-
-    Args:
-        t: ``(T,)`` sample times. abs_err_max: ``(T,)`` the largest ``|e_ij|`` at each sample.
-
-    Returns:
-        The time of the first sample of the final all-good stretch, or ``None`` if the last sample
-        is not good.
-    """
-    bad = np.flatnonzero(~(np.asarray(abs_err_max) < tol))
-    if len(bad) == 0:
-        return float(t[0])
-    k = int(bad[-1]) + 1
-    return float(t[k]) if k < len(t) else None
-
-
-def _wrap(a: np.ndarray) -> np.ndarray:
-    return (a + np.pi) % (2.0 * np.pi) - np.pi
-
-
-def _pair_min_distance(pos: np.ndarray) -> np.ndarray:
-    """Minimum distance over all pairs ``i < j``; ``(..., N, 3) -> (...)``."""
-    n = pos.shape[-2]
-    iu, ju = np.triu_indices(n, 1)
-    return np.linalg.norm(pos[..., iu, :] - pos[..., ju, :], axis=-1).min(-1)
-
-
-def _f(x) -> float | None:
-    """A JSON-friendly float (``None`` for NaN / inf / missing)."""
-    if x is None:
-        return None
-    x = float(x)
-    return x if math.isfinite(x) else None
-
-
-def to_jsonable(obj):
-    """Recursively convert numpy scalars/arrays to Python types; NaN and inf become ``None``."""
-    if isinstance(obj, dict):
-        return {str(k): to_jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [to_jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return to_jsonable(obj.tolist())
-    if isinstance(obj, (bool, np.bool_)):
-        return bool(obj)
-    if isinstance(obj, (int, np.integer)):
-        return int(obj)
-    if isinstance(obj, (float, np.floating)):
-        return _f(obj)
-    return obj
-
-
-def atomic_write(path: str | os.PathLike, write, binary: bool = False) -> str:
-    """Write a file atomically: ``write(fh)`` into a temporary file in the same folder, then
-    ``os.replace`` it onto ``path`` (readers see the old file or the new one, never half of it).
-
-    The temporary file gets the permissions of an ordinary file before the rename. The folder
-    is created if missing. Returns the path written.
-    """
-    path = os.fspath(path)
-    folder = os.path.dirname(os.path.abspath(path))
-    os.makedirs(folder, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=".tmp_", suffix=os.path.splitext(path)[1], dir=folder)
-    try:
-        with os.fdopen(fd, "wb" if binary else "w", **({} if binary else {"newline": ""})) as fh:
-            write(fh)
-        mask = os.umask(0)
-        os.umask(mask)
-        os.chmod(tmp, 0o666 & ~mask)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    return path
-
-
-def write_json(obj, path: str | os.PathLike) -> str:
-    """Write ``obj`` as JSON atomically (:func:`atomic_write`).
-
-    Numpy types are converted and NaN / inf are written as ``null`` (strict JSON).
-    """
-
-    def dump(fh) -> None:
-        json.dump(to_jsonable(obj), fh, indent=2, allow_nan=False)
-        fh.write("\n")
-
-    return atomic_write(path, dump)
 
 
 def _fmt(v) -> str:
@@ -313,20 +200,20 @@ class ExpertRun:
         names = self.edge_names
         abs_e = np.abs(self.edge_error)
         emax = abs_e.max(-1) if abs_e.shape[1] else np.zeros(len(t))
-        after1 = t > 1.0 + _EPS_T
-        after20 = t >= 20.0 - _EPS_T
+        after1 = t > 1.0 + EPS_T
+        after20 = t >= 20.0 - EPS_T
         t_end = float(t[-1]) + self.agent_dt * self.log_every
-        last10 = t >= t_end - 10.0 - _EPS_T
+        last10 = t >= t_end - 10.0 - EPS_T
 
         def per_edge(vals):
-            return {k: _f(v) for k, v in zip(names, vals, strict=True)}
+            return {k: json_float(v) for k, v in zip(names, vals, strict=True)}
 
         def masked(a, m, red):
-            return _f(red(a[m])) if np.any(m) else None
+            return json_float(red(a[m])) if np.any(m) else None
 
         tilt_deg = np.degrees(self.tilt)
         tau_abs = np.abs(self.torque)
-        min_dist = min(float(np.min(self.min_distance)), float(_pair_min_distance(self.pos[0])))
+        min_dist = min(float(np.min(self.min_distance)), float(pair_min_distance(self.pos[0])))
         b3z0 = float(self.b3z[0].min())
         flags = np.bitwise_or.reduce(self.expert_flags, axis=1) if len(t) else np.zeros(0, np.int64)
         ncost = self.costs.astype(np.int64)
@@ -338,32 +225,32 @@ class ExpertRun:
             "max_abs_edge_error_after_20s_m": per_edge(abs_e[after20].max(0)) if after20.any() else None,
             "final_edge_error_m": per_edge(self.edge_error[-1]),
             "interception_error_mean_last10s_m": masked(self.interception_error, last10, np.mean),
-            "interception_error_final_m": _f(self.interception_error[-1]),
+            "interception_error_final_m": json_float(self.interception_error[-1]),
             "interception_error_max_after_20s_m": masked(self.interception_error, after20, np.max),
             "target_velocity_error_mean_last10s_mps": masked(self.target_vel_error, last10, np.mean),
-            "min_distance_m": _f(min_dist),
-            "max_tilt_deg": _f(tilt_deg.max()),
+            "min_distance_m": json_float(min_dist),
+            "max_tilt_deg": json_float(tilt_deg.max()),
             "max_tilt_after_1s_deg": masked(tilt_deg, after1, np.max),
-            "min_b3z": _f(min(float(np.min(self.min_b3z)), b3z0)),
-            "min_b3z_initial": _f(b3z0),
-            "thrust_min_N": _f(self.thrust.min()),
-            "thrust_max_N": _f(self.thrust.max()),
+            "min_b3z": json_float(min(float(np.min(self.min_b3z)), b3z0)),
+            "min_b3z_initial": json_float(b3z0),
+            "thrust_min_N": json_float(self.thrust.min()),
+            "thrust_max_N": json_float(self.thrust.max()),
             "thrust_min_after_20s_N": masked(self.thrust, after20, np.min),
             "thrust_max_after_20s_N": masked(self.thrust, after20, np.max),
-            "torque_peak_Nm": _f(tau_abs.max()),
+            "torque_peak_Nm": json_float(tau_abs.max()),
             "torque_peak_after_1s_Nm": masked(tau_abs, after1, np.max),
             "torque_peak_after_20s_Nm": masked(tau_abs, after20, np.max),
             "torque_std_after_20s_Nm": (
-                [_f(s) for s in self.torque[after20].reshape(-1, 3).std(0)] if after20.any() else None
+                [json_float(s) for s in self.torque[after20].reshape(-1, 3).std(0)] if after20.any() else None
             ),
             "violations": {k: int(np.count_nonzero(ncost[:, c])) for c, k in enumerate(CONSTRAINT_NAMES)},
             "expert_clamped_samples": int(np.count_nonzero(flags & _ex.FLAG_CLAMPED)),
             "expert_singular_samples": int(np.count_nonzero(flags & _ex.FLAG_SINGULAR)),
             "termination_reason": self.termination_reason or ("truncated" if self.truncated else "running"),
-            "wall_time_s": _f(self.wall_time),
-            "compile_time_s": _f(self.compile_time),
-            "simulated_s": _f(self.simulated_time),
-            "wall_time_per_sim_s": _f(self.wall_time / max(self.simulated_time, 1e-12)),
+            "wall_time_s": json_float(self.wall_time),
+            "compile_time_s": json_float(self.compile_time),
+            "simulated_s": json_float(self.simulated_time),
+            "wall_time_per_sim_s": json_float(self.wall_time / max(self.simulated_time, 1e-12)),
         }
 
 
@@ -379,7 +266,7 @@ def run_expert(scenario="paper", *, duration: float | None = None, seed: int = 0
             signals are reduced over the skipped steps (min distance, min ``b3_z``, summed costs,
             OR of flags), so no violation is missed; the other metrics use the kept samples.
         on_step: Called as ``on_step(t, t_end)`` after every agent step (simulated time reached
-            and episode length, s), e.g. a :class:`~quadformation_env.progress.SimTimeBar`.
+            and episode length, s), e.g. a :class:`~quadformation_env.harness.progress.SimTimeBar`.
         **env_kwargs: Passed to :func:`quadformation_env.parallel_env` (``agent_dt``,
             ``max_steps``, scenario overrides such as ``sensor_noise=None``).
 
@@ -463,7 +350,7 @@ def run_expert(scenario="paper", *, duration: float | None = None, seed: int = 0
     diag = b["diag"]
     eul_d = diag[..., [_ex.D_PHI_D, _ex.D_THETA_D, _ex.D_PSI_D]]
     att_err = eul - eul_d
-    att_err[..., 2] = _wrap(att_err[..., 2])
+    att_err[..., 2] = wrap_angle(att_err[..., 2])
     vt_hat = diag[..., _ex.D_VT_HAT : _ex.D_VT_HAT + 3]
     return ExpertRun(
         scenario=sc.name,
@@ -554,9 +441,9 @@ class MonteCarloResult:
             a = a[np.isfinite(a)]
             if len(a) == 0:
                 return None
-            out = {"min": _f(a.min()), "mean": _f(a.mean())}
-            out.update({f"p{q}": _f(np.percentile(a, q)) for q in qs})
-            out["max"] = _f(a.max())
+            out = {"min": json_float(a.min()), "mean": json_float(a.mean())}
+            out.update({f"p{q}": json_float(np.percentile(a, q)) for q in qs})
+            out["max"] = json_float(a.max())
             return out
 
         reasons, counts = np.unique(self.termination_reason.astype(str), return_counts=True)
@@ -564,11 +451,11 @@ class MonteCarloResult:
         return {
             "scenario": self.scenario,
             "runs": self.runs,
-            "success_rate": _f(self.success.mean()),
+            "success_rate": json_float(self.success.mean()),
             "successes": int(self.success.sum()),
             "runs_violating": {k: int(v.sum()) for k, v in self.violated.items()},
             "end_reason": {str(r): int(c) for r, c in zip(reasons, counts, strict=True)},
-            "settled_fraction": _f(settled.mean()),
+            "settled_fraction": json_float(settled.mean()),
             "settle_time_s": stats(self.settle_time),
             "final_max_abs_edge_error_m": stats(np.abs(self.final_edge_error).max(-1)),
             "max_abs_edge_error_after_20s_m": stats(self.max_edge_error_after_20s),
@@ -578,9 +465,9 @@ class MonteCarloResult:
             "interception_error_last10s_m": stats(self.interception_error_last10s),
             "target_velocity_error_last10s_mps": stats(self.target_velocity_error_last10s),
             "initial_draws_rejected": int(self.resamples.sum()),
-            "wall_time_s": _f(self.wall_time),
-            "compile_time_s": _f(self.compile_time),
-            "simulated_s_total": _f(self.end_time.sum()),
+            "wall_time_s": json_float(self.wall_time),
+            "compile_time_s": json_float(self.compile_time),
+            "simulated_s_total": json_float(self.end_time.sum()),
             "settings": self.settings,
         }
 
@@ -619,7 +506,7 @@ def _infeasible(core, margin: float) -> np.ndarray:
     lo = np.sqrt(np.maximum(d**2 - fun.L0, 0.0)) + margin
     up = np.sqrt(d**2 + fun.U0) - margin
     bad = ((dist <= lo) | (dist >= up)).any(-1)
-    bad |= _pair_min_distance(pos) <= sc.constraints.collision_distance + margin
+    bad |= pair_min_distance(pos) <= sc.constraints.collision_distance + margin
     return bad
 
 
@@ -700,7 +587,7 @@ def monte_carlo(scenario="paper", runs: int = 200, *, duration: float = 60.0, se
     pos0 = core.x[..., 0:3].copy()
     b3z0 = (1.0 - 2.0 * (core.x[..., 7] ** 2 + core.x[..., 8] ** 2)).min(-1)
     alive = np.ones(b, dtype=bool)
-    min_dist = _pair_min_distance(pos0)
+    min_dist = pair_min_distance(pos0)
     min_b3z = b3z0.copy()
     e0 = np.abs(np.linalg.norm(pos0[:, edges[:, 0]] - pos0[:, edges[:, 1]], axis=-1) - core.edge_d)
     last_bad = np.where(e0.max(-1) >= SETTLE_TOL, 0.0, -np.inf) if ne else np.full(b, -np.inf)
@@ -711,7 +598,7 @@ def monte_carlo(scenario="paper", runs: int = 200, *, duration: float = 60.0, se
     final_e = np.full((b, ne), np.nan)
     end_time = np.full(b, np.nan)
     reason = np.full(b, "", dtype=object)
-    window0 = t_final - 10.0 - _EPS_T
+    window0 = t_final - 10.0 - EPS_T
 
     while alive.any():
         t_pre = core.t.copy()
@@ -732,7 +619,7 @@ def monte_carlo(scenario="paper", runs: int = 200, *, duration: float = 60.0, se
         emax = abs_e.max(-1) if ne else np.zeros(b)
         live = alive
         last_bad = np.where(live & (emax >= SETTLE_TOL), t, last_bad)
-        e20 = np.where(live & (t >= 20.0 - _EPS_T), np.maximum(e20, emax), e20)
+        e20 = np.where(live & (t >= 20.0 - EPS_T), np.maximum(e20, emax), e20)
         min_dist = np.where(live, np.minimum(min_dist, info["margin_collision"].min(-1) + d_c), min_dist)
         min_b3z = np.where(live, np.minimum(min_b3z, info["margin_overturn"].min(-1) + cos_lim), min_b3z)
         for k in CONSTRAINT_NAMES:
@@ -759,7 +646,7 @@ def monte_carlo(scenario="paper", runs: int = 200, *, duration: float = 60.0, se
     for v in violated.values():
         any_violation |= v
     settle = np.where(last_bad < 0, 0.0, last_bad + dt)
-    settle = np.where(np.isclose(last_bad, end_time, atol=_EPS_T, rtol=0.0), np.nan, settle)
+    settle = np.where(np.isclose(last_bad, end_time, atol=EPS_T, rtol=0.0), np.nan, settle)
     final_ok = (np.abs(final_e) < SETTLE_TOL).all(-1) if ne else np.ones(b, dtype=bool)
     success = (reason == "truncated") & ~any_violation & final_ok
     with np.errstate(invalid="ignore", divide="ignore"):

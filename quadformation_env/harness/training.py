@@ -1,6 +1,6 @@
 """PPO training (stable-baselines3) of residual and pure policies on the batched core.
 
->>> from quadformation_env.training import TrainConfig, train
+>>> from quadformation_env.harness.training import TrainConfig, train
 >>> result = train(TrainConfig(scenario="paper", timesteps=200_000, num_envs=32, out_dir="runs/res0"))  # doctest: +SKIP
 >>> # continue from the last checkpoint, up to 400k timesteps:
 >>> result = train(TrainConfig(..., timesteps=400_000), resume=True)  # doctest: +SKIP
@@ -34,7 +34,7 @@ What a run folder holds
                                   ``perf/`` keys); TensorBoard event files beside it when
                                   ``tensorboard`` is importable
 ``evaluations.json``              every selection evaluation (step, metrics, selection key)
-``best/``                         the best model by :func:`~quadformation_env.rl_eval.selection_key`
+``best/``                         the best model by :func:`~quadformation_env.harness.rl_eval.selection_key`
                                   on the fixed ``eval_seeds``: model, statistics, config,
                                   ``selection.json``
 ``checkpoints/step_<n>/``         ``model.zip``, ``vecnormalize.pkl``, ``state.json``
@@ -61,63 +61,60 @@ import ast
 import csv
 import dataclasses
 import functools
-import hashlib
 import importlib.util
 import inspect
-import json
 import math
 import os
 import shutil
 import sys
-import tempfile
 import textwrap
 import time
-import zipfile
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any, get_type_hints
 
 import numpy as np
 
-from .benchmark_policies import CONFIG_FILE, MODEL_FILE, VECNORM_FILE, ObsNormalizer, PolicySpec
-from .envs import ACTION_MODES, TERMINATION_REASONS
-from .evaluation import write_json
+from ..envs import ACTION_MODES, TERMINATION_REASONS
+from ..scenarios import CONSTRAINT_NAMES, RewardWeights, make_scenario
+from .policies import PolicySpec
+from .progress import status
 from .rl_eval import SELECTION_SEEDS, common_metric_dt, run_policy, selection_key
-from .scenarios import CONSTRAINT_NAMES, RewardWeights, make_scenario
+from .runs import (
+    CHECKPOINT_FILES,
+    CHECKPOINT_FORMAT,
+    CONFIG_FILE,
+    STATE_FILE,
+    ObsNormalizer,
+    checkpoint_dirs,
+    latest_checkpoint,
+    load_checkpoint,
+    mkdtemp,
+    read_run_json,
+    remove_temporaries,
+    replace_dir,
+    require_sb3,
+    save_model_files,
+    verify_checkpoint,
+    write_json,
+)
 
 __all__ = [
     "RECIPE_RESIDUAL_SCALE",
-    "CheckpointError",
     "EnvTimer",
     "TrainConfig",
     "TrainResult",
-    "latest_checkpoint",
-    "load_checkpoint",
-    "load_model",
     "given_fields",
     "parse_dataclass_args",
     "resume_config",
-    "remove_temporaries",
     "residual_modes",
     "saved_config",
     "train",
 ]
 
-RL_EXTRA_HINT = 'training needs stable-baselines3 and torch, the "rl" extra: pip install "quadformation_env[rl]"'
-STATE_FILE = "state.json"
-CHECKPOINT_FORMAT = 1
-_CHECKPOINT_FILES = (MODEL_FILE, VECNORM_FILE)
 SELECTION_METRICS = ("episode_return", "interception_mean_m", "interception_ss_m", "formation_mean_m",
                      "formation_ss_m", "min_distance_m")
 """Means recorded at every selection evaluation (``evaluations.json``, ``eval/`` in the logs)."""
-
-
-def _require_sb3():
-    try:
-        import stable_baselines3  # noqa: F401
-        import torch  # noqa: F401
-    except ImportError as exc:
-        raise ImportError(RL_EXTRA_HINT) from exc
 
 
 def residual_modes() -> tuple[str, ...]:
@@ -323,7 +320,7 @@ def saved_config(out_dir: str, **changes) -> TrainConfig:
     bad = sorted(set(changes) - RESUMABLE_FIELDS)
     if bad:
         raise ValueError(f"a resumed run may change only {sorted(RESUMABLE_FIELDS)}, not {bad}")
-    d = _read_run_json(path, dict)
+    d = read_run_json(path, dict)
     return TrainConfig.from_dict({**d, **changes, "out_dir": out_dir})
 
 
@@ -378,7 +375,7 @@ def EnvTimer(venv):  # noqa: N802 - a class factory (SB3 is imported lazily)
 def _make_env(config: TrainConfig, seed: int):
     from stable_baselines3.common.vec_env import VecMonitor
 
-    from .wrappers.sb3 import SB3VecEnv
+    from ..wrappers.sb3 import SB3VecEnv
 
     raw = SB3VecEnv(config.num_envs, config.scenario, seed=seed, info_keys=("cost", "termination_reason"),
                     observe_time=config.observe_time,
@@ -418,204 +415,6 @@ def make_model(config: TrainConfig, venv):
     if config.zero_init:
         zero_action_net(model)
     return model
-
-
-# ---------------------------------------------------------------------------------------------
-# Files: atomic writes, checkpoints
-# ---------------------------------------------------------------------------------------------
-class CheckpointError(RuntimeError):
-    """A checkpoint or a run's file is missing, truncated or altered; nothing was loaded from it."""
-
-
-def _read_run_json(path: str, kind: type) -> Any:
-    """The JSON ``kind`` (``dict`` or ``list``) in a run's file ``path``.
-
-    Raises:
-        CheckpointError: The file is not JSON (garbled, truncated) or not a ``kind``.
-    """
-    try:
-        with open(path) as fh:
-            value = json.load(fh)
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise CheckpointError(f"{path!r} is corrupt ({exc}); refusing to resume from it") from None
-    if not isinstance(value, kind):
-        want = "an object" if kind is dict else "a list"
-        raise CheckpointError(f"{path!r} is corrupt (a JSON {type(value).__name__}, not {want}); refusing to resume "
-                              "from it")
-    return value
-
-
-TEMPORARY_PREFIXES = (".tmp_", ".old_")
-"""Names of the temporary files and folders a run writes before renaming them into place."""
-
-
-def remove_temporaries(out_dir: str) -> list[str]:
-    """Delete the temporary files and folders a killed run left in ``out_dir`` and its
-    ``checkpoints/`` (names starting with :data:`TEMPORARY_PREFIXES`); returns their paths."""
-    removed = []
-    for folder in (out_dir, os.path.join(out_dir, "checkpoints")):
-        if not os.path.isdir(folder):
-            continue
-        for name in sorted(os.listdir(folder)):
-            if name.startswith(TEMPORARY_PREFIXES):
-                path = os.path.join(folder, name)
-                if os.path.isdir(path) and not os.path.islink(path):
-                    shutil.rmtree(path, ignore_errors=True)
-                else:
-                    os.remove(path)
-                removed.append(path)
-    return removed
-
-
-def _sha256(path: str) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for chunk in iter(lambda: fh.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
-
-
-def _fsync_dir(path: str) -> None:
-    try:
-        fd = os.open(path, os.O_RDONLY)
-    except OSError:  # pragma: no cover - platform dependent
-        return
-    try:
-        os.fsync(fd)
-    except OSError:  # pragma: no cover
-        pass
-    finally:
-        os.close(fd)
-
-
-def _save_model_files(model, vn, folder: str) -> dict[str, dict[str, Any]]:
-    """Write model.zip and vecnormalize.pkl into ``folder``; return their sizes and hashes."""
-    model.save(os.path.join(folder, MODEL_FILE))
-    vn.save(os.path.join(folder, VECNORM_FILE))
-    files = {}
-    for name in _CHECKPOINT_FILES:
-        p = os.path.join(folder, name)
-        with open(p, "rb") as fh:
-            os.fsync(fh.fileno())
-        files[name] = {"size": os.path.getsize(p), "sha256": _sha256(p)}
-    return files
-
-
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
-
-
-def _mkdtemp(prefix: str, folder: str) -> str:
-    """``tempfile.mkdtemp`` with the permissions of an ordinary folder (mkdtemp makes it 0700)."""
-    tmp = tempfile.mkdtemp(prefix=prefix, dir=folder)
-    os.chmod(tmp, 0o777 & ~_umask())
-    return tmp
-
-
-def _replace_dir(tmp: str, final: str) -> None:
-    """Move the complete folder ``tmp`` to ``final`` (an existing ``final`` is swapped out first)."""
-    if os.path.exists(final):
-        old = tempfile.mkdtemp(prefix=".old_", dir=os.path.dirname(final))
-        os.replace(final, os.path.join(old, "x"))
-        os.replace(tmp, final)
-        shutil.rmtree(old, ignore_errors=True)
-    else:
-        os.replace(tmp, final)
-    _fsync_dir(os.path.dirname(final))
-
-
-def _checkpoint_dirs(root: str) -> list[tuple[int, str]]:
-    if not os.path.isdir(root):
-        return []
-    out = []
-    for name in os.listdir(root):
-        if name.startswith("step_") and name[5:].isdigit():
-            out.append((int(name[5:]), os.path.join(root, name)))
-    return sorted(out)
-
-
-def latest_checkpoint(out_dir: str) -> str | None:
-    """The newest ``checkpoints/step_<n>`` folder of a run (``None`` if there is none)."""
-    dirs = _checkpoint_dirs(os.path.join(out_dir, "checkpoints"))
-    return dirs[-1][1] if dirs else None
-
-
-def verify_checkpoint(path: str) -> dict[str, Any]:
-    """``state.json`` of a checkpoint after checking every file's size and SHA-256.
-
-    Raises:
-        CheckpointError: missing or unreadable ``state.json``, a missing file, a size or hash
-            mismatch, or a ``model.zip`` that is not a zip archive.
-    """
-    state_path = os.path.join(path, STATE_FILE)
-    try:
-        with open(state_path) as fh:
-            state = json.load(fh)
-        files = state["files"]
-        steps = int(state["num_timesteps"])
-        if not isinstance(files, dict):
-            raise TypeError(f"'files' is a JSON {type(files).__name__}, not an object of file records")
-    except FileNotFoundError:
-        raise CheckpointError(f"checkpoint {path!r} has no {STATE_FILE}: incomplete, refusing to load it") from None
-    except (json.JSONDecodeError, KeyError, TypeError, ValueError) as exc:
-        raise CheckpointError(f"checkpoint {path!r}: {STATE_FILE} is corrupt ({exc}); refusing to load it") from None
-    for name in _CHECKPOINT_FILES:
-        p = os.path.join(path, name)
-        want = files.get(name)
-        if want is None or not os.path.isfile(p):
-            raise CheckpointError(f"checkpoint {path!r} lacks {name}; refusing to load it")
-        if not (isinstance(want, dict) and isinstance(want.get("size"), int) and isinstance(want.get("sha256"), str)):
-            raise CheckpointError(f"checkpoint {path!r}: {STATE_FILE} is corrupt (no size and sha256 for {name}); "
-                                  "refusing to load it")
-        size = os.path.getsize(p)
-        if size != want["size"]:
-            raise CheckpointError(f"checkpoint {path!r}: {name} has {size} bytes, {STATE_FILE} says {want['size']} "
-                                  "(truncated?); refusing to load it. Delete the folder to resume from the one before")
-        if _sha256(p) != want["sha256"]:
-            raise CheckpointError(f"checkpoint {path!r}: {name} does not match its SHA-256 in {STATE_FILE} "
-                                  "(corrupt); refusing to load it. Delete the folder to resume from the one before")
-    if not zipfile.is_zipfile(os.path.join(path, MODEL_FILE)):
-        raise CheckpointError(f"checkpoint {path!r}: {MODEL_FILE} is not a zip archive; refusing to load it")
-    state["num_timesteps"] = steps
-    return state
-
-
-def load_checkpoint(path: str, venv, device: str = "cpu"):
-    """``(model, vecnormalize, state)`` from a verified checkpoint, ``venv`` wrapped by the saved statistics."""
-    from stable_baselines3 import PPO
-    from stable_baselines3.common.vec_env import VecNormalize
-
-    state = verify_checkpoint(path)
-    vn = VecNormalize.load(os.path.join(path, VECNORM_FILE), venv)
-    model = PPO.load(os.path.join(path, MODEL_FILE), env=vn, device=device)
-    if int(model.num_timesteps) != state["num_timesteps"]:
-        raise CheckpointError(f"checkpoint {path!r}: the model has {model.num_timesteps} timesteps, {STATE_FILE} says "
-                              f"{state['num_timesteps']}; refusing to use it")
-    return model, vn, state
-
-
-def load_model(model_dir: str | os.PathLike, device: str = "cpu"):
-    """``(model, ObsNormalizer | None, config dict)`` of a run, ``best/`` or checkpoint folder (for evaluation).
-
-    A checkpoint folder (with ``state.json``) is verified first (:func:`verify_checkpoint`).
-    """
-    _require_sb3()
-    from stable_baselines3 import PPO
-
-    from .benchmark_policies import read_run_config
-
-    model_dir = os.fspath(model_dir)
-    if os.path.isfile(os.path.join(model_dir, STATE_FILE)):
-        verify_checkpoint(model_dir)
-    path = os.path.join(model_dir, MODEL_FILE)
-    if not os.path.isfile(path):
-        raise FileNotFoundError(f"no {MODEL_FILE} in {model_dir!r}")
-    model = PPO.load(path, device=device)
-    vpath = os.path.join(model_dir, VECNORM_FILE)
-    normalizer = ObsNormalizer.load(vpath) if os.path.isfile(vpath) else None
-    return model, normalizer, read_run_config(model_dir)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -739,8 +538,8 @@ class _RolloutSignals:
 
 class _Progress:
     """Training progress on stderr from the first seconds: a tqdm bar on a terminal
-    (:func:`quadformation_env.progress.bar`), plain lines every ``every`` s otherwise, messages
-    between (:func:`quadformation_env.progress.status`). The rate is over the time spent
+    (:func:`quadformation_env.harness.progress.bar`), plain lines every ``every`` s otherwise, messages
+    between (:func:`quadformation_env.harness.progress.status`). The rate is over the time spent
     learning (selection evaluations and checkpoints, which the trainer reports with
     :meth:`exclude`, left out: the first evaluation also compiles the kernels on a fresh
     install); the ETA adds the evaluations still to come (:attr:`pending`, s)."""
@@ -765,7 +564,6 @@ class _Progress:
     def message(self, text: str) -> None:
         if not self.enabled:
             return
-        from .progress import status
 
         status(f"[train] {text}")  # above the bar when one is showing
 
@@ -879,12 +677,12 @@ class _Trainer:
 
     def _save_best(self, model, row) -> None:
         out = self.config.out_dir
-        tmp = _mkdtemp(".tmp_best_", out)
+        tmp = mkdtemp(".tmp_best_", out)
         try:
-            files = _save_model_files(model, self.vn, tmp)
+            files = save_model_files(model, self.vn, tmp)
             write_json(self.config.to_dict(), os.path.join(tmp, CONFIG_FILE))
             write_json({**row, "files": files}, os.path.join(tmp, "selection.json"))
-            _replace_dir(tmp, os.path.join(out, "best"))
+            replace_dir(tmp, os.path.join(out, "best"))
         except BaseException:
             shutil.rmtree(tmp, ignore_errors=True)
             raise
@@ -898,19 +696,19 @@ class _Trainer:
             return final
         t, tc = time.perf_counter(), time.thread_time()
         os.makedirs(root, exist_ok=True)
-        tmp = _mkdtemp(f".tmp_step_{steps}_", root)
+        tmp = mkdtemp(f".tmp_step_{steps}_", root)
         try:
-            files = _save_model_files(model, self.vn, tmp)
+            files = save_model_files(model, self.vn, tmp)
             state = {"format": CHECKPOINT_FORMAT, "num_timesteps": steps, "files": files,
                      "best_key": list(self.best_key) if self.best_key is not None else None,
                      "evaluations": len(self.evaluations), "config": self.config.to_dict(),
                      "written_at": time.time()}
             write_json(state, os.path.join(tmp, STATE_FILE))
-            _replace_dir(tmp, final)
+            replace_dir(tmp, final)
         except BaseException:
             shutil.rmtree(tmp, ignore_errors=True)
             raise
-        for _, old in _checkpoint_dirs(root)[: -self.config.keep_checkpoints]:
+        for _, old in checkpoint_dirs(root)[: -self.config.keep_checkpoints]:
             shutil.rmtree(old, ignore_errors=True)
         self.last_ckpt_step = steps
         self.progress.message(f"checkpoint {final}")
@@ -954,7 +752,7 @@ def train(config: TrainConfig, resume: bool = False) -> TrainResult:
         ValueError: ``resume=True`` with a configuration that differs in more than
             :data:`RESUMABLE_FIELDS`.
     """
-    _require_sb3()
+    require_sb3()
     import torch
 
     c = config
@@ -965,7 +763,7 @@ def train(config: TrainConfig, resume: bool = False) -> TrainResult:
     if resume:
         if not os.path.isfile(cfg_path):
             raise FileNotFoundError(f"nothing to resume in {c.out_dir!r}: no {CONFIG_FILE}")
-        _check_resume_config(_read_run_json(cfg_path, dict), c)
+        _check_resume_config(read_run_json(cfg_path, dict), c)
         remove_temporaries(c.out_dir)
         ckpt = latest_checkpoint(c.out_dir)
         if ckpt is None:
@@ -982,13 +780,13 @@ def train(config: TrainConfig, resume: bool = False) -> TrainResult:
         best_key = state.get("best_key")
         sel_path = os.path.join(c.out_dir, "best", "selection.json")
         if os.path.isfile(sel_path):
-            bk = _read_run_json(sel_path, dict).get("selection_key")
+            bk = read_run_json(sel_path, dict).get("selection_key")
             if bk is not None and (best_key is None or tuple(bk) < tuple(best_key)):
                 best_key = bk
         evaluations = []
         ev_path = os.path.join(c.out_dir, "evaluations.json")
         if os.path.isfile(ev_path):
-            evaluations = [e for e in _read_run_json(ev_path, list) if e["timesteps"] <= start_steps]
+            evaluations = [e for e in read_run_json(ev_path, list) if e["timesteps"] <= start_steps]
         logger = _make_logger(c, keep_until=start_steps)
     else:
         if os.path.exists(cfg_path) or latest_checkpoint(c.out_dir) is not None:
@@ -1033,10 +831,10 @@ def train(config: TrainConfig, resume: bool = False) -> TrainResult:
         progress.close()
 
     # Final model at the top of the run folder (atomic replace of each file).
-    tmp = _mkdtemp(".tmp_final_", c.out_dir)
+    tmp = mkdtemp(".tmp_final_", c.out_dir)
     try:
-        _save_model_files(model, vn, tmp)
-        for name in _CHECKPOINT_FILES:
+        save_model_files(model, vn, tmp)
+        for name in CHECKPOINT_FILES:
             os.replace(os.path.join(tmp, name), os.path.join(c.out_dir, name))
     finally:
         shutil.rmtree(tmp, ignore_errors=True)

@@ -1,15 +1,16 @@
 """Progress on stderr for the scripts: tqdm bars over simulated time and over work items.
 
-The batched loops of the library (:func:`~quadformation_env.evaluation.run_expert`,
-:func:`~quadformation_env.evaluation.monte_carlo`, :func:`~quadformation_env.scenario_report.run_scenario`,
-:func:`~quadformation_env.rl_eval.run_policy`) take an ``on_step(t, t_end)`` callback, called
+The batched loops of the library (:func:`~quadformation_env.harness.evaluation.run_expert`,
+:func:`~quadformation_env.harness.evaluation.monte_carlo`,
+:func:`~quadformation_env.harness.scenario_report.run_scenario`,
+:func:`~quadformation_env.harness.rl_eval.run_policy`) take an ``on_step(t, t_end)`` callback, called
 after every agent step with the simulated time reached and the episode length (s); they print
 nothing themselves. :class:`SimTimeBar` is such a callback: a bar in simulated seconds whose
 rate is simulated seconds per wall-clock second and whose ETA is the remaining simulated time
 at that rate. Everything goes to stderr, so stdout keeps only the scripts' tables.
 
->>> from quadformation_env.evaluation import run_expert
->>> from quadformation_env.progress import SimTimeBar
+>>> from quadformation_env.harness.evaluation import run_expert
+>>> from quadformation_env.harness.progress import SimTimeBar
 >>> with SimTimeBar("expert") as bar:                     # doctest: +SKIP
 ...     run = run_expert("paper", on_step=bar)
 """

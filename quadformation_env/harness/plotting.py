@@ -4,8 +4,8 @@ matplotlib (the ``viz`` extra) is imported lazily inside the functions; figures 
 the object-oriented API on an Agg canvas, so nothing touches pyplot's global state or needs a
 display.
 
->>> from quadformation_env.evaluation import run_expert
->>> from quadformation_env.plotting import plot_expert_run
+>>> from quadformation_env.harness.evaluation import run_expert
+>>> from quadformation_env.harness.plotting import plot_expert_run
 >>> paths = plot_expert_run(run_expert("paper", duration=5.0), "outputs/paper")  # doctest: +SKIP
 """
 
@@ -16,7 +16,7 @@ import os
 import numpy as np
 from gymnasium.error import DependencyNotInstalled
 
-from .evaluation import SETTLE_TOL
+from .metrics import SETTLE_TOL
 
 __all__ = [
     "FIGURE_FILES",
@@ -341,7 +341,7 @@ def fig10_torques(run):
 
 
 def plot_expert_run(run, out_dir, *, dpi: int = 120, progress=None) -> list[str]:
-    """Write the six figures of ``run`` (an :class:`~quadformation_env.evaluation.ExpertRun`) as
+    """Write the six figures of ``run`` (an :class:`~quadformation_env.harness.evaluation.ExpertRun`) as
     PNGs into ``out_dir`` (file names in :data:`FIGURE_FILES`); returns the paths.
     ``progress(path)`` is called after each figure."""
     makers = {
@@ -371,7 +371,7 @@ def plot_monte_carlo(result, path, *, dpi: int = 120) -> str:
 
 def fig_monte_carlo(result):
     """Histograms of settle time, min inter-agent distance, min b3_z and the interception error
-    over the last 10 s, from a :class:`~quadformation_env.evaluation.MonteCarloResult`."""
+    over the last 10 s, from a :class:`~quadformation_env.harness.evaluation.MonteCarloResult`."""
     from matplotlib.patches import Patch
 
     fig = _figure((10.0, 7.5))

@@ -1,14 +1,14 @@
 """The residual policies against the expert: held-out scenarios, horizons, training seeds, the bar.
 
->>> from quadformation_env.residual_study import run_study
+>>> from quadformation_env.harness.residual_study import run_study
 >>> study = run_study(["runs/residual_s0", "runs/residual_s1", "runs/residual_s2"],
 ...                   out_dir="results/residual")                        # doctest: +SKIP
 >>> print(study.markdown())                                               # doctest: +SKIP
 
 For every scenario and episode length, :func:`run_study` flies the expert, the expert with
 its interception gain re-tuned on the selection seeds
-(:func:`~quadformation_env.rl_eval.retune_interception_gain`) and every training run's
-``best/`` policy on the same held-out seeds (:func:`~quadformation_env.rl_eval.evaluate`),
+(:func:`~quadformation_env.harness.rl_eval.retune_interception_gain`) and every training run's
+``best/`` policy on the same held-out seeds (:func:`~quadformation_env.harness.rl_eval.evaluate`),
 and checks the bar a residual policy must clear (:data:`BAR`), with the numbers as they come
 out:
 
@@ -31,8 +31,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import rl_eval
-from .benchmark_policies import expert_spec, sb3_spec
-from .evaluation import atomic_write, to_jsonable, write_json
+from .policies import expert_spec, sb3_spec
+from .runs import atomic_write, to_jsonable, write_json
 
 __all__ = ["BAR", "NOMINAL", "Study", "run_study"]
 
@@ -46,7 +46,7 @@ REPORTED = ("interception_mean_m", "interception_ss_m", "formation_mean_m", "for
 
 @dataclass
 class Study:
-    """Results of :func:`run_study`: one :class:`~quadformation_env.rl_eval.EvalResult` per
+    """Results of :func:`run_study`: one :class:`~quadformation_env.harness.rl_eval.EvalResult` per
     ``(scenario, duration)`` and the rows of the summary."""
 
     runs: list[str]
