@@ -39,6 +39,7 @@ from dataclasses import dataclass
 from quadformation_env.control.hosted import scenario_gains
 from quadformation_env.control.safety import SafetyLayer
 from quadformation_env.harness import rl_eval
+from quadformation_env.harness.cli import parse_dataclass_args
 from quadformation_env.harness.policies import (
     expert_spec,
     gradient_spec,
@@ -48,7 +49,6 @@ from quadformation_env.harness.policies import (
 )
 from quadformation_env.harness.progress import SimTimeBar, status
 from quadformation_env.harness.runs import read_run_config, write_json
-from quadformation_env.harness.training import parse_dataclass_args
 from quadformation_env.scenarios import make_scenario
 
 ALL_POLICIES = ("expert", "expert_retuned", "residual", "ppo", "hover", "random", "gradient")

@@ -19,8 +19,8 @@ import sys
 from dataclasses import dataclass
 
 from quadformation_env.harness import rl_eval
+from quadformation_env.harness.cli import parse_dataclass_args
 from quadformation_env.harness.residual_study import run_study
-from quadformation_env.harness.training import parse_dataclass_args
 
 
 @dataclass

@@ -20,11 +20,11 @@ from _scripts import load_script  # noqa: E402
 
 from quadformation_env.envs import ACTION_MODES  # noqa: E402
 from quadformation_env.harness import rl_eval  # noqa: E402
+from quadformation_env.harness.cli import parse_dataclass_args  # noqa: E402
 from quadformation_env.harness.runs import CheckpointError, latest_checkpoint, load_model, verify_checkpoint  # noqa: E402
 from quadformation_env.harness.training import (  # noqa: E402
     RESUMABLE_FIELDS,
     TrainConfig,
-    parse_dataclass_args,
     saved_config,
     train,
 )
@@ -223,7 +223,7 @@ def test_dataclass_cli():
 
     a = parse_dataclass_args(Args, ["--timesteps", "2e6", "--scale", "None", "--arch", "32", "16", "--resume"])
     assert (a.timesteps, a.scale, a.arch, a.resume, a.name) == (2_000_000, None, (32, 16), True, "x")
-    from quadformation_env.harness.training import given_fields
+    from quadformation_env.harness.cli import given_fields
 
     assert given_fields(a) == {"timesteps", "scale", "arch", "resume"}
     assert given_fields(Args(name="y")) == {"name"}

@@ -56,27 +56,23 @@ next rollout), at the first rollout boundary at or after each multiple of ``eval
 
 from __future__ import annotations
 
-import argparse
-import ast
 import csv
 import dataclasses
 import functools
 import importlib.util
-import inspect
 import math
 import os
 import shutil
 import sys
-import textwrap
 import time
-from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any, get_type_hints
+from typing import Any
 
 import numpy as np
 
 from ..envs import ACTION_MODES, TERMINATION_REASONS
 from ..scenarios import CONSTRAINT_NAMES, RewardWeights, make_scenario
+from .cli import given_fields
 from .policies import PolicySpec
 from .progress import status
 from .rl_eval import SELECTION_SEEDS, common_metric_dt, run_policy, selection_key
@@ -104,8 +100,6 @@ __all__ = [
     "EnvTimer",
     "TrainConfig",
     "TrainResult",
-    "given_fields",
-    "parse_dataclass_args",
     "resume_config",
     "residual_modes",
     "saved_config",
@@ -869,94 +863,6 @@ def train(config: TrainConfig, resume: bool = False) -> TrainResult:
     venv.close()
     return TrainResult(out_dir=c.out_dir, num_timesteps=steps, best_key=trainer.best_key, timing=timing,
                        evaluations=trainer.evaluations)
-
-
-# ---------------------------------------------------------------------------------------------
-# A dataclass CLI (CleanRL style, argparse; field docstrings are the help)
-# ---------------------------------------------------------------------------------------------
-def _field_docs(cls) -> dict[str, str]:
-    """The string literal under each field of a dataclass (attribute docstrings, read from the source)."""
-    try:
-        src = textwrap.dedent(inspect.getsource(cls))
-    except (OSError, TypeError):
-        return {}
-    docs: dict[str, str] = {}
-    body = ast.parse(src).body[0].body
-    for prev, node in zip(body, body[1:], strict=False):
-        if (isinstance(prev, ast.AnnAssign) and isinstance(prev.target, ast.Name) and isinstance(node, ast.Expr)
-                and isinstance(node.value, ast.Constant) and isinstance(node.value.value, str)):
-            docs[prev.target.id] = " ".join(node.value.value.split())
-    return docs
-
-
-def _int_like(text: str) -> int:
-    """An integer that may be written as a float: ``2e6``, ``1_000_000``."""
-    v = float(text.replace("_", ""))
-    if not v.is_integer():
-        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number")
-    return int(v)
-
-
-def _optional(conv):
-    def parse(text: str):
-        return None if text.lower() in ("none", "null", "") else conv(text)
-
-    parse.__name__ = getattr(conv, "__name__", "value")
-    return parse
-
-
-def parse_dataclass_args(cls, argv: Sequence[str] | None = None, description: str | None = None):
-    """Parse ``argv`` into ``cls`` (a dataclass): ``--field-name VALUE`` per field, the field's
-    docstring as help; bools as ``--flag/--no-flag``, tuples as ``nargs="+"``, ``None`` accepted
-    for optional fields, integers also as ``2e6``."""
-    hints = get_type_hints(cls)
-    docs = _field_docs(cls)
-    parser = argparse.ArgumentParser(description=description or (cls.__doc__ or "").strip(),
-                                     formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    for f in dataclasses.fields(cls):
-        tp = hints[f.name]
-        flag = "--" + f.name.replace("_", "-")
-        default = f.default if f.default is not dataclasses.MISSING else f.default_factory()  # type: ignore[misc]
-        text = str(tp)
-        optional = "None" in text or "Optional" in text
-        kw: dict[str, Any] = {"default": default, "help": docs.get(f.name, ""), "dest": f.name}
-        if tp is bool:
-            kw["action"] = argparse.BooleanOptionalAction
-        elif "tuple" in text or "list" in text:
-            base = _int_like if "int" in text else (float if "float" in text else str)
-            kw.update(nargs="+", type=base)
-        else:
-            base = _int_like if "int" in text and "float" not in text else (
-                float if "float" in text else str)
-            kw["type"] = _optional(base) if optional else base
-        parser.add_argument(flag, **kw)
-    ns = parser.parse_args(argv)
-    values = vars(ns)
-    for f in dataclasses.fields(cls):
-        if isinstance(values[f.name], list):
-            values[f.name] = tuple(values[f.name])
-    obj = cls(**values)
-    # Which fields the command line set (a second pass without defaults): --resume uses only those.
-    for action in parser._actions:
-        if action.dest != "help":
-            action.default = argparse.SUPPRESS
-    given, _ = parser.parse_known_args(argv)
-    object.__setattr__(obj, "_given", frozenset(vars(given)))
-    return obj
-
-
-def given_fields(args) -> frozenset[str]:
-    """Fields of a parsed ``Args`` set on the command line (programmatic ``Args``: those that differ
-    from the class default)."""
-    given = getattr(args, "_given", None)
-    if given is not None:
-        return given
-    out = set()
-    for f in dataclasses.fields(args):
-        default = f.default if f.default is not dataclasses.MISSING else f.default_factory()  # type: ignore[misc]
-        if getattr(args, f.name) != default:
-            out.add(f.name)
-    return frozenset(out)
 
 
 def resume_config(args, out_dir: str) -> TrainConfig:
