@@ -68,7 +68,6 @@ import json
 import math
 import os
 import textwrap
-import time
 import warnings
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -76,10 +75,10 @@ from typing import Any
 
 import numpy as np
 
-from ..envs.core import FormationSim
 from ..scenarios import CONSTRAINT_NAMES, make_scenario
 from .metrics import EPS_T, settle_time, t_interval, wilson_interval
-from .policies import PolicySpec, build_actor, expert_spec, seeded_generators
+from .policies import PolicySpec, expert_spec
+from .rollout import METRIC_DT, record
 from .runs import atomic_write, to_jsonable, write_json
 
 __all__ = [
@@ -102,8 +101,6 @@ __all__ = [
     "trajectories_figure",
 ]
 
-METRIC_DT = 0.02
-"""Default sampling period (s) of the metric time series: the residual modes' agent step."""
 STEADY_WINDOW = 10.0
 """Length (s) of the final window of the steady-state metrics."""
 SELECTION_SEEDS: tuple[int, ...] = tuple(range(1000, 1008))
@@ -191,148 +188,18 @@ class PolicyEval:
         return rows
 
 
-def _build_core(spec: PolicySpec, scenario, num: int, duration: float | None, overrides: Mapping) -> FormationSim:
-    """``FormationSim`` for ``spec``: core keywords to the core, the rest to ``make_scenario``."""
-    core_kw = FormationSim.keywords()
-    kw = spec.core_kwargs()
-    sim_kw = {k: v for k, v in kw.items() if k in core_kw}
-    sc_over = {**overrides, **{k: v for k, v in kw.items() if k not in core_kw}}
-    if duration is not None:
-        sc_over["duration"] = float(duration)
-    return FormationSim(make_scenario(scenario, **sc_over), num, **sim_kw)
-
-
-class _SampleRecorder:
-    """Accumulates effort and torque peaks over every control sample from the core's
-    per-sample records (``FormationSim.sample_effort``, ``sample_torque_peak``, ``sample_times``)."""
-
-    def __init__(self, core: FormationSim) -> None:
-        self.core = core
-        b = core.num_swarms
-        self.sq, self.count = np.zeros(b), np.zeros(b)
-        self.tau_peak, self.tau_peak1 = np.zeros(b), np.zeros(b)
-        self.count1 = np.zeros(b)
-        self.wrench = core.action_mode == "wrench" or core.action_mode.startswith("residual")
-        if not self.wrench:
-            self.tau_peak[:] = self.tau_peak1[:] = np.nan
-
-    def update(self, live: np.ndarray) -> None:
-        """Add the control samples of the last agent step of the swarms in ``live``."""
-        core = self.core
-        for k in range(core.samples_per_step):  # sample by sample: the sums do not depend on the agent step
-            self.sq += np.where(live, core.sample_effort[:, k], 0.0)
-            self.count += live
-            if self.wrench:
-                tau = core.sample_torque_peak[:, k]
-                self.tau_peak = np.where(live, np.maximum(self.tau_peak, tau), self.tau_peak)
-                late = live & (core.sample_times[:, k] > 1.0 + EPS_T)
-                self.count1 += late
-                self.tau_peak1 = np.where(late, np.maximum(self.tau_peak1, tau), self.tau_peak1)
-
-
-def _edge_stats(core: FormationSim) -> tuple[np.ndarray, np.ndarray]:
-    pos = core.x[..., 0:3]
-    e = np.linalg.norm(pos[:, core.edges[:, 0]] - pos[:, core.edges[:, 1]], axis=-1) - core.edge_d
-    return np.sqrt((e * e).mean(-1)), np.abs(e).max(-1)
-
-
 def run_policy(spec: PolicySpec, scenario="paper", seeds: Sequence[int] = SELECTION_SEEDS,
                duration: float | None = None, *, metric_dt: float = METRIC_DT,
                steady_window: float = STEADY_WINDOW, keep_example: bool = False, label: str | None = None,
                on_step: Callable[[float, float], None] | None = None, **scenario_overrides) -> PolicyEval:
-    """Run one policy on ``seeds`` (one batched core) and measure every episode (module docstring).
+    """Run one policy on ``seeds`` (:func:`~quadformation_env.harness.rollout.record`) and measure every
+    episode (module docstring).
 
     ``on_step(t, t_end)`` is called after every agent step (simulated time reached, episode length, s)."""
-    seeds = tuple(int(s) for s in seeds)
-    if len(set(seeds)) != len(seeds):
-        raise ValueError("seeds must be distinct")
-    t_wall = time.perf_counter()
-    core = _build_core(spec, scenario, len(seeds), duration, scenario_overrides)
-    b, n = core.num_swarms, core.n
-    ratio = metric_dt / core.agent_dt
-    stride = round(ratio)
-    if stride < 1 or abs(ratio - stride) > 1e-9 * ratio:
-        raise ValueError(f"metric_dt = {metric_dt} s must be a whole multiple of {spec.label}'s agent step "
-                         f"{core.agent_dt} s; pass evaluate(..., metric_dt=) a common multiple")
-    if core.max_steps % stride:
-        raise ValueError(f"the episode ({core.max_steps} agent steps of {core.agent_dt} s) is not a whole number of "
-                         f"metric samples of {metric_dt} s; choose a duration that is a multiple of metric_dt")
-    n_samples = core.max_steps // stride + 1
-    t_end = core.max_steps * core.agent_dt
-    sc = core.scenario
-    d_c, cos_lim = sc.constraints.collision_distance, core.cos_tilt_limit
-    leader = sc.leader
-
-    obs = core.reset(seeded_generators(seeds))
-    actor = build_actor(spec, core, seeds)
-    actor.reset()
-    alive = np.ones(b, dtype=bool)
-    rec = _SampleRecorder(core)
-
-    t_grid = np.arange(n_samples) * (stride * core.agent_dt)
-    f_rms = np.full((n_samples, b), np.nan)
-    e_max = np.full((n_samples, b), np.nan)
-    icpt = np.full((n_samples, b), np.nan)
-    ex_pos = np.full((n_samples, n, 3), np.nan) if keep_example else None
-    ex_tgt = np.full((n_samples, 3), np.nan) if keep_example else None
-
-    def sample(k: int, rows: np.ndarray) -> None:
-        rms, emax = _edge_stats(core)
-        tp = sc.target.position(core.t)
-        ic = np.linalg.norm(core.x[:, leader, 0:3] - tp, axis=-1)
-        f_rms[k, rows], e_max[k, rows], icpt[k, rows] = rms[rows], emax[rows], ic[rows]
-        if keep_example and rows[0]:
-            ex_pos[k], ex_tgt[k] = core.x[0, :, 0:3], tp[0]
-
-    sample(0, alive)
-    pos0 = core.x[..., 0:3]
-    iu, ju = np.triu_indices(n, 1)
-    min_dist = np.linalg.norm(pos0[:, iu] - pos0[:, ju], axis=-1).min(-1) if n > 1 else np.full(b, np.inf)
-    min_b3z = (1.0 - 2.0 * (core.x[..., 7] ** 2 + core.x[..., 8] ** 2)).min(-1)
-    violated = {k: np.zeros(b, dtype=bool) for k in CONSTRAINT_NAMES}
-    ret, live_steps = np.zeros(b), np.zeros(b)
-    safety: dict[str, list[np.ndarray]] = {}
-    reason = np.full(b, "", dtype=object)
-    end_time = np.full(b, np.nan)
-    for step in range(core.max_steps):
-        with np.errstate(all="ignore"):
-            act = np.asarray(actor.act(obs), dtype=np.float32)
-        if not alive.all():
-            act = np.where(alive[:, None, None], act, np.float32(0.0))
-        live = alive.copy()
-        res = core.step(act)
-        if on_step is not None:
-            on_step((step + 1) * core.agent_dt, t_end)
-        rec.update(live)
-        info = res.info
-        min_dist = np.where(live, np.minimum(min_dist, info["margin_collision"].min(-1) + d_c), min_dist)
-        min_b3z = np.where(live, np.minimum(min_b3z, info["margin_overturn"].min(-1) + cos_lim), min_b3z)
-        for k in CONSTRAINT_NAMES:
-            violated[k] |= live & (info[f"cost_{k}"] > 0).any(-1)
-        ret += np.where(live, res.reward.mean(-1), 0.0)
-        live_steps += live
-        for key, val in info.items():
-            if key.startswith("safety") and np.asarray(val).dtype.kind in "biuf":
-                v = np.asarray(val, dtype=np.float64).reshape(b, -1)
-                acc = safety.setdefault(key, [np.zeros(b), np.zeros(b), np.zeros(b)])
-                acc[0] += np.where(live, (v != 0).sum(-1), 0.0)
-                acc[1] += np.where(live, v.sum(-1), 0.0)
-                acc[2] += np.where(live, v.shape[1], 0)
-        if (step + 1) % stride == 0:
-            sample((step + 1) // stride, live)
-        done = live & (res.terminated | res.truncated)
-        if done.any():
-            idx = np.flatnonzero(done)
-            reason[idx] = [r if r else "truncated" for r in info["termination_reason"][idx]]
-            end_time[idx] = info["time"][idx]
-            alive &= ~done
-        if not alive.any():
-            break
-        obs = res.obs
-    if alive.any():  # cannot happen with max_steps steps; guards against a core that never truncates
-        reason[alive] = "truncated"
-        end_time[alive] = core.t[alive]
-
+    r = record(spec, scenario, seeds, duration, metric_dt=metric_dt, keep_example=keep_example, on_step=on_step,
+               **scenario_overrides)
+    seeds, t_grid, t_end, b = r.seeds, r.t, r.t_end, len(r.seeds)
+    f_rms, e_max, icpt, reason = r.formation_rms, r.edge_max, r.interception, r.termination
     truncated = reason == "truncated"
     window = t_grid >= t_end - steady_window - EPS_T
     metrics: dict[str, np.ndarray] = {}
@@ -354,34 +221,31 @@ def run_policy(spec: PolicySpec, scenario="paper", seeds: Sequence[int] = SELECT
         settle[j] = np.nan if st is None else st
     metrics["settle_time_s"] = settle
     with np.errstate(invalid="ignore", divide="ignore"):
-        metrics["control_effort"] = np.where(rec.count > 0, rec.sq / np.maximum(rec.count, 1), np.nan)
-    metrics["torque_peak_Nm"] = rec.tau_peak
-    metrics["torque_peak_after_1s_Nm"] = np.where(rec.count1 > 0, rec.tau_peak1, np.nan)
-    metrics["min_distance_m"] = min_dist
-    metrics["min_b3z"] = min_b3z
-    metrics["episode_return"] = ret
-    metrics["end_time_s"] = end_time
+        metrics["control_effort"] = np.where(r.effort_count > 0, r.effort_sq / np.maximum(r.effort_count, 1), np.nan)
+    metrics["torque_peak_Nm"] = r.torque_peak
+    metrics["torque_peak_after_1s_Nm"] = np.where(r.torque_count_after_1s > 0, r.torque_peak_after_1s, np.nan)
+    metrics["min_distance_m"] = r.min_distance
+    metrics["min_b3z"] = r.min_b3z
+    metrics["episode_return"] = r.episode_return
+    metrics["end_time_s"] = r.end_time
     any_v = np.zeros(b, dtype=bool)
     for k in CONSTRAINT_NAMES:
-        metrics[f"violated_{k}"] = violated[k]
-        any_v |= violated[k]
+        metrics[f"violated_{k}"] = r.violated[k]
+        any_v |= r.violated[k]
     metrics["violated_any"] = any_v
     metrics["failed"] = any_v | ~truncated
     metrics["survived"] = truncated.copy()
     metrics["settled"] = np.isfinite(settle)
     extra = {}
-    for key, (nz, tot, cnt) in sorted(safety.items()):
+    for key, (nz, tot, cnt) in sorted(r.safety.items()):
         with np.errstate(invalid="ignore", divide="ignore"):
             extra[f"{key}_rate"] = nz / np.maximum(cnt, 1)
             extra[f"{key}_mean"] = tot / np.maximum(cnt, 1)
-    example = None
-    if keep_example:
-        example = {"t": t_grid, "positions": ex_pos, "target": ex_tgt, "leader": np.array(leader)}
     return PolicyEval(
         label=label or spec.label, spec=spec.describe(), seeds=seeds, metrics=metrics,
         termination=[str(r) for r in reason], extra=extra,
-        series={"t": t_grid, "formation_rms": f_rms, "interception": icpt}, example=example,
-        wall_time=time.perf_counter() - t_wall,
+        series={"t": t_grid, "formation_rms": f_rms, "interception": icpt}, example=r.example,
+        wall_time=r.wall_time,
     )
 
 
