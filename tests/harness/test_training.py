@@ -29,7 +29,7 @@ from quadformation_env.harness.training import (  # noqa: E402
     train,
 )
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 # 2 swarms x 3 agents = 6 rows; 256 steps a rollout = 1536 timesteps; 3000 -> 2 rollouts (3072).
 QUICK = ["--num-envs", "2", "--n-steps", "256", "--batch-size", "512", "--n-epochs", "2",
          "--eval-seeds", "1000", "1001", "--eval-every", "1536", "--checkpoint-every", "1536", "--verbose", "0",

@@ -16,7 +16,7 @@ import pytest
 import quadformation_env as qf
 from quadformation_env import _kernel_cache
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 FIRST_LINE_S = 15.0
 """The first stderr line must come this soon (interpreter start and imports on a busy 2-core machine)."""
 

@@ -28,7 +28,7 @@ from quadformation_env.harness.evaluation import (
 from quadformation_env.harness.metrics import settle_time
 from quadformation_env.harness.runs import to_jsonable, write_json
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 METRIC_KEYS = {
     "scenario", "seed", "initial_edge_error_m", "settle_time_s", "max_abs_edge_error_after_20s_m",

@@ -22,7 +22,7 @@ from quadformation_env.harness import rl_eval  # noqa: E402
 from quadformation_env.harness.policies import PolicySpec, sb3_spec  # noqa: E402
 from quadformation_env.harness.runs import read_run_config  # noqa: E402
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 SHIPPED = os.path.join(ROOT, "agents", "checkpoints", "residual_velocity_randomized_mismatch")
 SEEDS = (100_000, 100_001, 100_002)
 

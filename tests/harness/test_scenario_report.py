@@ -11,7 +11,7 @@ import numpy as np
 
 from quadformation_env.harness.scenario_report import STRESS_VARIANTS, format_markdown, run_scenario, stress_scenario
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 
 def test_run_scenario_scores_every_run_and_is_deterministic():
