@@ -31,6 +31,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import rl_eval
+from .metrics import t_interval
 from .policies import expert_spec, sb3_spec
 from .runs import atomic_write, to_jsonable, write_json
 
@@ -114,7 +115,7 @@ def _stats(x) -> dict:
     x = x[np.isfinite(x)]
     if not len(x):
         return {"n": 0}
-    lo, hi = rl_eval.t_interval(x)
+    lo, hi = t_interval(x)
     return {"mean": float(x.mean()), "ci95": [lo, hi], "n": int(len(x))}
 
 
@@ -126,7 +127,7 @@ def _policy_row(pes: Sequence[rl_eval.PolicyEval]) -> dict:
         pooled = np.concatenate([p.metrics[k] for p in pes])
         s = _stats(pooled)
         if len(pes) > 1 and s.get("n"):
-            s["ci95"] = list(rl_eval.t_interval([np.nanmean(p.metrics[k]) for p in pes]))
+            s["ci95"] = list(t_interval([np.nanmean(p.metrics[k]) for p in pes]))
             s["per_seed"] = [float(np.nanmean(p.metrics[k])) for p in pes]
         row[k] = s
     m = {k: np.concatenate([p.metrics[k] for p in pes]) for k in ("violated_any", "violated_collision",
