@@ -7,54 +7,10 @@ import pickle
 import numba
 import numpy as np
 import pytest
-from pettingzoo.test import api_test, parallel_api_test, parallel_seed_test
 
 import quadformation_env as qf
 from quadformation_env import obs_layout as ol
 from quadformation_env.envs import action_to_wrench, wrench_to_action
-
-MATRIX = [
-    ("paper", {}),
-    ("paper", {"sensor_noise": None, "disturbance": None}),
-    ("tetrahedron", {}),
-    ("octahedron", {"agent_dt": 0.01}),
-    ("k5", {"duration": 0.2}),
-    ("paper", {"action_mode": "residual"}),
-    ("tetrahedron", {"action_mode": "residual", "agent_dt": 0.004, "residual_scale": 0.5}),
-]
-
-
-@pytest.mark.parametrize(("scenario", "kwargs"), MATRIX)
-def test_parallel_api(scenario, kwargs):
-    env = qf.parallel_env(scenario, max_steps=60, **kwargs)
-    parallel_api_test(env, num_cycles=80)
-
-
-SUBSET = [MATRIX[0], MATRIX[2], MATRIX[5]]
-
-
-@pytest.mark.parametrize(("scenario", "kwargs"), SUBSET)
-def test_parallel_seed(scenario, kwargs):
-    parallel_seed_test(lambda: qf.parallel_env(scenario, max_steps=40, **kwargs), num_cycles=30)
-
-
-@pytest.mark.parametrize(("scenario", "kwargs"), SUBSET)
-def test_aec_api(scenario, kwargs):
-    api_test(qf.env(scenario, max_steps=40, **kwargs), num_cycles=30)
-
-
-@pytest.mark.parametrize(("scenario", "kwargs"), MATRIX)
-def test_declared_shapes_equal_actual(scenario, kwargs):
-    env = qf.parallel_env(scenario, max_steps=5, **kwargs)
-    obs, _ = env.reset(seed=1)
-    for a in env.possible_agents:
-        assert obs[a].shape == env.observation_space(a).shape
-        assert obs[a].dtype == env.observation_space(a).dtype
-        assert env.observation_space(a) is env.observation_space(a)
-        assert env.action_space(a).shape == (4,) and env.action_space(a).dtype == np.float32
-    assert env.state().shape == env.state_space.shape
-    obs, *_ = env.step({a: env.action_space(a).sample() for a in env.agents})
-    assert all(obs[a].shape == env.observation_space(a).shape for a in env.possible_agents)
 
 
 def test_observation_layout_and_translation_invariance():

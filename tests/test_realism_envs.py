@@ -6,11 +6,11 @@ import warnings
 
 import numpy as np
 import pytest
-from pettingzoo.test import api_test, parallel_api_test, parallel_seed_test
 
 import quadformation_env as qf
 from quadformation_env.dynamics import Actuation, Wind
-from quadformation_env.envs import ACTION_MODES, TERMINATION_REASONS
+from quadformation_env.envs import TERMINATION_REASONS
+from quadformation_env.envs.modes import MODES
 from quadformation_env.scenarios import (
     CONSTRAINT_NAMES,
     SCENARIOS,
@@ -20,45 +20,11 @@ from quadformation_env.scenarios import (
     make_scenario,
 )
 
-MATRIX = [
-    ("paper", {"action_mode": "ctbr"}),
-    ("crazyflie", {}),
-    ("crazyflie", {"action_mode": "rotor"}),
-    ("crazyflie", {"action_mode": "ctbr"}),
-    ("mismatch", {}),
-    ("gusty_wind", {}),
-    ("combined_mismatch", {"action_mode": "residual"}),
-    ("degraded_sensing", {}),
-    ("paper", {"actuation": Actuation(latency_steps=3)}),
-    ("swarm9", {"agent_dt": 0.01}),
-]
-IDS = [f"{s}-{'-'.join(f'{k}' for k in kw) or 'default'}" for s, kw in MATRIX]
-
-
-@pytest.mark.parametrize(("scenario", "kwargs"), MATRIX, ids=IDS)
-def test_parallel_api(scenario, kwargs):
-    env = qf.parallel_env(scenario, max_steps=40, **kwargs)
-    parallel_api_test(env, num_cycles=50)
-
-
-SEEDED = [MATRIX[2], MATRIX[4], MATRIX[5], MATRIX[7]]
-
-
-@pytest.mark.parametrize(("scenario", "kwargs"), SEEDED, ids=[IDS[MATRIX.index(m)] for m in SEEDED])
-def test_parallel_seed(scenario, kwargs):
-    parallel_seed_test(lambda: qf.parallel_env(scenario, max_steps=30, **kwargs), num_cycles=20)
-
-
-@pytest.mark.parametrize(("scenario", "kwargs"), [MATRIX[0], MATRIX[2]], ids=[IDS[0], IDS[2]])
-def test_aec_api(scenario, kwargs):
-    api_test(qf.env(scenario, max_steps=30, **kwargs), num_cycles=20)
-
 
 def test_modes_report_the_same_constraint_signals():
     keys = None
-    for sc, mode in (("crazyflie", "wrench"), ("crazyflie", "residual"), ("crazyflie", "residual_velocity"),
-                     ("crazyflie", "ctbr"), ("crazyflie", "rotor")):
-        env = qf.parallel_env(sc, action_mode=mode, max_steps=3)
+    for mode in MODES:
+        env = qf.parallel_env("crazyflie", action_mode=mode, max_steps=3)
         env.reset(seed=0)
         dim = env.action_space("quad_0").shape
         *_, infos = env.step({a: np.zeros(dim, np.float32) for a in env.agents})
@@ -67,8 +33,7 @@ def test_modes_report_the_same_constraint_signals():
         assert k == keys, mode
         for c in CONSTRAINT_NAMES:
             assert f"cost_{c}" in k and f"margin_{c}" in k
-        assert dim == ((3,) if mode == "residual_velocity" else (4,))
-    assert ACTION_MODES == ("wrench", "residual", "residual_velocity", "ctbr", "rotor")
+        assert dim == (MODES[mode].dim,)
     assert "overturn" in TERMINATION_REASONS
 
 

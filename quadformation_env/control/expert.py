@@ -787,9 +787,10 @@ def _vehicle_law(row, n_slots, applied, st, init, mass, jm, f_max, tau_max, funn
                  out_wrench, out_diag, rw, st_backup, dv, euler, memo):  # fmt: skip
     """The controller of one vehicle at one control sample. Returns the flag bitmask.
 
-    ``dv`` (3,) is an external offset added to the velocity profile (a residual policy's
-    velocity correction, m/s, held over the sample: it adds nothing to the profile's time
-    derivative); zeros for the expert alone. ``euler``: write the desired roll and pitch
+    ``dv`` (3,) or (4,) is an external velocity input, held over the sample: the reference is
+    ``w vartheta + dv[:3]`` (m/s) and its derivative ``w d(vartheta)/dt``, ``w = dv[3]`` (1 when
+    ``dv`` has 3 entries). ``w = 1``: a residual policy's velocity correction; ``w = 0``: a
+    velocity command that replaces the profile; zeros for the expert alone. ``euler``: write the desired roll and pitch
     ``D_PHI_D``, ``D_THETA_D`` (diagnostics only; false leaves them as they were). ``memo``
     ``(1 + FUNNEL_TERMS,)``: the clock and :func:`funnel_terms` of the last vehicle that
     computed them, shared by the vehicles of one call (NaN: none yet).
@@ -940,7 +941,15 @@ def _vehicle_law(row, n_slots, applied, st, init, mass, jm, f_max, tau_max, funn
     if clamped:
         flags |= FLAG_CLAMPED
 
-    # external velocity offset (residual_velocity mode), held over the sample
+    # external velocity input (residual_velocity: an offset; velocity: the reference itself)
+    if dv.shape[0] > 3 and dv[3] != 1.0:
+        w_p = dv[3]
+        th0 *= w_p
+        th1 *= w_p
+        th2 *= w_p
+        thd0 *= w_p
+        thd1 *= w_p
+        thd2 *= w_p
     th0 += dv[0]
     th1 += dv[1]
     th2 += dv[2]
@@ -1165,10 +1174,13 @@ def expert_kernel(obs, applied_prev, state, needs_init, mass, inertia, f_max, ta
 @njit(cache=True, error_model="numpy")
 def expert_kernel_offset(obs, applied_prev, v_offset, state, needs_init, mass, inertia, f_max, tau_max, funnel,
                          gains, dt, out_wrench, out_flags, out_diag):  # fmt: skip
-    """:func:`expert_kernel` with ``v_offset`` ``(B, N, 3)`` (m/s, world) added to every
-    vehicle's velocity profile ``vartheta`` (the residual of ``action_mode="residual_velocity"``;
-    the thrust, attitude and tilt-barrier loops stay the expert's). An empty ``(0, 0, 3)``
-    array means no offset."""
+    """:func:`expert_kernel` with an external velocity input ``v_offset`` ``(B, N, 3)`` or
+    ``(B, N, 4)``: the velocity reference becomes ``w vartheta + dv`` with ``dv = v_offset[..., :3]``
+    (m/s, world) and ``w = v_offset[..., 3]`` (1 when there are 3 columns), its time derivative
+    ``w d(vartheta)/dt``. ``w = 1`` adds ``dv`` to the expert's profile (the residual of
+    ``action_mode="residual_velocity"``); ``w = 0`` replaces the profile by the command ``dv``
+    (``action_mode="velocity"``). The thrust, attitude and tilt-barrier loops stay the expert's.
+    An empty ``(0, 0, 3)`` array means no input."""
     expert_batch(obs, applied_prev, v_offset, state, needs_init, mass, inertia, f_max, tau_max, funnel, gains, dt,
                  out_wrench, out_flags, out_diag, True)
 
@@ -1182,8 +1194,8 @@ def expert_batch(obs, applied_prev, v_offset, state, needs_init, mass, inertia, 
     show."""
     n_b, n_n, n_d = obs.shape
     has_offset = v_offset.shape[0] > 0
-    if has_offset and (v_offset.shape[0] != n_b or v_offset.shape[1] != n_n or v_offset.shape[2] != 3):
-        raise ValueError("expert_kernel_offset: v_offset must have shape (B, N, 3)")
+    if has_offset and (v_offset.shape[0] != n_b or v_offset.shape[1] != n_n or not 3 <= v_offset.shape[2] <= 4):
+        raise ValueError("expert_kernel_offset: v_offset must have shape (B, N, 3) or (B, N, 4)")
     zero3 = np.zeros(3)
     n_slots = slot_count(n_d)
     if n_slots < 0:

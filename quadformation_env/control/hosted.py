@@ -124,7 +124,9 @@ class BatchedExpert:
         self.flags = np.zeros(shape, dtype=np.int64)
         self.diag = np.zeros(shape + (NDIAG,))
         self.v_offset: np.ndarray | None = None
-        """``(B, N, 3)`` velocity offset added to the profile (``residual_velocity``), or None."""
+        """The external velocity input of :func:`control.expert.expert_kernel_offset`, or None:
+        ``(B, N, 3)`` an offset added to the profile (``residual_velocity``), ``(B, N, 4)`` with
+        the profile's weight in the last column (0: ``velocity``, the command replaces it)."""
         self._rest = None  # see _arguments (built at the first call)
 
     def reset(self, mask: np.ndarray | None = None) -> None:
@@ -133,7 +135,7 @@ class BatchedExpert:
         self.needs_init[m] = True
         self.applied[m] = 0.0
         if self.v_offset is not None:
-            self.v_offset[m] = 0.0
+            self.v_offset[m, :, :3] = 0.0  # the velocity (the profile's weight stays)
 
     def __call__(self, obs: np.ndarray, applied_prev: np.ndarray | None = None,
                  rows: np.ndarray | None = None) -> np.ndarray:
@@ -214,7 +216,7 @@ def expert_sample(obs, applied, mu, v_offset, state, needs_init, mass, inertia, 
     columns); ``applied`` (B, N, 4) is the wrench applied over the previous sample and
     receives the wrench of the new command as the env's action map makes it; ``mu``
     (B, N, 4) the dynamic-similarity factors or an empty array; ``v_offset`` the
-    ``residual_velocity`` offset or an empty array; ``mass ... tau_max`` the parameters of
+    velocity input (``BatchedExpert.v_offset``) or an empty array; ``mass ... tau_max`` the parameters of
     the vehicle the kernel controls; ``f_lim, tau_lim`` the action map's limits. Writes
     ``wrench``, ``flags``, ``diag``, ``action`` (clipped, rounded to float32 as an agent's
     action is, stored as float64) and clears ``needs_init``. ``euler`` false skips the

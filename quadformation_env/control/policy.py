@@ -79,8 +79,9 @@ class ExpertPolicy(SwarmPolicy):
     randomised plant's.
 
     Raises:
-        ValueError: The env is in ``ctbr`` or ``rotor`` mode (the expert commands torques;
-            use ``wrench``, or ``residual`` where the env hosts it), the env's agent step is
+        ValueError: The env is in a mode other than ``wrench`` and the residual modes
+            (``ctbr``, ``rotor``: the expert commands torques; ``velocity``: the action replaces
+            the expert's velocity profile), the env's agent step is
             coarser than :data:`MAX_EXPERT_DT` in wrench mode, or (at the first call of an
             episode) an edge starts outside the funnel, where the expert's barrier is undefined.
     """
@@ -90,11 +91,11 @@ class ExpertPolicy(SwarmPolicy):
         self.core = core
         self.agents = [f"quad_{i}" for i in range(core.n)]
         self.mode = core.action_mode
-        if self.mode not in ("wrench", "residual", "residual_velocity"):
+        if not (self.mode == "wrench" or core.mode.residual):
             raise ValueError(
-                f"ExpertPolicy acts through the wrench action; this env's action_mode is {self.mode!r}. Use "
-                "action_mode='wrench' (the motor model, lag and latency still apply to its wrench), 'residual' "
-                "or 'residual_velocity'"
+                f"ExpertPolicy acts through the wrench action or as the zero residual; this env's action_mode is "
+                f"{self.mode!r}. Use action_mode='wrench' (the motor model, lag and latency still apply to its "
+                "wrench) or a residual mode ('residual', 'residual_velocity'), where the env hosts the expert"
             )
         if self.mode == "wrench" and core.agent_dt > MAX_EXPERT_DT * (1 + 1e-9):
             raise ValueError(

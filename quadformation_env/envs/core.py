@@ -9,7 +9,10 @@ command held. In ``wrench`` mode ``M = 1`` by default: the agent's action is the
 ``residual`` mode the core hosts the expert (:mod:`quadformation_env.control`) and runs it
 at every control sample on the same observations an agent would see; the applied wrench is
 ``clip(a_expert + residual_scale * a, -1, 1)`` in action units, with the residual ``a`` held
-over the agent step.
+over the agent step. ``residual_velocity`` adds ``residual_scale * a`` (m/s) to the hosted
+expert's velocity profile instead, and ``velocity`` replaces the profile by the command
+``residual_scale * a`` (m/s, world frame) that the expert's thrust, attitude and tilt-barrier
+loops then track. Every mode is a record of :data:`envs.modes.MODES`.
 
 Action maps (per agent, ``a`` in ``[-1, 1]^4``, finite values outside are clipped; the
 limits are the vehicles' *nominal* (declared) ones, so a box means the same for every
@@ -21,6 +24,8 @@ policy and every randomised plant)::
                        onboard rate loop of dynamics.actuators.RateController makes the torque)
     rotor:             omega_k^2 = (a_k + 1) / 2 * omega_max^2      (rotor k's thrust
                        (a_k + 1) / 2 * k_f omega_max^2; needs a motor model on every vehicle)
+    residual_velocity: v_ref = vartheta + residual_scale * a   (m/s, world; a in [-1, 1]^3)
+    velocity:          v_ref = residual_scale * a              (m/s, world; a in [-1, 1]^3)
 
 Parameters: ``params`` are the nominal vehicle parameters (what the expert is given and
 what the action maps use); ``plant`` are those of the simulated vehicles, per swarm, equal
@@ -61,12 +66,11 @@ from ..dynamics import (
     so3_exp,
     stack_vehicles,
 )
-from ..dynamics.actuators import MODE_CTBR, MODE_ROTOR, MODE_WRENCH
+from ..dynamics.actuators import MODE_ROTOR, MODE_WRENCH
 from ..dynamics.vehicle import GRAVITY
 from ..dynamics.wind import AIR_DENSITY
 from ..scenarios import CONSTRAINT_NAMES, Scenario, Target
 from .fused import (
-    ACTION_KINDS,
     STEP_FIELDS,
     advance,
     advance_chunks,
@@ -75,14 +79,19 @@ from .fused import (
     pack_chunks,
     setpoint,
 )
+from .modes import (
+    ACTION_MODES,  # noqa: F401 (re-exported: envs.ACTION_MODES)
+    DEFAULT_HOSTED_AGENT_DT,
+    HOSTED_MODES,  # noqa: F401
+    KIND_RESIDUAL_VELOCITY,
+    KIND_VELOCITY,
+    MODES,
+    RESIDUAL_MODES,  # noqa: F401
+)
+from .modes import action_mode as mode_record
 from .sensors import MEASURED_END, degrade, observe
 from .signals import SIG_COSTS, SIG_MARGINS, SIG_SAFETY, SIG_TERMS
 
-ACTION_MODES = ("wrench", "residual", "residual_velocity", "ctbr", "rotor")
-RESIDUAL_MODES = ("residual", "residual_velocity")
-"""Modes in which the core hosts the expert and the action is a residual on it."""
-_MODE_CODES = {"wrench": MODE_WRENCH, "residual": MODE_WRENCH, "residual_velocity": MODE_WRENCH,
-               "ctbr": MODE_CTBR, "rotor": MODE_ROTOR}
 TERMINATION_REASONS = ("", "collision", "connectivity", "funnel", "overturn", "non_finite", "diverged")
 """Values of ``infos[agent]["termination_reason"]``; ``""`` while the episode runs or on truncation."""
 _REASONS = np.array(TERMINATION_REASONS, dtype=object)
@@ -90,16 +99,15 @@ SIGNAL_KEYS = ("cost", *(f"cost_{k}" for k in CONSTRAINT_NAMES), *(f"margin_{k}"
                "reward_formation", "reward_target", "reward_control", "reward_cost", "reward_alive",
                "reward_termination", "formation_error")
 """Per-agent float ``info`` entries (``StepResult.signals`` columns, laid out as ``envs.signals.SIG_*``);
-residual modes add ``safety_intervened`` and ``safety_amount``."""
+the modes with a safety layer (``ActionMode.safety``) add ``safety_intervened`` and ``safety_amount``."""
 assert (SIGNAL_KEYS.index("cost_collision"), SIGNAL_KEYS.index("margin_collision"),
         SIGNAL_KEYS.index("reward_formation"), len(SIGNAL_KEYS)) == (SIG_COSTS, SIG_MARGINS, SIG_TERMS, SIG_SAFETY)
 
-DEFAULT_RESIDUAL_AGENT_DT = 0.02
-"""Default agent step in residual modes: 50 Hz, the expert runs at its own 500 Hz inside."""
-DEFAULT_RESIDUAL_SCALE = 0.05
+_SAFETY_MODES = tuple(k for k, m in MODES.items() if m.safety)
+DEFAULT_RESIDUAL_AGENT_DT = DEFAULT_HOSTED_AGENT_DT
+"""Default agent step in the modes that host the expert, s (``envs.modes``)."""
+DEFAULT_RESIDUAL_SCALE = MODES["residual"].scale
 """Default residual gain of ``residual`` mode, action units (a fraction of each actuator range)."""
-DEFAULT_VELOCITY_RESIDUAL_SCALE = 0.5
-"""Default bound of ``residual_velocity`` mode, m/s per component (``dv = scale * a``)."""
 
 
 def _compile_kernels() -> None:
@@ -129,7 +137,8 @@ def _actuated(scenario: Scenario, action_mode: str) -> bool:
     rnd = scenario.randomization
     return bool(
         scenario.motors or any(v.lag > 0 for v in scenario.vehicles) or (rnd is not None and rnd.lag is not None)
-        or scenario.actuation.latency_steps > 0 or action_mode in ("ctbr", "rotor") or scenario.wind is not None
+        or scenario.actuation.latency_steps > 0 or mode_record(action_mode).actuator != MODE_WRENCH
+        or scenario.wind is not None
         or any(v.drag_area > 0 for v in scenario.vehicles)
     )
 
@@ -162,11 +171,15 @@ class FormationSim:
     Args:
         scenario: The task (see :mod:`quadformation_env.scenarios`).
         num_swarms: ``B``.
-        action_mode: ``"wrench"``, ``"residual"``, ``"ctbr"`` or ``"rotor"`` (module docstring).
+        action_mode: One of :data:`envs.modes.ACTION_MODES` (``"wrench"``, ``"residual"``,
+            ``"residual_velocity"``, ``"ctbr"``, ``"rotor"``, ``"velocity"``; module docstring).
         agent_dt: Agent step in s; a whole multiple of ``scenario.control_dt``. Default:
-            ``control_dt``, :data:`DEFAULT_RESIDUAL_AGENT_DT` in residual mode.
+            ``control_dt``, :data:`DEFAULT_RESIDUAL_AGENT_DT` in the modes that host the expert.
         max_steps: Agent steps before truncation; default ``round(duration / agent_dt)``.
-        residual_scale: Residual gain in action units (residual modes only).
+        residual_scale: The action's gain ``ActionMode.scale`` (``residual``: action units;
+            ``residual_velocity``, ``velocity``: m/s per component); unused by the other modes.
+        safety: The :class:`control.safety.SafetyLayer` of the modes that have one (``residual``,
+            ``residual_velocity``; default ``SafetyLayer()``, on).
         expert_gains: :class:`quadformation_env.control.ExpertGains` for the hosted expert
             (default: the scenario's ``expert_gains`` overrides).
         threads: Threads that share the swarms of a step (default 1: the calling thread
@@ -206,8 +219,7 @@ class FormationSim:
         if not isinstance(scenario, Scenario):
             raise TypeError(f"scenario must be a Scenario, got {type(scenario).__name__}")
         _kernel_cache.compile_with_notice((advance, expert_batch), _compile_kernels)  # once per process
-        if action_mode not in ACTION_MODES:
-            raise ValueError(f"action_mode must be one of {ACTION_MODES}, got {action_mode!r}")
+        mode = mode_record(action_mode)
         Integer(1, _MAX_SWARMS)("num_swarms", num_swarms)
         Real(0.0, lo_open=True, optional=True)("agent_dt", agent_dt)
         Integer(1, _MAX_STEPS, optional=True)("max_steps", max_steps)
@@ -216,12 +228,13 @@ class FormationSim:
         self.num_swarms = b = int(num_swarms)
         self.n = n = scenario.n
         self.action_mode = action_mode
+        self.mode = mode
         cdt = scenario.control_dt
         if agent_dt is not None and agent_dt > scenario.duration:
             raise ValueError(f"agent_dt = {agent_dt} s is longer than the episode (Scenario.duration = "
                              f"{scenario.duration} s)")
         if agent_dt is None:
-            agent_dt = max(cdt, DEFAULT_RESIDUAL_AGENT_DT) if action_mode in RESIDUAL_MODES else cdt
+            agent_dt = cdt if mode.default_agent_dt is None else max(cdt, mode.default_agent_dt)
         ratio = agent_dt / cdt
         if not (abs(ratio - round(ratio)) <= 1e-9 * ratio and round(ratio) >= 1):
             raise ValueError(
@@ -236,11 +249,10 @@ class FormationSim:
             max_steps = max(1, round(scenario.duration / self.agent_dt))
         self.max_steps = int(max_steps)
         if residual_scale is None:
-            residual_scale = (DEFAULT_VELOCITY_RESIDUAL_SCALE if action_mode == "residual_velocity"
-                              else DEFAULT_RESIDUAL_SCALE)
+            residual_scale = 0.0 if mode.scale is None else mode.scale
         self._residual_scale = float(residual_scale)
-        self.obs_dim = ol.obs_dim(scenario.graph.max_degree, with_expert=action_mode in RESIDUAL_MODES)
-        self.action_dim = 3 if action_mode == "residual_velocity" else 4
+        self.obs_dim = ol.obs_dim(scenario.graph.max_degree, with_expert=mode.hosts_expert)
+        self.action_dim = mode.dim
         self.state_dim = 18 * n + 6 + 1
         per_swarm = self.memory_per_swarm(scenario, action_mode, self.samples_per_step)
         check_memory(b * per_swarm, f"{b} swarms of this configuration", per_swarm)
@@ -251,9 +263,9 @@ class FormationSim:
         self.params = {k: np.ascontiguousarray(np.broadcast_to(v, (b,) + v.shape)) for k, v in veh.items()}
         self.nominal = self.params
         self.plant = {k: self.params[k].copy() for k in ("mass", "inertia", "inertia_inv")}
-        if action_mode == "rotor" and not scenario.motors:
+        if mode.needs_motors and not scenario.motors:
             raise ValueError(
-                "action_mode='rotor' commands the four rotors and needs a motor model on every vehicle "
+                f"action_mode={action_mode!r} commands the four rotors and needs a motor model on every vehicle "
                 "(VehicleParams.motor, e.g. dynamics.CRAZYFLIE or the 'crazyflie' scenario); this scenario's "
                 "vehicles have ideal actuators: use 'wrench', 'residual' or 'ctbr'"
             )
@@ -321,25 +333,27 @@ class FormationSim:
         self._weights = np.array([w.formation, w.target, w.control, w.cost, w.alive, w.formation_scale,
                                   w.target_scale, self.agent_dt, w.termination_penalty(horizon)])
         self._term_cols = np.array([CONSTRAINT_NAMES.index(k) for k in self.terminate_on], dtype=np.int64)
-        self.signal_keys = SIGNAL_KEYS + (("safety_intervened", "safety_amount") if action_mode in RESIDUAL_MODES
-                                          else ())
+        self.signal_keys = SIGNAL_KEYS + (("safety_intervened", "safety_amount") if mode.safety else ())
 
         self._setup_realism()
 
         self.expert = None
         self._safety = None
-        if action_mode in RESIDUAL_MODES:
+        if mode.hosts_expert:
             self._check_start_in_funnel()
             self.expert = HostedExpert(self, expert_gains)
-            if action_mode == "residual_velocity":
+            if mode.kind == KIND_RESIDUAL_VELOCITY:
                 self.expert.v_offset = np.zeros((b, n, 3))
+            elif mode.kind == KIND_VELOCITY:  # the command replaces the profile: its weight is 0
+                self.expert.v_offset = np.zeros((b, n, 4))
+        if mode.safety is not None:
             self._safety = SafetyLayer() if safety is None else safety
             if not isinstance(self._safety, SafetyLayer):
                 raise TypeError(f"safety must be a SafetyLayer, got {type(self._safety).__name__}")
             self._safety_it = np.zeros((b, n))
             self._safety_am = np.zeros((b, n))
         elif safety is not None:
-            raise ValueError(f"safety applies to the residual modes {RESIDUAL_MODES}, not {action_mode!r}")
+            raise ValueError(f"safety applies to the modes {_SAFETY_MODES}, not {action_mode!r}")
         self._fused_arguments()
 
     def _check_start_in_funnel(self) -> None:
@@ -372,8 +386,9 @@ class FormationSim:
         """
         n, e, k = scenario.n, len(scenario.graph.edges), scenario.graph.max_degree
         m, stages = samples_per_step, 2 * scenario.substeps + 1
-        hosted = action_mode in RESIDUAL_MODES
-        signals = len(SIGNAL_KEYS) + (2 if hosted else 0)
+        record = mode_record(action_mode)
+        hosted = record.hosts_expert
+        signals = len(SIGNAL_KEYS) + (2 if record.safety else 0)
         doubles = (
             42 * n  # nominal and plant parameters: mass, inertia and its inverse, thrust and torque limits
             + 13 * n + 8  # state; clock, steps, phase, keys, counters, status
@@ -444,13 +459,13 @@ class FormationSim:
 
     @property
     def safety(self) -> SafetyLayer | None:
-        """The residual modes' :class:`SafetyLayer`, else None (settable in the residual modes)."""
+        """The :class:`SafetyLayer` of a mode that has one (``ActionMode.safety``), else None (settable there)."""
         return self._safety
 
     @safety.setter
     def safety(self, value: SafetyLayer) -> None:
-        if self.expert is None:
-            raise ValueError(f"safety applies to the residual modes {RESIDUAL_MODES}, not {self.action_mode!r}")
+        if self.mode.safety is None:
+            raise ValueError(f"safety applies to the modes {_SAFETY_MODES}, not {self.action_mode!r}")
         if not isinstance(value, SafetyLayer):
             raise TypeError(f"safety must be a SafetyLayer, got {type(value).__name__}")
         self._safety = value
@@ -502,12 +517,12 @@ class FormationSim:
         hover_w[:, 0] = p["mass"][0] * GRAVITY
         hover_c = np.einsum("nij,nj->ni", alloc, hover_w) if self.motors else hover_w
         self._hover_c = np.clip(hover_c, c_lo, c_hi)
-        self._hover_u = self._hover_c if self.action_mode == "rotor" else hover_w
+        self._hover_u = self._hover_c if self.mode.actuator == MODE_ROTOR else hover_w
         self._c_state = bcast(self._hover_c)
         self._ring = np.zeros((b, n, sc.actuation.latency_steps, 4))
         self._ring[:] = self._hover_u[None, :, None, :]
         self._ring_pos = np.zeros(b, dtype=np.int64)
-        self._mode = _MODE_CODES[self.action_mode]
+        self._mode = self.mode.actuator
         rl = sc.actuation.rate_loop
         self._rate_kp = np.array(rl.kp, dtype=np.float64)
         self._max_rate = np.array(rl.max_rate, dtype=np.float64)
@@ -721,11 +736,11 @@ class FormationSim:
         never indexes them)."""
         sc, b, n = self.scenario, self.num_swarms, self.n
         p, c = self.params, sc.constraints
-        kind = ACTION_KINDS[self.action_mode]
+        kind = self.mode.kind
         z = np.zeros
         ex, sf = self.expert, self.safety
-        if ex is not None:
-            safety_param = sf.h_ref if self.action_mode == "residual" else sf.tau
+        if sf is not None:
+            safety_param = sf.h_ref if self.mode.safety == "wrench" else sf.tau
             safety = (bool(sf.enabled), float(safety_param), float(c.collision_distance), float(c.sensing_range),
                       self._safety_it, self._safety_am, z((b, n)), z((b, n)))
         else:
@@ -809,20 +824,22 @@ class FormationSim:
         out = np.empty((self.num_swarms, self.n, 4))
         a = np.zeros(out.shape)
         a[..., : applied.shape[2]] = applied
-        setpoint(ACTION_KINDS[self.action_mode], a, *self._action_map, out)
+        setpoint(self.mode.kind, a, *self._action_map, out)
         return out
 
     def hover_action(self) -> np.ndarray:
         """``(B, N, 4)`` actions that hold the *nominal* vehicles at hover in this action mode.
 
-        ``wrench``/``ctbr``: thrust ``m g``, no torque / zero body rates; ``rotor``: each rotor
-        a quarter of ``m g`` (with the nominal allocation); ``residual``: the zero residual.
+        ``ActionMode.hover``: ``"thrust"`` (``wrench``, ``ctbr``): thrust ``m g``, no torque /
+        zero body rates; ``"rotor"``: each rotor a quarter of ``m g`` (with the nominal
+        allocation); ``"zero"``: the zero action (the residual modes: the expert; ``velocity``:
+        a zero velocity command). ``(B, N, action_dim)``.
         """
         p = self.params
-        a = np.zeros((self.num_swarms, self.n, 4))
-        if self.action_mode in ("wrench", "ctbr"):
+        a = np.zeros((self.num_swarms, self.n, self.action_dim))
+        if self.mode.hover == "thrust":
             a[..., 0] = 2.0 * p["mass"] * GRAVITY / p["f_max"] - 1.0
-        elif self.action_mode == "rotor":
+        elif self.mode.hover == "rotor":
             a[:] = 2.0 * self._hover_c / self._c_hi - 1.0
         return a
 

@@ -1,7 +1,7 @@
 """One agent step of every swarm in one compiled call: the core's hot path.
 
 :func:`advance` runs the ``M`` control samples of an agent step. Per sample, for the whole
-batch: the action map (with the hosted expert and the safety layer in the residual modes),
+batch: the action map (with the hosted expert and the safety layer in the modes that host it),
 the RK4 physics steps with the constraint checks (:func:`dynamics.integrate` or
 :func:`dynamics.integrate_actuated`), the gust update, the clock, the noisy observation
 (:func:`envs.sensors.observe`), sensing delay and dropout (:func:`envs.sensors.degrade`) and
@@ -36,16 +36,9 @@ from ..dynamics.disturbances import sinusoids_into
 from ..dynamics.rigid_body import integrate, integrate_actuated
 from ..dynamics.wind import advance_gusts
 from ..scenarios.targets import target_into
+from .modes import KIND_CTBR, KIND_RESIDUAL, KIND_RESIDUAL_VELOCITY, KIND_ROTOR, KIND_VELOCITY
 from .sensors import degrade, observe
 from .signals import SIG_COST, SIG_COSTS, SIG_MARGINS, SIG_SAFETY, SIG_TERMS, step_signals
-
-KIND_WRENCH = 0
-KIND_RESIDUAL = 1
-KIND_RESIDUAL_VELOCITY = 2
-KIND_CTBR = 3
-KIND_ROTOR = 4
-ACTION_KINDS = {"wrench": KIND_WRENCH, "residual": KIND_RESIDUAL, "residual_velocity": KIND_RESIDUAL_VELOCITY,
-                "ctbr": KIND_CTBR, "rotor": KIND_ROTOR}
 
 
 @nb.njit(cache=True, error_model="numpy")
@@ -81,8 +74,9 @@ def advance(s, actions, tk, sig, reward, icpt, reason, effort, terminated, trunc
     by name below.
 
     Fields and outputs (shapes with leading ``(B, N)`` unless stated):
-        a (``clipped``): ``(B, N, A)`` clipped actions. kind: ``KIND_*`` of the action mode.
-        samples: ``M``. control_dt: s. residual_scale: residual gain (residual kinds).
+        a (``clipped``): ``(B, N, A)`` clipped actions. kind: ``KIND_*`` of the action mode
+            (``envs.modes``). samples: ``M``. control_dt: s. residual_scale: the action's gain
+            (``ActionMode.scale``: the residual and velocity kinds).
         safety_on, safety_param: the safety layer and its ``h_ref`` (``residual``) or ``tau``
             (``residual_velocity``). d_c, r_c: collision distance and sensing range, m.
         safety_it, safety_am: ``(B, N)`` the layer's intervention flag and amount, each
@@ -110,7 +104,8 @@ def advance(s, actions, tk, sig, reward, icpt, reason, effort, terminated, trunc
         sensing ... rows_none: :func:`envs.sensors.degrade`, used when ``sensing``
             (``rows_all`` all True, ``rows_none`` all False, ``(B,)``).
         expert, ex_*: the hosted expert (:func:`control.hosted.expert_sample`'s arguments,
-            ``ex_offset`` the ``residual_velocity`` offset), used when ``expert``.
+            ``ex_offset`` the velocity input of ``residual_velocity`` and ``velocity``), used when
+            ``expert``.
         thresholds ... reason: :func:`envs.signals.step_signals` after the last sample, with
             ``sig`` ``(B, N, S)`` out: total cost, the 4 costs, the 4 margins, the 5 reward
             terms (``FormationSim.signal_keys``) and, with the expert, the safety layer's two
@@ -174,7 +169,7 @@ def advance(s, actions, tk, sig, reward, icpt, reason, effort, terminated, trunc
     safety_am[:] = 0.0
     for k in range(samples):
         # action map: the setpoint of this sample
-        if kind == KIND_RESIDUAL or kind == KIND_RESIDUAL_VELOCITY:
+        if kind == KIND_RESIDUAL or kind == KIND_RESIDUAL_VELOCITY or kind == KIND_VELOCITY:
             nr = 4 if kind == KIND_RESIDUAL else 3
             r = res[:, :, :nr]
             for b in range(nb_):
@@ -197,7 +192,7 @@ def advance(s, actions, tk, sig, reward, icpt, reason, effort, terminated, trunc
                             applied[b, i, c] = min(max(ex_action[b, i, c] + r[b, i, c], -1.0), 1.0)
                         else:
                             applied[b, i, c] = ex_action[b, i, c]
-                    if kind == KIND_RESIDUAL_VELOCITY:
+                    if kind != KIND_RESIDUAL:  # the velocity input of the hosted expert
                         for c in range(3):
                             ex_offset[b, i, c] = r[b, i, c]
         else:
@@ -259,7 +254,7 @@ def advance(s, actions, tk, sig, reward, icpt, reason, effort, terminated, trunc
                  tpos[:, samples - 1], a, weights, sig[:, :, SIG_COSTS:SIG_MARGINS], sig[:, :, SIG_MARGINS:SIG_TERMS],
                  sig[:, :, SIG_TERMS:SIG_SAFETY], reward, icpt, sig[:, :, SIG_COST], term_cols, reason)
     for b in range(nb_):
-        if expert:
+        if sig.shape[2] > SIG_SAFETY:  # the safety layer's two columns (modes with a safety layer)
             for i in range(n):
                 sig[b, i, SIG_SAFETY] = safety_it[b, i]
                 sig[b, i, SIG_SAFETY + 1] = safety_am[b, i]
