@@ -284,7 +284,7 @@ def test_changing_residual_scale_or_safety_after_construction_takes_effect():
         np.testing.assert_array_equal(core.step(a).obs, ref.step(a).obs)
     with pytest.raises(ValueError, match="non-negative"):
         core.residual_scale = -1.0
-    with pytest.raises(ValueError, match="residual modes"):
+    with pytest.raises(ValueError, match="safety applies to the modes"):
         FormationSim(sc, 1).safety = SafetyLayer()
 
 
