@@ -14,12 +14,14 @@ import numpy as np
 import pytest
 
 import quadformation_env as qf
+from quadformation_env.envs.modes import MODES
+from quadformation_env.envs.signals import REWARD_TERMS
 from quadformation_env.dynamics.disturbances import Push
 from quadformation_env.harness import rl_eval
 from quadformation_env.harness.policies import PolicySpec, expert_spec, hover_spec, random_spec
 from quadformation_env.scenarios import Constraints, RewardWeights
 
-TERMS = ("reward_formation", "reward_target", "reward_control", "reward_cost", "reward_alive", "reward_termination")
+TERMS = tuple(f"reward_{k}" for k in REWARD_TERMS)
 SEEDS = (5, 6)
 
 
@@ -37,7 +39,7 @@ def _rollout(env, steps, policy):
             return
 
 
-@pytest.mark.parametrize("mode", ["wrench", "residual", "residual_velocity", "ctbr"])
+@pytest.mark.parametrize("mode", ["wrench", "residual", "residual_velocity", "ctbr", "velocity"])
 def test_reward_is_its_documented_formula(mode):
     env = qf.parallel_env("paper", action_mode=mode)
     w, dt = env.core.scenario.reward, env.core.agent_dt
@@ -45,7 +47,7 @@ def test_reward_is_its_documented_formula(mode):
     rng = np.random.default_rng(0)
     dim = env.core.action_dim
     seen_termination = False
-    steps = 40 if mode.startswith("residual") else 400
+    steps = 40 if MODES[mode].hosts_expert else 400
 
     def policy(obs):
         return {a: rng.uniform(-1, 1, dim) for a in obs}
@@ -67,7 +69,7 @@ def test_reward_is_its_documented_formula(mode):
             rate = (rew[a] - info["reward_termination"]) / dt
             assert w.alive - w.penalty_rate - 1e-12 <= rate <= w.alive + 1e-12
         seen_termination |= terminated
-    assert seen_termination or mode.startswith("residual")  # random wrench/ctbr actions overturn within 0.8 s
+    assert seen_termination or MODES[mode].hosts_expert  # random wrench/ctbr actions overturn within 0.8 s
 
 
 def test_reward_weights_are_validated():

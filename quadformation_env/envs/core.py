@@ -90,14 +90,13 @@ from .modes import (
 )
 from .modes import action_mode as mode_record
 from .sensors import MEASURED_END, degrade, observe
-from .signals import SIG_COSTS, SIG_MARGINS, SIG_SAFETY, SIG_TERMS
+from .signals import REWARD_TERMS, SIG_COSTS, SIG_MARGINS, SIG_SAFETY, SIG_TERMS
 
 TERMINATION_REASONS = ("", "collision", "connectivity", "funnel", "overturn", "non_finite", "diverged")
 """Values of ``infos[agent]["termination_reason"]``; ``""`` while the episode runs or on truncation."""
 _REASONS = np.array(TERMINATION_REASONS, dtype=object)
 SIGNAL_KEYS = ("cost", *(f"cost_{k}" for k in CONSTRAINT_NAMES), *(f"margin_{k}" for k in CONSTRAINT_NAMES),
-               "reward_formation", "reward_target", "reward_control", "reward_cost", "reward_alive",
-               "reward_termination", "formation_error")
+               *(f"reward_{k}" for k in REWARD_TERMS), "formation_error")
 """Per-agent float ``info`` entries (``StepResult.signals`` columns, laid out as ``envs.signals.SIG_*``);
 the modes with a safety layer (``ActionMode.safety``) add ``safety_intervened`` and ``safety_amount``."""
 assert (SIGNAL_KEYS.index("cost_collision"), SIGNAL_KEYS.index("margin_collision"),

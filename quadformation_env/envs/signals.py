@@ -11,9 +11,15 @@ import numpy as np
 
 # Columns of ``cost`` and ``margin`` (the order of ``scenarios.CONSTRAINT_NAMES``).
 C_COLLISION, C_CONNECTIVITY, C_FUNNEL, C_OVERTURN = 0, 1, 2, 3
-# Columns of ``terms``: the reward's terms (they add up to the reward), then the formation error.
-R_FORMATION, R_TARGET, R_CONTROL, R_COST, R_ALIVE, R_TERMINATION, FORMATION_ERROR = 0, 1, 2, 3, 4, 5, 6
-N_TERMS = 7
+REWARD_TERMS = ("formation", "target", "control", "cost", "alive", "termination")
+"""The reward's terms, in the order of their columns (``info[f"reward_{term}"]``); they add up to
+the reward. A term is its entry here, its weight in ``scenarios.RewardWeights`` and its line in
+:func:`step_signals`."""
+# Columns of ``terms``: the reward's terms, then the formation error.
+R_FORMATION, R_TARGET, R_CONTROL, R_COST, R_ALIVE, R_TERMINATION = (
+    REWARD_TERMS.index(k) for k in ("formation", "target", "control", "cost", "alive", "termination"))
+FORMATION_ERROR = len(REWARD_TERMS)
+N_TERMS = len(REWARD_TERMS) + 1
 # Entries of ``weights`` (``FormationSim`` builds it from ``scenarios.RewardWeights``).
 W_FORMATION, W_TARGET, W_CONTROL, W_COST, W_ALIVE, W_FORMATION_SCALE, W_TARGET_SCALE, W_DT, W_PENALTY = range(9)
 # Columns of the step's signal block (``FormationSim.signal_keys``, ``StepResult.signals``):

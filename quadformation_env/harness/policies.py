@@ -43,6 +43,7 @@ from ..control.classical import GradientFormationPolicy, GradientGains
 from ..control.gains import ExpertGains
 from ..control.policy import ExpertPolicy
 from ..dynamics.vehicle import GRAVITY, wrench_to_action
+from ..envs.modes import MODES
 from .runs import ObsNormalizer, load_model, read_run_config
 
 __all__ = [
@@ -105,11 +106,11 @@ class PolicySpec:
         kw: dict[str, Any] = {"action_mode": self.action_mode}
         if self.agent_dt is not None:
             kw["agent_dt"] = float(self.agent_dt)
-        if self.action_mode.startswith("residual"):
-            if self.residual_scale is not None:
-                kw["residual_scale"] = float(self.residual_scale)
-            if isinstance(self.gains, ExpertGains):
-                kw["expert_gains"] = self.gains
+        mode = MODES[self.action_mode]
+        if mode.scale is not None and self.residual_scale is not None:
+            kw["residual_scale"] = float(self.residual_scale)
+        if mode.hosts_expert and isinstance(self.gains, ExpertGains):
+            kw["expert_gains"] = self.gains
         kw.update(self.env_kwargs)
         return kw
 
@@ -294,9 +295,10 @@ def sb3_spec(model_dir: str | os.PathLike, label: str | None = None, **kw) -> Po
     model_dir = os.fspath(model_dir)
     cfg = read_run_config(model_dir)
     mode = cfg.get("action_mode", "residual")
+    scaled = MODES[mode].scale is not None
     return PolicySpec(
-        "sb3", label=label or ("residual" if mode.startswith("residual") else "ppo"), action_mode=mode,
-        agent_dt=cfg.get("agent_dt"), residual_scale=cfg.get("residual_scale") if mode.startswith("residual") else None,
+        "sb3", label=label or ("residual" if MODES[mode].residual else "ppo"), action_mode=mode,
+        agent_dt=cfg.get("agent_dt"), residual_scale=cfg.get("residual_scale") if scaled else None,
         observe_time=bool(cfg.get("observe_time", True)), model_dir=model_dir, **kw,
     )
 

@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..dynamics.actuators import MODE_WRENCH
 from ..envs.core import FormationSim
 from ..scenarios import CONSTRAINT_NAMES, make_scenario
 from .metrics import EPS_T
@@ -81,7 +82,7 @@ class SampleRecorder:
         self.sq, self.count = np.zeros(b), np.zeros(b)
         self.tau_peak, self.tau_peak1 = np.zeros(b), np.zeros(b)
         self.count1 = np.zeros(b)
-        self.wrench = core.action_mode == "wrench" or core.action_mode.startswith("residual")
+        self.wrench = core.mode.actuator == MODE_WRENCH  # the setpoint is a wrench: its torques are peaks
         if not self.wrench:
             self.tau_peak[:] = self.tau_peak1[:] = np.nan
 

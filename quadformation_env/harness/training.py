@@ -71,6 +71,7 @@ from typing import Any
 import numpy as np
 
 from ..envs import ACTION_MODES, TERMINATION_REASONS
+from ..envs.modes import MODES, RESIDUAL_MODES
 from ..scenarios import CONSTRAINT_NAMES, RewardWeights, make_scenario
 from .cli import given_fields
 from .policies import PolicySpec
@@ -112,8 +113,8 @@ SELECTION_METRICS = ("episode_return", "interception_mean_m", "interception_ss_m
 
 
 def residual_modes() -> tuple[str, ...]:
-    """The core's residual action modes (``"residual"`` and ``"residual_velocity"``)."""
-    return tuple(m for m in ACTION_MODES if m.startswith("residual"))
+    """The core's residual action modes (``envs.modes.RESIDUAL_MODES``)."""
+    return RESIDUAL_MODES
 
 
 # ---------------------------------------------------------------------------------------------
@@ -247,7 +248,8 @@ class TrainConfig:
 
     @property
     def residual(self) -> bool:
-        return self.action_mode.startswith("residual")
+        """The mode is a residual on the hosted expert (``ActionMode.residual``)."""
+        return MODES[self.action_mode].residual
 
     @property
     def zero_init(self) -> bool:
@@ -260,7 +262,7 @@ class TrainConfig:
             kw["threads"] = int(self.env_threads)
         if self.agent_dt is not None:
             kw["agent_dt"] = float(self.agent_dt)
-        if self.residual and self.residual_scale is not None:
+        if MODES[self.action_mode].scale is not None and self.residual_scale is not None:
             kw["residual_scale"] = float(self.residual_scale)
         if self.duration is not None:
             kw["duration"] = float(self.duration)
@@ -289,7 +291,7 @@ class TrainConfig:
     def policy_spec(self, model=None, model_dir: str | None = None, label: str = "policy") -> PolicySpec:
         """The evaluation spec of a model trained with this config."""
         return PolicySpec("sb3", label=label, action_mode=self.action_mode, agent_dt=self.agent_dt,
-                          residual_scale=self.residual_scale if self.residual else None,
+                          residual_scale=self.residual_scale if MODES[self.action_mode].scale is not None else None,
                           observe_time=self.observe_time, model=model, model_dir=model_dir)
 
     def to_dict(self) -> dict[str, Any]:
