@@ -4,12 +4,15 @@
     python agents/train_ppo.py --action-mode ctbr --agent-dt 0.02 --out runs/ppo_ctbr_s0
     python agents/train_ppo.py --out runs/ppo_paper_s0 --timesteps 3e6 --resume
 
-``--action-mode`` is any of the core's modes that does not host the expert (``wrench``:
+``--action-mode`` is any of the core's modes that is not a residual on the expert (``wrench``:
 thrust and body torques, the default; ``ctbr``: thrust and body rates through the onboard
-rate loop; ``rotor``: rotor commands, scenarios with motor models).
+rate loop; ``rotor``: rotor commands, scenarios with motor models; ``velocity``: a world-frame
+velocity command that the hosted expert's thrust, attitude and tilt-barrier loops track, at a
+20 ms agent step by default).
 
-The observation is the same as the residual agent's minus the expert's command (wrench mode
-has no hosted expert). The agent step is the scenario's ``control_dt``, 2 ms in ``"paper"``
+The observation is the same as the residual agent's minus the expert's command (in the modes
+without a hosted expert; ``velocity`` observes the expert's wrench command as the residual
+modes do). The agent step is the scenario's ``control_dt``, 2 ms in ``"paper"``
 (the attitude dynamics need >= 200 Hz, ``docs/controller.md`` §9), so a 60 s episode is 30 000
 agent steps and ``--gamma 0.99`` looks only 0.2 s ahead; ``--agent-dt 0.02`` trades control
 bandwidth for horizon. The initial mean action is about 0 (SB3's 0.01-gain action layer):
@@ -42,9 +45,10 @@ Args = config_args(
     },
     help={
         "scenario": 'registered scenario name (quadformation_env.SCENARIOS)',
-        "action_mode": "the core's action mode (wrench, ctbr or rotor; not a residual mode: that is "
-                       "train_residual_ppo.py)",
-        "agent_dt": "agent step in s (None: the scenario's control_dt, 2 ms)",
+        "action_mode": "the core's action mode (wrench, ctbr, rotor or velocity; not a residual mode: that "
+                       "is train_residual_ppo.py)",
+        "agent_dt": "agent step in s (None: the mode's default: the scenario's control_dt, 2 ms; 20 ms in "
+                    "velocity mode)",
         "out": 'run folder (model, normaliser statistics, config, logs, best/, checkpoints/)',
         "gamma": 'discount per agent step',
         "log_std_init": 'initial log std of the Gaussian policy, action units',

@@ -11,7 +11,7 @@ pytest.importorskip("matplotlib")
 
 from mpl_toolkits.mplot3d import Axes3D  # noqa: E402
 
-from quadformation_env import plotting, rl_eval  # noqa: E402
+from quadformation_env.harness import plotting, rl_eval  # noqa: E402
 from quadformation_env.harness.evaluation import monte_carlo, run_expert  # noqa: E402
 from quadformation_env.harness.policies import expert_spec, hover_spec  # noqa: E402
 
