@@ -69,7 +69,7 @@ from ..dynamics import (
 from ..dynamics.actuators import MODE_ROTOR, MODE_WRENCH
 from ..dynamics.vehicle import GRAVITY
 from ..dynamics.wind import AIR_DENSITY
-from ..scenarios import CONSTRAINT_NAMES, Scenario, Target
+from ..scenarios import CONSTRAINT_NAMES, Scenario, Target, make_scenario
 from .fused import (
     STEP_FIELDS,
     advance,
@@ -372,6 +372,17 @@ class FormationSim:
         every other keyword being a scenario override."""
         params = inspect.signature(FormationSim.__init__).parameters
         return frozenset(k for k, p in params.items() if p.kind is p.KEYWORD_ONLY)
+
+    @classmethod
+    def build(cls, scenario="paper", num_swarms: int = 1, **kwargs) -> FormationSim:
+        """The core of ``make_scenario(scenario, **overrides)`` and ``num_swarms`` swarms: the
+        keywords the constructor takes (:meth:`keywords`: ``action_mode``, ``agent_dt``, ...) go
+        to it, every other one is a ``Scenario`` override (an unknown name raises ``TypeError``
+        there). What every view and the harness build their core with."""
+        core_kw = cls.keywords()
+        sim = {k: v for k, v in kwargs.items() if k in core_kw}
+        overrides = {k: v for k, v in kwargs.items() if k not in core_kw}
+        return cls(make_scenario(scenario, **overrides), num_swarms, **sim)
 
     @staticmethod
     def memory_per_swarm(scenario: Scenario, action_mode: str = "wrench", samples_per_step: int = 1) -> int:

@@ -30,7 +30,6 @@ from pettingzoo.utils.wrappers import OrderEnforcingWrapper
 
 from .._arrays import real_array, short_repr
 from .._validate import Integer
-from ..scenarios import make_scenario
 from .core import FormationSim
 
 SWARM_INFO_KEYS = ("interception_error", "termination_reason", "time")
@@ -98,19 +97,14 @@ class FormationParallelEnv(ParallelEnv):
 
     Args:
         scenario: Registered name (``"paper"``, ``"tetrahedron"``, ...) or a ``Scenario``.
-        action_mode: ``"wrench"`` (default), ``"residual"``, ``"ctbr"`` or ``"rotor"``
-            (``quadformation_env.envs.ACTION_MODES``).
-        agent_dt: Agent step, s (default: the scenario's ``control_dt`` = 2 ms in wrench mode,
-            20 ms in residual mode).
-        max_steps: Agent steps before truncation (default ``duration / agent_dt``).
-        residual_scale: Residual gain in action units (residual mode).
-        expert_gains: Gains of the hosted expert (residual modes).
-        safety: :class:`~quadformation_env.control.safety.SafetyLayer` of the residual modes
-            (default: on); ``SafetyLayer(enabled=False)`` turns it off.
         render_mode: ``None``, ``"rgb_array"`` or ``"human"`` (matplotlib 3D, a camera fixed over
             the episode, a legend for the edge colours and markers: :mod:`~quadformation_env.envs.render`).
-        **scenario_overrides: Any :class:`~quadformation_env.scenarios.Scenario` field, e.g.
-            ``sensor_noise=None``, ``duration=20.0``. Unknown names raise ``TypeError``.
+        **kwargs: The core's keywords, as :class:`~quadformation_env.envs.FormationSim` documents
+            them: ``action_mode`` (one of ``envs.ACTION_MODES``, default ``"wrench"``),
+            ``agent_dt``, ``max_steps``, ``residual_scale``, ``expert_gains``, ``safety``; and any
+            :class:`~quadformation_env.scenarios.Scenario` field as an override, e.g.
+            ``sensor_noise=None``, ``duration=20.0``. Unknown names raise ``TypeError``
+            (:meth:`FormationSim.build`).
     """
 
     metadata = {
@@ -120,27 +114,11 @@ class FormationParallelEnv(ParallelEnv):
         "is_parallelizable": True,
     }
 
-    def __init__(
-        self,
-        scenario="paper",
-        *,
-        action_mode: str = "wrench",
-        agent_dt: float | None = None,
-        max_steps: int | None = None,
-        residual_scale: float | None = None,
-        expert_gains=None,
-        safety=None,
-        render_mode: str | None = None,
-        **scenario_overrides,
-    ) -> None:
+    def __init__(self, scenario="paper", *, render_mode: str | None = None, **kwargs) -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
-        sc = make_scenario(scenario, **scenario_overrides)
-        kwargs = {"residual_scale": residual_scale, "safety": safety}
-        self.core = FormationSim(
-            sc, 1, action_mode=action_mode, agent_dt=agent_dt, max_steps=max_steps, expert_gains=expert_gains, **kwargs
-        )
-        self.scenario = sc
+        self.core = FormationSim.build(scenario, 1, **kwargs)
+        sc = self.scenario = self.core.scenario
         self.render_mode = render_mode
         self.possible_agents = [f"quad_{i}" for i in range(sc.n)]
         self.agents: list[str] = []

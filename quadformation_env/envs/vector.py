@@ -23,7 +23,6 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from .._arrays import real_array
-from ..scenarios import make_scenario
 from .core import FormationSim
 from .parallel import checked_seed
 
@@ -33,35 +32,17 @@ class FormationVectorEnv(VectorEnv):
 
     Args:
         num_envs: Number of swarms ``B``.
-        scenario, action_mode, agent_dt, max_steps, residual_scale, expert_gains,
-        **scenario_overrides: As for :func:`quadformation_env.parallel_env`.
-        threads: Threads that step the swarms (``FormationSim.threads``; default 1, the
-            calling thread only; the results are bitwise the same for any value).
+        scenario, **kwargs: As for :func:`quadformation_env.parallel_env`: the core's keywords
+            (:class:`~quadformation_env.envs.FormationSim`) and ``Scenario`` overrides; among the
+            core's, ``threads``: threads that step the swarms (default 1, the calling thread
+            only; the results are bitwise the same for any value).
     """
 
     metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": []}
 
-    def __init__(
-        self,
-        num_envs: int = 1,
-        scenario="paper",
-        *,
-        action_mode: str = "wrench",
-        agent_dt: float | None = None,
-        max_steps: int | None = None,
-        residual_scale: float | None = None,
-        expert_gains=None,
-        safety=None,
-        threads: int = 1,
-        **scenario_overrides,
-    ) -> None:
-        sc = make_scenario(scenario, **scenario_overrides)
-        kwargs = {"residual_scale": residual_scale, "safety": safety, "threads": threads}
-        self.core = FormationSim(
-            sc, num_envs, action_mode=action_mode, agent_dt=agent_dt, max_steps=max_steps,
-            expert_gains=expert_gains, **kwargs,
-        )
-        self.scenario = sc
+    def __init__(self, num_envs: int = 1, scenario="paper", **kwargs) -> None:
+        self.core = FormationSim.build(scenario, num_envs, **kwargs)
+        sc = self.scenario = self.core.scenario
         self.num_envs = self.core.num_swarms
         n = sc.n
         self.single_observation_space = spaces.Box(-np.inf, np.inf, (n, self.core.obs_dim), np.float32)

@@ -20,7 +20,7 @@ import numpy as np
 
 from ..dynamics.actuators import MODE_WRENCH
 from ..envs.core import FormationSim
-from ..scenarios import CONSTRAINT_NAMES, make_scenario
+from ..scenarios import CONSTRAINT_NAMES
 from .metrics import EPS_T
 from .policies import PolicySpec, build_actor, seeded_generators
 
@@ -63,13 +63,10 @@ class Recording:
 
 def build_core(spec: PolicySpec, scenario, num: int, duration: float | None, overrides: Mapping) -> FormationSim:
     """``FormationSim`` for ``spec``: core keywords to the core, the rest to ``make_scenario``."""
-    core_kw = FormationSim.keywords()
-    kw = spec.core_kwargs()
-    sim_kw = {k: v for k, v in kw.items() if k in core_kw}
-    sc_over = {**overrides, **{k: v for k, v in kw.items() if k not in core_kw}}
+    kw = {**overrides, **spec.core_kwargs()}
     if duration is not None:
-        sc_over["duration"] = float(duration)
-    return FormationSim(make_scenario(scenario, **sc_over), num, **sim_kw)
+        kw["duration"] = float(duration)
+    return FormationSim.build(scenario, num, **kw)
 
 
 class SampleRecorder:

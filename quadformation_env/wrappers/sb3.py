@@ -92,7 +92,6 @@ from .._arrays import real_array
 from ..dynamics.vehicle import GRAVITY, wrench_to_action
 from ..envs.core import FormationSim
 from ..envs.parallel import agent_action, agent_infos, checked_seed
-from ..scenarios import make_scenario
 
 __all__ = ["SB3VecEnv", "SingleAgentView", "build_core", "make_sb3_vec_env"]
 
@@ -105,12 +104,7 @@ def build_core(num_swarms: int, scenario="paper", **kwargs) -> FormationSim:
     rest are scenario overrides (unknown names raise ``TypeError`` there). ``residual_scale
     = None`` means the core's default, as in :func:`quadformation_env.vector_env`.
     """
-    core_kw = FormationSim.keywords()
-    sim_kwargs = {k: v for k, v in kwargs.items() if k in core_kw}
-    overrides = {k: v for k, v in kwargs.items() if k not in core_kw}
-    if sim_kwargs.get("residual_scale", 0.0) is None:
-        del sim_kwargs["residual_scale"]
-    return FormationSim(make_scenario(scenario, **overrides), num_swarms, **sim_kwargs)
+    return FormationSim.build(scenario, num_swarms, **kwargs)
 
 
 def _fresh_seed() -> int:
