@@ -19,6 +19,10 @@ from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.optimize import least_squares
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import shortest_path
+from scipy.spatial.transform import Rotation
 
 from .._validate import MAX_MAGNITUDE, POSITIVE
 
@@ -40,7 +44,10 @@ _REALISE_RTOL = 1e-9
 # Given positions must reproduce the desired distances to this fraction of the largest.
 _POSITIONS_RTOL = 1e-6
 _NUM_RANDOM_STARTS = 12
-_MAX_LM_ITERATIONS = 300
+# Levenberg-Marquardt: relative tolerances on the cost, the step and the gradient (MINPACK
+# needs them above machine epsilon), and the most residual evaluations per start.
+_LM_TOL = 1e-15
+_MAX_LM_EVALUATIONS = 3000
 _MAX_LISTED = 6
 
 
@@ -122,7 +129,9 @@ def _scalar_or_array(value: np.ndarray, batched: bool) -> np.ndarray | int | flo
 
 
 def _classical_mds(squared_distances: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Classical multidimensional scaling into 3D.
+    """Classical multidimensional scaling into 3D (the double-centred Gram matrix and LAPACK's
+    symmetric eigensolver; scipy has no classical MDS, and the eigenvalues are needed whole
+    for :meth:`FormationGraph.realise`'s embeddability verdict).
 
     Args:
         squared_distances: (n, n) symmetric matrix of squared distances, m^2.
@@ -144,17 +153,13 @@ def _classical_mds(squared_distances: np.ndarray) -> tuple[np.ndarray, np.ndarra
 
 
 def _shortest_path_lengths(n: int, edges: np.ndarray, distances: np.ndarray) -> np.ndarray:
-    """All-pairs shortest path lengths along the graph (Floyd-Warshall), (n, n).
+    """All-pairs shortest path lengths along the graph (``scipy.sparse.csgraph``), (n, n), m.
 
     Pairs in different connected components get the sum of all edge lengths plus one
     largest edge, an over-estimate that keeps the components apart.
     """
-    lengths = np.full((n, n), np.inf)
-    np.fill_diagonal(lengths, 0.0)
-    lengths[edges[:, 0], edges[:, 1]] = distances
-    lengths[edges[:, 1], edges[:, 0]] = distances
-    for k in range(n):
-        lengths = np.minimum(lengths, lengths[:, k : k + 1] + lengths[k : k + 1, :])
+    graph = coo_matrix((distances, (edges[:, 0], edges[:, 1])), shape=(n, n)).tocsr()
+    lengths = shortest_path(graph, directed=False)
     far = distances.sum() + (distances.max() if distances.size else 1.0)
     lengths[~np.isfinite(lengths)] = far
     return lengths
@@ -166,46 +171,40 @@ def _edge_length_errors(positions: np.ndarray, edges: np.ndarray, distances: np.
     return np.linalg.norm(diff, axis=-1) - distances
 
 
-def _levenberg_marquardt(start: np.ndarray, edges: np.ndarray, distances: np.ndarray, atol: float) -> np.ndarray:
+def _levenberg_marquardt(start: np.ndarray, edges: np.ndarray, distances: np.ndarray) -> np.ndarray:
     """Minimise sum_e (|p_i - p_j|^2 - d_e^2)^2 from ``start`` (n, 3); returns positions (n, 3).
 
-    Levenberg's damping ``mu I`` also regularises the six rigid-motion directions, in
-    which the Gauss-Newton matrix is always singular.
+    MINPACK's Levenberg-Marquardt (``scipy.optimize.least_squares(method="lm")``) with the
+    analytic Jacobian ``2 M``. Its damping also regularises the six rigid-motion directions,
+    in which the Gauss-Newton matrix is always singular. MINPACK needs at least as many
+    residuals as unknowns, and a minimally rigid graph has ``3n - 6`` edges for ``3n``
+    coordinates, so the residual vector is padded with zeros to ``3n`` rows (the cost and its
+    minimisers are unchanged).
     """
-    positions = start.copy()
+    n = start.shape[0]
     squared = distances**2
-    n = positions.shape[0]
+    pad = max(3 * n - edges.shape[0], 0)
 
-    def residual(p: np.ndarray) -> np.ndarray:
-        diff = p[edges[:, 0]] - p[edges[:, 1]]
-        return np.einsum("ek,ek->e", diff, diff) - squared
+    def residual(flat: np.ndarray) -> np.ndarray:
+        diff = flat.reshape(n, 3)[edges[:, 0]] - flat.reshape(n, 3)[edges[:, 1]]
+        return np.concatenate([np.einsum("ek,ek->e", diff, diff) - squared, np.zeros(pad)])
 
-    r = residual(positions)
-    cost = r @ r
-    mu = None
-    for _ in range(_MAX_LM_ITERATIONS):
-        if np.max(np.abs(_edge_length_errors(positions, edges, distances))) < atol:
-            break
-        jac = 2.0 * _rigidity_matrix(positions, edges)
-        hess = jac.T @ jac
-        grad = jac.T @ r
-        if mu is None:
-            mu = 1e-3 * max(np.max(np.diag(hess)), 1e-12)
-        improved = False
-        for _ in range(30):
-            step = np.linalg.solve(hess + mu * np.eye(3 * n), -grad)
-            candidate = positions + step.reshape(n, 3)
-            r_new = residual(candidate)
-            cost_new = r_new @ r_new
-            if cost_new < cost:
-                positions, r, cost = candidate, r_new, cost_new
-                mu = max(mu / 3.0, 1e-15)
-                improved = True
-                break
-            mu *= 4.0
-        if not improved:
-            break
-    return positions
+    def jacobian(flat: np.ndarray) -> np.ndarray:
+        return np.concatenate([2.0 * _rigidity_matrix(flat.reshape(n, 3), edges), np.zeros((pad, 3 * n))])
+
+    solution = least_squares(residual, start.ravel(), jac=jacobian, method="lm", x_scale=1.0, ftol=_LM_TOL,
+                             xtol=_LM_TOL, gtol=_LM_TOL, max_nfev=_MAX_LM_EVALUATIONS)
+    return _aligned(solution.x.reshape(n, 3), start)
+
+
+def _aligned(points: np.ndarray, reference: np.ndarray) -> np.ndarray:
+    """``points`` (n, 3) moved by the proper rigid motion that best fits them to ``reference`` (n, 3)
+    in least squares (Kabsch, ``scipy.spatial.transform.Rotation.align_vectors``)."""
+    centre, ref_centre = points.mean(axis=0), reference.mean(axis=0)
+    with warnings.catch_warnings():  # collinear points (n = 2) leave the spin about their line free
+        warnings.simplefilter("ignore", UserWarning)
+        rotation, _ = Rotation.align_vectors(reference - ref_centre, points - centre)
+    return rotation.apply(points - centre) + ref_centre
 
 
 def _trilateration_orders(neighbours: Sequence[set[int]], max_seeds: int = 3) -> Iterable[list[int]]:
@@ -270,6 +269,9 @@ def _trilaterate(
     max_nodes: int = 3_000,
 ) -> np.ndarray | None:
     """Place vertices in ``order`` by intersecting spheres, backtracking over the mirror choices.
+
+    Hand-written: a start for :func:`_levenberg_marquardt` specific to distance graphs
+    (scipy has no trilateration or branch-and-prune search).
 
     The seed triangle is placed in the plane z = 0. Each later vertex is placed from the
     best-conditioned triple of its placed neighbours; its other placed neighbours prune the
@@ -577,8 +579,9 @@ class FormationGraph:
 
         The complete graph is embedded by classical multidimensional scaling, which also
         decides embeddability exactly (the centred Gram matrix must be positive
-        semi-definite with rank <= 3). Any other graph is solved by Levenberg-Marquardt on
-        the squared-length residuals, from these starts in turn until one converges:
+        semi-definite with rank <= 3). Any other graph is solved by Levenberg-Marquardt
+        (MINPACK through ``scipy.optimize.least_squares``) on the squared-length residuals,
+        from these starts in turn until one converges:
 
         1. trilateration with backtracking (branch and prune), when the graph has an order
            in which every vertex after a seed triangle has >= 3 earlier neighbours (every
@@ -629,7 +632,7 @@ class FormationGraph:
             start, eigenvalues = _classical_mds(squared)
             eig_tol = 1e-9 * max(np.max(np.abs(eigenvalues)), 1.0)
             embeddable = eigenvalues[-1] > -eig_tol and (n <= 3 or eigenvalues[3] < eig_tol)
-            best = _levenberg_marquardt(start, edges, unit, 0.01 * _REALISE_RTOL)
+            best = _levenberg_marquardt(start, edges, unit)
             if embeddable and accept(best):
                 return scale * (best - best.mean(axis=0))
         if self.is_complete and not embeddable:
@@ -662,7 +665,7 @@ class FormationGraph:
 
         best, best_err = None, np.inf
         for start in starts():
-            candidate = _levenberg_marquardt(start, edges, unit, 0.01 * _REALISE_RTOL)
+            candidate = _levenberg_marquardt(start, edges, unit)
             if accept(candidate):
                 return scale * (candidate - candidate.mean(axis=0))
             err = np.max(np.abs(_edge_length_errors(candidate, edges, unit)))
