@@ -70,6 +70,7 @@ from numba import njit
 from .. import obs_layout as _ol
 from .._borrow import borrow
 from .._finite import all_finite
+from ..dynamics.funnel import funnel_bounds
 from ..dynamics.rotations import GRAVITY
 from .gains import (
     ALPHA_DOT_LEVANT,
@@ -212,17 +213,6 @@ GL_WEIGHTS = 0.5 * _GL_W
 # =============================================================================================
 # §4 funnel and barrier transform
 # =============================================================================================
-@njit(cache=True, error_model="numpy")
-def funnel_bounds(funnel, t):
-    """§4: ``(L, U, L_dot, U_dot)`` at time ``t`` for ``funnel = (L0, Linf, U0, Uinf, a)``."""
-    e = math.exp(-funnel[4] * t)
-    lower = -((funnel[0] - funnel[1]) * e + funnel[1])
-    upper = (funnel[2] - funnel[3]) * e + funnel[3]
-    lower_dot = funnel[4] * (funnel[0] - funnel[1]) * e
-    upper_dot = -funnel[4] * (funnel[2] - funnel[3]) * e
-    return lower, upper, lower_dot, upper_dot
-
-
 @njit(cache=True, error_model="numpy")
 def barrier_transform(ell, lower, upper, lower_dot, upper_dot, eps):
     """§4: ``(z, eta, omega, clamped)`` of one edge with ``ell = |p~|^2 - d^2``.

@@ -17,7 +17,8 @@ from .disturbances import (
     ZeroDisturbance,
     paper_wind,
 )
-from .rigid_body import STATE_SIZE, funnel_bounds, integrate, integrate_actuated, pack_state
+from .funnel import funnel_bounds
+from .rigid_body import STATE_SIZE, integrate, integrate_actuated, pack_state
 from .rotations import (
     euler_zyx_to_rotation,
     quaternion_to_rotation,

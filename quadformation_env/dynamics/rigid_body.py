@@ -45,6 +45,7 @@ import numpy as np
 from .._borrow import borrow
 from .._finite import all_finite
 from .actuators import MODE_CTBR, MODE_ROTOR
+from .funnel import funnel_bounds
 from .vehicle import GRAVITY
 
 STATE_SIZE = 13
@@ -69,20 +70,13 @@ STATUS_NONFINITE = 1
 STATUS_DIVERGED = 2
 
 __all__ = [
-    "STATE_SIZE", "POS", "VEL", "QUAT", "OMEGA", "funnel_bounds", "integrate", "integrate_actuated", "pack_state",
+    "STATE_SIZE", "POS", "VEL", "QUAT", "OMEGA", "integrate", "integrate_actuated", "pack_state",
 ]
 
 
 def pack_state(pos: np.ndarray, vel: np.ndarray, quat: np.ndarray, omega: np.ndarray) -> np.ndarray:
     """Pack ``(..., 3), (..., 3), (..., 4), (..., 3)`` into the ``(..., 13)`` state layout."""
     return np.ascontiguousarray(np.concatenate([pos, vel, quat, omega], axis=-1), dtype=np.float64)
-
-
-@nb.njit(cache=True, inline="always", error_model="numpy", fastmath={"contract"})
-def funnel_bounds(t: float, funnel: np.ndarray) -> tuple[float, float]:
-    """``(L(t), U(t))`` of ``docs/controller.md`` §4 from ``funnel = (L0, Linf, U0, Uinf, a)``."""
-    e = np.exp(-funnel[4] * t)
-    return -((funnel[0] - funnel[1]) * e + funnel[1]), (funnel[2] - funnel[3]) * e + funnel[3]
 
 
 @nb.njit(cache=True, inline="always", error_model="numpy", fastmath={"contract"})
@@ -269,7 +263,7 @@ def _check_geometry(x, b, n, t_after, edges, edge_d, funnel, min_pair_dist, max_
                 min_pair_dist[b, i] = dd
             if dd < min_pair_dist[b, j]:
                 min_pair_dist[b, j] = dd
-    lo, up = funnel_bounds(t_after, funnel)
+    lo, up, _, _ = funnel_bounds(funnel, t_after)
     for e in range(ne):
         i, j = edges[e, 0], edges[e, 1]
         dx = x[b, i, 0] - x[b, j, 0]

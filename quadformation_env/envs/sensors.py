@@ -15,7 +15,7 @@ import numba as nb
 import numpy as np
 
 from .. import obs_layout as ol
-from ..dynamics.rigid_body import funnel_bounds
+from ..dynamics.funnel import funnel_bounds
 from ..dynamics.rng import SALT_DROPOUT, gaussian_rows, uniforms
 
 __all__ = ["NOISE_CHANNELS", "MEASURED_END", "degrade", "observe"]
@@ -73,7 +73,7 @@ def observe(x, target_pos, t, keys, counters, noise, slot_nbr, slot_d, leader, f
     for b in range(nb_):
         g = g_all[b]
         counters[b] += np.uint64(1)
-        lo, up = funnel_bounds(t[b], funnel)
+        lo, up, _, _ = funnel_bounds(funnel, t[b])
         for i in range(n):
             o = 15 * i
             for k in range(3):

@@ -18,6 +18,7 @@ import numpy as np
 from .._validate import BOUNDED, NON_NEGATIVE, POSITIVE, Array, Integer, Interval, Real, check_fields
 from ..dynamics.actuators import Actuation
 from ..dynamics.disturbances import NO_DISTURBANCE, Disturbance
+from ..dynamics.funnel import funnel_bounds_at
 from ..dynamics.rotations import euler_zyx_to_rotation
 from ..dynamics.vehicle import GRAVITY, VehicleParams
 from ..dynamics.wind import Wind
@@ -46,7 +47,8 @@ class Funnel:
     """Prescribed-performance funnel on ``l_ij = |p_i - p_j|^2 - d_ij^2`` (``docs/controller.md`` §4).
 
     ``L(t) = -[(L0 - L_inf) e^{-a t} + L_inf]`` and ``U(t) = (U0 - U_inf) e^{-a t} + U_inf``,
-    in m^2. Requires ``0 < L_inf <= L0 < min d_ij^2`` and ``0 < U_inf <= U0``.
+    in m^2 (evaluated by :mod:`quadformation_env.dynamics.funnel`). Requires
+    ``0 < L_inf <= L0 < min d_ij^2`` and ``0 < U_inf <= U0``.
     """
 
     L0: float = 0.91
@@ -67,9 +69,11 @@ class Funnel:
         return np.array([self.L0, self.L_inf, self.U0, self.U_inf, self.a], dtype=np.float64)
 
     def bounds(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """``(L(t), U(t))`` in m^2, same shape as ``t``."""
-        e = np.exp(-self.a * np.asarray(t, dtype=np.float64))
-        return -((self.L0 - self.L_inf) * e + self.L_inf), (self.U0 - self.U_inf) * e + self.U_inf
+        """``(L(t), U(t))`` in m^2, arrays of the shape of ``t`` (s); the kernels' own
+        :func:`~quadformation_env.dynamics.funnel.funnel_bounds`, element by element."""
+        t = np.asarray(t, dtype=np.float64)
+        lower, upper = funnel_bounds_at(self.as_array(), np.ascontiguousarray(t.ravel()))
+        return lower.reshape(t.shape), upper.reshape(t.shape)
 
     def scaled(self, factor: float) -> Funnel:
         """The funnel for distances scaled by ``factor`` (bounds on ``l`` scale by ``factor^2``)."""
