@@ -24,17 +24,17 @@ evaluated inside every RK4 stage, plus a constant world force::
 
     m v' = -m g e3 + f R e3 + Delta_x(t) + F_w - 1/2 rho C_d A |v - w| (v - w)
 
-Both step each vehicle with one RK4 function on scalars (:func:`_rk4_vehicle` of the plant
-model :func:`_rates`: tuples in and out, so the numbers live in registers) and share the
-constraint checks below (one implementation of each). With every option off the two give
-the same numbers, bit for bit.
-
-:func:`integrate` holds its vehicles in a blocked structure-of-arrays workspace (8 vehicles
-a block, one row per quantity, a group of at most about 256 vehicles at a time) and steps a
-block's vehicles in one loop without calls, branches or run-time offsets, which the compiler
-vectorises across vehicles (:func:`_rk4_blocks`); the state is copied back to ``x`` after every
-step for the checks. :func:`integrate_actuated`, whose actuator logic branches per vehicle,
-steps the vehicles one at a time.
+One RK4 driver serves both (:func:`_make_integrator`, compiled once per variant): it holds
+the vehicles in a blocked structure-of-arrays workspace (8 vehicles a block, one row per
+quantity, a group of at most about 256 vehicles at a time) and steps a block's vehicles in
+one loop without calls, branches or run-time offsets, which the compiler vectorises across
+vehicles, each vehicle by one RK4 function on scalars (:func:`_rk4_vehicle` of the plant
+model :func:`_rates`: tuples in and out, so the numbers live in registers); the state is
+copied back to ``x`` after every step for the constraint checks below (one implementation of
+each). :func:`integrate_actuated`'s actuators are a stage in front of every RK4 step
+(:func:`_actuate`, per vehicle: they branch) that writes the wrench at the three RK4 stage
+times into the workspace; :func:`integrate` holds one wrench over the call. With every
+actuator option off the two give the same numbers, bit for bit.
 """
 
 from __future__ import annotations
@@ -54,16 +54,9 @@ VEL = slice(3, 6)
 QUAT = slice(6, 10)
 OMEGA = slice(10, 13)
 
-# integrate's blocked structure-of-arrays workspace: _LANES vehicles per block, one row per quantity
+# The integrators' blocked structure-of-arrays workspace (_make_integrator): _LANES vehicles per block
 _LANES = 8  # two AVX2 vectors of float64
-_GROUP_VEHICLES = 256  # about how many vehicles the workspace holds at a time (110 KB)
-_W_WRENCH = STATE_SIZE  # f, tau (4)
-_W_MASS = _W_WRENCH + 4
-_W_J = _W_MASS + 1  # inertia, row-major (9)
-_W_JINV = _W_J + 9  # its inverse (9)
-_W_DIST = _W_JINV + 9  # the disturbance at the three stage times of the current step (6 each)
-_W_ROWS = _W_DIST + 18
-_W_STRIDE = _W_ROWS * _LANES  # numbers per block (a compile-time constant: see _rk4_blocks)
+_GROUP_VEHICLES = 256  # about how many vehicles the workspace holds at a time (110-135 KB)
 
 STATUS_OK = 0
 STATUS_NONFINITE = 1
@@ -280,31 +273,299 @@ def _check_geometry(x, b, n, t_after, edges, edge_d, funnel, min_pair_dist, max_
             funnel_margin[b, e] = mm
 
 
-@nb.njit(cache=True, error_model="numpy", fastmath={"contract"})
-def _rk4_blocks(w, n_blk, h):
-    """One RK4 step of ``h`` of every lane of :func:`integrate`'s workspace ``w`` (``n_blk``
-    blocks of ``_W_STRIDE`` numbers), in place; the quaternion re-normalised.
+@nb.njit(cache=True, inline="always", error_model="numpy", fastmath={"contract"})
+def _matvec4(m, v, out):
+    for r in range(4):
+        out[r] = m[r, 0] * v[0] + m[r, 1] * v[1] + m[r, 2] * v[2] + m[r, 3] * v[3]
 
-    Every offset here is a compile-time constant: with a run-time block size or disturbance
-    row the compiler cannot tell a lane's loads from the previous lane's stores, and the loop
-    runs about four times slower (measured)."""
-    no_air = (0.0, 0.0, 0.0)
-    d0, d1, d2 = _W_DIST, _W_DIST + 6, _W_DIST + 12
-    for blk in range(n_blk):
-        for lane in range(_LANES):
-            o = blk * _W_STRIDE + lane
-            xi = _lanes13(w, o)
-            f = w[o + _W_WRENCH * _LANES]
-            tau = (w[o + (_W_WRENCH + 1) * _LANES], w[o + (_W_WRENCH + 2) * _LANES],
-                   w[o + (_W_WRENCH + 3) * _LANES])
-            m = w[o + _W_MASS * _LANES]
-            jm = _lanes9(w, o + _W_J * _LANES)
-            ji = _lanes9(w, o + _W_JINV * _LANES)
-            da = _lanes6(w, o + d0 * _LANES)
-            db = _lanes6(w, o + d1 * _LANES)
-            dc = _lanes6(w, o + d2 * _LANES)
-            y, inv_qn = _rk4_vehicle(xi, (f, f, f), tau, tau, tau, m, jm, ji, da, db, dc, 0.0, no_air, h)
-            _store13(w, o, y, inv_qn)
+
+@nb.njit(cache=True, inline="always", error_model="numpy", fastmath={"contract"})
+def _scale_to_fit(base, part, lo, hi):
+    """Largest ``lam`` in [0, 1] with ``lo <= base + lam part <= hi`` for every channel (base inside)."""
+    lam = 1.0
+    for k in range(4):
+        if part[k] > 0.0:
+            lam = min(lam, max(hi[k] - base[k], 0.0) / part[k])
+        elif part[k] < 0.0:
+            lam = min(lam, min(lo[k] - base[k], 0.0) / part[k])
+    return lam
+
+
+@nb.njit(cache=True, inline="always", error_model="numpy", fastmath={"contract"})
+def _allocate(alloc, wd, lo, hi, s_f, s_rp, s_y, out):
+    """Rotor allocation with the saturation rule of ``dynamics.actuators``.
+
+    ``out = alloc wd`` when that is within ``[lo, hi]``; otherwise thrust first (clipped so
+    that the collective share fits), then the roll/pitch torque scaled by the largest factor
+    that fits, then the yaw torque scaled into the room left. Finally clipped (rounding only).
+    """
+    f_lo, f_hi = -np.inf, np.inf
+    for k in range(4):
+        a0 = alloc[k, 0]
+        if a0 > 0.0:
+            f_lo = max(f_lo, lo[k] / a0)
+            f_hi = min(f_hi, hi[k] / a0)
+    f = min(max(wd[0], f_lo), f_hi)
+    for k in range(4):
+        s_f[k] = alloc[k, 0] * f
+        s_rp[k] = alloc[k, 1] * wd[1] + alloc[k, 2] * wd[2]
+        s_y[k] = alloc[k, 3] * wd[3]
+    lam = _scale_to_fit(s_f, s_rp, lo, hi)
+    for k in range(4):
+        s_f[k] += lam * s_rp[k]
+    lam = _scale_to_fit(s_f, s_y, lo, hi)
+    for k in range(4):
+        out[k] = min(max(s_f[k] + lam * s_y[k], lo[k]), hi[k])
+
+
+@nb.njit(cache=True, inline="always", error_model="numpy", fastmath={"contract"})
+def _actuate(x, b, i, s, cmd, dist, act, scratch, w, o, w_wrench, w_dist):
+    """The actuator stage of vehicle ``(b, i)`` for physics step ``s``: writes the plant
+    wrench at the RK4 stage times ``t, t + h/2, t + h`` into rows ``w_wrench + 4 st + k`` of
+    lane ``o`` of the workspace ``w`` (``st`` the stage, ``k`` = f, tau_x, tau_y, tau_z) and the
+    disturbance plus the constant wind force into rows ``w_dist + 6 st + c``.
+
+    ``act``: :func:`integrate_actuated`'s actuator arguments as one tuple, in its order
+    (``mode`` .. ``wrench_out``); ``scratch``: ``(12, 4)`` work rows. Updates the lag states,
+    the latency ring (not its position) and ``wrench_out``. The body-rate loop reads the
+    state at the start of the step from ``x``.
+    """
+    mode, use_mixer, alloc, mix, c_lo, c_hi, lag_half = act[0], act[1], act[2], act[3], act[4], act[5], act[6]
+    c_state, ring, ring_pos, rate_kp, j_nom, tau_lim = act[7], act[8], act[9], act[10], act[11], act[12]
+    ext_force, wrench_out = act[15], act[16]
+    u, wd, cc, sf, srp, sy = scratch[0], scratch[1], scratch[2], scratch[3], scratch[4], scratch[5]
+    c0, c1, c2, w0, w1, w2 = scratch[6], scratch[7], scratch[8], scratch[9], scratch[10], scratch[11]
+    depth = ring.shape[2]
+    # Latency: the setpoint applied now is the one commanded `depth` steps ago.
+    if depth > 0:
+        p = ring_pos[b]
+        for k in range(4):
+            u[k] = ring[b, i, p, k]
+            ring[b, i, p, k] = cmd[b, i, k]
+    else:
+        for k in range(4):
+            u[k] = cmd[b, i, k]
+    # Desired wrench (or channels).
+    if mode == MODE_CTBR:
+        jm = j_nom[b, i]
+        wx, wy, wz = x[b, i, 10], x[b, i, 11], x[b, i, 12]
+        e0 = rate_kp[0] * (u[1] - wx)
+        e1 = rate_kp[1] * (u[2] - wy)
+        e2 = rate_kp[2] * (u[3] - wz)
+        jw0 = jm[0, 0] * wx + jm[0, 1] * wy + jm[0, 2] * wz
+        jw1 = jm[1, 0] * wx + jm[1, 1] * wy + jm[1, 2] * wz
+        jw2 = jm[2, 0] * wx + jm[2, 1] * wy + jm[2, 2] * wz
+        t_0 = jm[0, 0] * e0 + jm[0, 1] * e1 + jm[0, 2] * e2 + (wy * jw2 - wz * jw1)
+        t_1 = jm[1, 0] * e0 + jm[1, 1] * e1 + jm[1, 2] * e2 + (wz * jw0 - wx * jw2)
+        t_2 = jm[2, 0] * e0 + jm[2, 1] * e1 + jm[2, 2] * e2 + (wx * jw1 - wy * jw0)
+        wd[0] = u[0]
+        wd[1] = min(max(t_0, -tau_lim[b, i, 0]), tau_lim[b, i, 0])
+        wd[2] = min(max(t_1, -tau_lim[b, i, 1]), tau_lim[b, i, 1])
+        wd[3] = min(max(t_2, -tau_lim[b, i, 2]), tau_lim[b, i, 2])
+    else:
+        for k in range(4):
+            wd[k] = u[k]
+    # Allocation and the channel limits.
+    if use_mixer and mode != MODE_ROTOR:
+        _allocate(alloc[b, i], wd, c_lo[b, i], c_hi[b, i], sf, srp, sy, cc)
+    else:
+        for k in range(4):
+            cc[k] = min(max(wd[k], c_lo[b, i, k]), c_hi[b, i, k])
+    # Exact first-order lag at the stage times 0, h/2, h.
+    eh = lag_half[b, i]
+    for k in range(4):
+        if eh > 0.0:
+            c0[k] = c_state[b, i, k]
+            c1[k] = cc[k] + (c0[k] - cc[k]) * eh
+            c2[k] = cc[k] + (c0[k] - cc[k]) * (eh * eh)
+        else:
+            c0[k] = cc[k]
+            c1[k] = cc[k]
+            c2[k] = cc[k]
+        c_state[b, i, k] = c2[k]
+    if use_mixer:
+        _matvec4(mix[b, i], c0, w0)
+        _matvec4(mix[b, i], c1, w1)
+        _matvec4(mix[b, i], c2, w2)
+    else:
+        for k in range(4):
+            w0[k] = c0[k]
+            w1[k] = c1[k]
+            w2[k] = c2[k]
+    for k in range(4):
+        w[o + (w_wrench + k) * _LANES] = w0[k]
+        w[o + (w_wrench + 4 + k) * _LANES] = w1[k]
+        w[o + (w_wrench + 8 + k) * _LANES] = w2[k]
+        wrench_out[b, i, k] = w2[k]
+    for st in range(3):
+        for c in range(6):
+            f_ext = ext_force[b, i, c] if c < 3 else 0.0
+            w[o + (w_dist + 6 * st + c) * _LANES] = dist[b, 2 * s + st, i, c] + f_ext
+
+
+def _make_integrator(staged: bool):
+    """The RK4 driver of :func:`integrate` (``staged=False``: the wrench held over the call,
+    no air) and of :func:`integrate_actuated` (``staged=True``: :func:`_actuate` in front of
+    every RK4 step, its wrench per stage time, drag on the air-relative velocity).
+
+    Both step every vehicle by :func:`_rk4_vehicle` on a blocked structure-of-arrays
+    workspace: vehicle ``r = (b - b0) N + i`` of a group of swarms is lane ``r % _LANES`` of
+    block ``r // _LANES``, and row ``k`` of a block holds quantity ``k`` of its lanes (rows
+    below). The RK4 loop over a block's lanes has no calls or branches and constant offsets
+    between its loads and stores, so the compiler vectorises it across vehicles. ``staged`` is
+    a constant of the compiled code: the branches on it are removed before typing, and the
+    two kernels are compiled (and cached) apart.
+    """
+    # Workspace rows (compile-time constants of the kernels below).
+    w_wrench = STATE_SIZE  # f, tau (4), held; staged: at t, t + h/2, t + h (12)
+    w_mass = w_wrench + (12 if staged else 4)
+    w_j = w_mass + 1  # inertia, row-major (9)
+    w_jinv = w_j + 9  # its inverse (9)
+    w_dist = w_jinv + 9  # the disturbance at the three stage times of the current step (6 each)
+    w_drag = w_dist + 18  # staged: 1/2 rho C_d A, then the air velocity (3)
+    w_stride = (w_drag + (4 if staged else 0)) * _LANES  # numbers per block
+
+    @nb.njit(cache=True, error_model="numpy", fastmath={"contract"})
+    def rk4_blocks(w, n_blk, h):
+        """One RK4 step of ``h`` of every lane of the workspace ``w`` (``n_blk`` blocks of
+        ``w_stride`` numbers), in place; the quaternion re-normalised.
+
+        Every offset here is a compile-time constant: with a run-time block size or
+        disturbance row the compiler cannot tell a lane's loads from the previous lane's
+        stores, and the loop runs about four times slower (measured)."""
+        for blk in range(n_blk):
+            for lane in range(_LANES):
+                o = blk * w_stride + lane
+                xi = _lanes13(w, o)
+                m = w[o + w_mass * _LANES]
+                jm = _lanes9(w, o + w_j * _LANES)
+                ji = _lanes9(w, o + w_jinv * _LANES)
+                da = _lanes6(w, o + w_dist * _LANES)
+                db = _lanes6(w, o + (w_dist + 6) * _LANES)
+                dc = _lanes6(w, o + (w_dist + 12) * _LANES)
+                if staged:
+                    f = (w[o + w_wrench * _LANES], w[o + (w_wrench + 4) * _LANES], w[o + (w_wrench + 8) * _LANES])
+                    tau0 = (w[o + (w_wrench + 1) * _LANES], w[o + (w_wrench + 2) * _LANES],
+                            w[o + (w_wrench + 3) * _LANES])
+                    tau1 = (w[o + (w_wrench + 5) * _LANES], w[o + (w_wrench + 6) * _LANES],
+                            w[o + (w_wrench + 7) * _LANES])
+                    tau2 = (w[o + (w_wrench + 9) * _LANES], w[o + (w_wrench + 10) * _LANES],
+                            w[o + (w_wrench + 11) * _LANES])
+                    kd = w[o + w_drag * _LANES]
+                    air = (w[o + (w_drag + 1) * _LANES], w[o + (w_drag + 2) * _LANES], w[o + (w_drag + 3) * _LANES])
+                    y, inv_qn = _rk4_vehicle(xi, f, tau0, tau1, tau2, m, jm, ji, da, db, dc, kd, air, h)
+                else:
+                    f0 = w[o + w_wrench * _LANES]
+                    tau = (w[o + (w_wrench + 1) * _LANES], w[o + (w_wrench + 2) * _LANES],
+                           w[o + (w_wrench + 3) * _LANES])
+                    y, inv_qn = _rk4_vehicle(xi, (f0, f0, f0), tau, tau, tau, m, jm, ji, da, db, dc, 0.0,
+                                             (0.0, 0.0, 0.0), h)
+                _store13(w, o, y, inv_qn)
+
+    @nb.njit(cache=True, error_model="numpy", fastmath={"contract"})
+    def run(x, u, mass, inertia, inertia_inv, dist, t0, sim_dt, n_sub, edges, edge_d, funnel, limits,
+            min_pair_dist, max_edge_len, funnel_margin, min_b3z, status, accumulate, act):
+        """:func:`integrate` (``u`` the held wrench, ``act`` unused) or :func:`integrate_actuated`
+        (``u`` the setpoint, ``act`` its actuator arguments as one tuple: see :func:`_actuate`)."""
+        nb_, n = x.shape[0], x.shape[1]
+        ne = edges.shape[0]
+        h = sim_dt
+        group = max(1, _GROUP_VEHICLES // n)  # swarms per group, so that the workspace stays in cache
+        n_blk_max = (min(group, nb_) * n + _LANES - 1) // _LANES
+        w = np.empty(n_blk_max * w_stride)
+        x_start = np.empty((min(group, nb_), n, STATE_SIZE))
+        alive = np.empty(nb_, dtype=np.bool_)
+        # borrowed (quadformation_env._borrow): the per-vehicle views skip atomic reference counting
+        x, u, dist = borrow(x), borrow(u), borrow(dist)
+        inertia, inertia_inv, mass, t0 = borrow(inertia), borrow(inertia_inv), borrow(mass), borrow(t0)
+        # (the checks' arrays too: each inlined check otherwise takes and drops a reference to
+        # each of them, atomically, per swarm and step)
+        limits, min_b3z, status, edges = borrow(limits), borrow(min_b3z), borrow(status), borrow(edges)
+        edge_d, funnel, min_pair_dist = borrow(edge_d), borrow(funnel), borrow(min_pair_dist)
+        max_edge_len, funnel_margin = borrow(max_edge_len), borrow(funnel_margin)
+        if staged:
+            scratch = np.empty((12, 4))
+            ring, ring_pos, drag_k, air = act[8], act[9], act[13], act[14]
+            depth = ring.shape[2]
+            act = (act[0], act[1], borrow(act[2]), borrow(act[3]), borrow(act[4]), borrow(act[5]), borrow(act[6]),
+                   borrow(act[7]), borrow(ring), borrow(ring_pos), borrow(act[10]), borrow(act[11]), borrow(act[12]),
+                   borrow(drag_k), borrow(air), borrow(act[15]), borrow(act[16]))
+        for b in range(nb_):
+            alive[b] = _begin(b, n, ne, accumulate, status, min_pair_dist, min_b3z, max_edge_len, funnel_margin)
+        for b0 in range(0, nb_, group):
+            b1 = min(b0 + group, nb_)
+            nr = (b1 - b0) * n
+            n_blk = (nr + _LANES - 1) // _LANES
+            x_start[: b1 - b0] = x[b0:b1]
+            if nr < n_blk * _LANES:  # the last block has padding lanes: zero it (contiguous), then gather
+                w[(n_blk - 1) * w_stride : n_blk * w_stride] = 0.0
+            r = 0
+            for b in range(b0, b1):
+                for i in range(n):
+                    o = (r // _LANES) * w_stride + r % _LANES
+                    for k in range(STATE_SIZE):  # indexed, not through views (see _check_state)
+                        w[o + k * _LANES] = x[b, i, k]
+                    if staged:
+                        w[o + w_drag * _LANES] = drag_k[b, i]
+                        for k in range(3):
+                            w[o + (w_drag + 1 + k) * _LANES] = air[b, i, k]
+                    else:
+                        for k in range(4):
+                            w[o + (w_wrench + k) * _LANES] = u[b, i, k]
+                    w[o + w_mass * _LANES] = mass[b, i]
+                    for k in range(3):
+                        for c in range(3):
+                            w[o + (w_j + 3 * k + c) * _LANES] = inertia[b, i, k, c]
+                            w[o + (w_jinv + 3 * k + c) * _LANES] = inertia_inv[b, i, k, c]
+                    r += 1
+            for r in range(nr, n_blk * _LANES):  # padding lanes: a unit vehicle at rest
+                o = (r // _LANES) * w_stride + r % _LANES
+                w[o + 6 * _LANES] = 1.0
+                w[o + w_mass * _LANES] = 1.0
+                for k in range(3):
+                    w[o + (w_j + 4 * k) * _LANES] = 1.0
+                    w[o + (w_jinv + 4 * k) * _LANES] = 1.0
+            for s in range(n_sub):
+                if staged:  # the actuators of every live vehicle: its wrench and disturbance at the stage times
+                    for b in range(b0, b1):
+                        if not alive[b]:
+                            continue
+                        for i in range(n):
+                            r = (b - b0) * n + i
+                            _actuate(x, b, i, s, u, dist, act, borrow(scratch), borrow(w),
+                                     (r // _LANES) * w_stride + r % _LANES, w_wrench, w_dist)
+                        if depth > 0:
+                            ring_pos[b] = (ring_pos[b] + 1) % depth
+                else:
+                    r = 0
+                    for b in range(b0, b1):  # the disturbance at the step's stage times t, t + h/2, t + h
+                        for i in range(n):
+                            o = (r // _LANES) * w_stride + r % _LANES + w_dist * _LANES
+                            for st in range(3):
+                                for c in range(6):
+                                    w[o + (6 * st + c) * _LANES] = dist[b, 2 * s + st, i, c]
+                            r += 1
+                rk4_blocks(w, n_blk, h)  # every vehicle, alive or not (a failed swarm is not written back)
+                for b in range(b0, b1):
+                    if not alive[b]:
+                        continue
+                    for i in range(n):
+                        r = (b - b0) * n + i
+                        o = (r // _LANES) * w_stride + r % _LANES
+                        for k in range(STATE_SIZE):
+                            x[b, i, k] = w[o + k * _LANES]
+                    if not _check_state(x, b, n, limits, min_b3z, status):
+                        x[b] = x_start[b - b0]
+                        alive[b] = False
+                        continue
+                    _check_geometry(x, b, n, t0[b] + (s + 1) * h, edges, edge_d, funnel, min_pair_dist,
+                                    max_edge_len, funnel_margin)
+
+    return run
+
+
+_integrate_held = _make_integrator(False)
+_integrate_staged = _make_integrator(True)
 
 
 @nb.njit(cache=True, error_model="numpy", fastmath={"contract"})
@@ -354,126 +615,8 @@ def integrate(
             entry (several control samples aggregated into one agent step) instead of being
             re-initialised.
     """
-    nb_, n = x.shape[0], x.shape[1]
-    ne = edges.shape[0]
-    h = sim_dt
-    # The vehicles in a blocked structure-of-arrays workspace, a group of swarms at a time (so
-    # that it stays in cache): vehicle r = (b - b0) N + i of the group is lane r % _LANES of
-    # block r // _LANES, and row k of a block holds quantity k (_W_*) of its lanes. The RK4
-    # loop over a block's lanes has no calls or branches and constant offsets between its
-    # loads and stores, so the compiler vectorises it across vehicles.
-    group = max(1, _GROUP_VEHICLES // n)
-    n_blk_max = (min(group, nb_) * n + _LANES - 1) // _LANES
-    w = np.empty(n_blk_max * _W_STRIDE)
-    x_start = np.empty((min(group, nb_), n, STATE_SIZE))
-    alive = np.empty(nb_, dtype=np.bool_)
-    # borrowed (quadformation_env._borrow): the per-vehicle views skip atomic reference counting
-    x, wrench, dist = borrow(x), borrow(wrench), borrow(dist)
-    inertia, inertia_inv, mass, t0 = borrow(inertia), borrow(inertia_inv), borrow(mass), borrow(t0)
-    # (the checks' arrays too: each inlined check otherwise takes and drops a reference to
-    # each of them, atomically, per swarm and step)
-    limits, min_b3z, status, edges = borrow(limits), borrow(min_b3z), borrow(status), borrow(edges)
-    edge_d, funnel, min_pair_dist = borrow(edge_d), borrow(funnel), borrow(min_pair_dist)
-    max_edge_len, funnel_margin = borrow(max_edge_len), borrow(funnel_margin)
-    for b in range(nb_):
-        alive[b] = _begin(b, n, ne, accumulate, status, min_pair_dist, min_b3z, max_edge_len, funnel_margin)
-    for b0 in range(0, nb_, group):
-        b1 = min(b0 + group, nb_)
-        nr = (b1 - b0) * n
-        n_blk = (nr + _LANES - 1) // _LANES
-        x_start[: b1 - b0] = x[b0:b1]
-        if nr < n_blk * _LANES:  # the last block has padding lanes: zero it (contiguous), then gather
-            w[(n_blk - 1) * _W_STRIDE : n_blk * _W_STRIDE] = 0.0
-        r = 0
-        for b in range(b0, b1):
-            for i in range(n):
-                o = (r // _LANES) * _W_STRIDE + r % _LANES
-                for k in range(STATE_SIZE):  # indexed, not through views (see _check_state)
-                    w[o + k * _LANES] = x[b, i, k]
-                for k in range(4):
-                    w[o + (_W_WRENCH + k) * _LANES] = wrench[b, i, k]
-                w[o + _W_MASS * _LANES] = mass[b, i]
-                for k in range(3):
-                    for c in range(3):
-                        w[o + (_W_J + 3 * k + c) * _LANES] = inertia[b, i, k, c]
-                        w[o + (_W_JINV + 3 * k + c) * _LANES] = inertia_inv[b, i, k, c]
-                r += 1
-        for r in range(nr, n_blk * _LANES):  # padding lanes: a unit vehicle at rest
-            o = (r // _LANES) * _W_STRIDE + r % _LANES
-            w[o + 6 * _LANES] = 1.0
-            w[o + _W_MASS * _LANES] = 1.0
-            for k in range(3):
-                w[o + (_W_J + 4 * k) * _LANES] = 1.0
-                w[o + (_W_JINV + 4 * k) * _LANES] = 1.0
-        for s in range(n_sub):
-            r = 0
-            for b in range(b0, b1):  # the disturbance at the step's stage times t, t + h/2, t + h
-                for i in range(n):
-                    o = (r // _LANES) * _W_STRIDE + r % _LANES + _W_DIST * _LANES
-                    for st in range(3):
-                        for c in range(6):
-                            w[o + (6 * st + c) * _LANES] = dist[b, 2 * s + st, i, c]
-                    r += 1
-            _rk4_blocks(w, n_blk, h)  # every vehicle, alive or not (a failed swarm is not written back)
-            for b in range(b0, b1):
-                if not alive[b]:
-                    continue
-                for i in range(n):
-                    r = (b - b0) * n + i
-                    o = (r // _LANES) * _W_STRIDE + r % _LANES
-                    for k in range(STATE_SIZE):
-                        x[b, i, k] = w[o + k * _LANES]
-                if not _check_state(x, b, n, limits, min_b3z, status):
-                    x[b] = x_start[b - b0]
-                    alive[b] = False
-                    continue
-                _check_geometry(x, b, n, t0[b] + (s + 1) * h, edges, edge_d, funnel, min_pair_dist, max_edge_len,
-                                funnel_margin)
-
-
-@nb.njit(cache=True, inline="always", error_model="numpy", fastmath={"contract"})
-def _matvec4(m, v, out):
-    for r in range(4):
-        out[r] = m[r, 0] * v[0] + m[r, 1] * v[1] + m[r, 2] * v[2] + m[r, 3] * v[3]
-
-
-@nb.njit(cache=True, inline="always", error_model="numpy", fastmath={"contract"})
-def _scale_to_fit(base, part, lo, hi):
-    """Largest ``lam`` in [0, 1] with ``lo <= base + lam part <= hi`` for every channel (base inside)."""
-    lam = 1.0
-    for k in range(4):
-        if part[k] > 0.0:
-            lam = min(lam, max(hi[k] - base[k], 0.0) / part[k])
-        elif part[k] < 0.0:
-            lam = min(lam, min(lo[k] - base[k], 0.0) / part[k])
-    return lam
-
-
-@nb.njit(cache=True, inline="always", error_model="numpy", fastmath={"contract"})
-def _allocate(alloc, wd, lo, hi, s_f, s_rp, s_y, out):
-    """Rotor allocation with the saturation rule of ``dynamics.actuators``.
-
-    ``out = alloc wd`` when that is within ``[lo, hi]``; otherwise thrust first (clipped so
-    that the collective share fits), then the roll/pitch torque scaled by the largest factor
-    that fits, then the yaw torque scaled into the room left. Finally clipped (rounding only).
-    """
-    f_lo, f_hi = -np.inf, np.inf
-    for k in range(4):
-        a0 = alloc[k, 0]
-        if a0 > 0.0:
-            f_lo = max(f_lo, lo[k] / a0)
-            f_hi = min(f_hi, hi[k] / a0)
-    f = min(max(wd[0], f_lo), f_hi)
-    for k in range(4):
-        s_f[k] = alloc[k, 0] * f
-        s_rp[k] = alloc[k, 1] * wd[1] + alloc[k, 2] * wd[2]
-        s_y[k] = alloc[k, 3] * wd[3]
-    lam = _scale_to_fit(s_f, s_rp, lo, hi)
-    for k in range(4):
-        s_f[k] += lam * s_rp[k]
-    lam = _scale_to_fit(s_f, s_y, lo, hi)
-    for k in range(4):
-        out[k] = min(max(s_f[k] + lam * s_y[k], lo[k]), hi[k])
+    _integrate_held(x, wrench, mass, inertia, inertia_inv, dist, t0, sim_dt, n_sub, edges, edge_d, funnel, limits,
+                    min_pair_dist, max_edge_len, funnel_margin, min_b3z, status, accumulate, None)
 
 
 @nb.njit(cache=True, error_model="numpy", fastmath={"contract"})
@@ -540,114 +683,7 @@ def integrate_actuated(
         ext_force: ``(3,)`` constant world force, N.
         wrench_out: ``(4,)`` out: the plant wrench at the end of the call.
     """
-    nb_, n = x.shape[0], x.shape[1]
-    ne = edges.shape[0]
-    h = sim_dt
-    depth = ring.shape[2]
-    x_start = np.empty((n, STATE_SIZE))
-    u = np.empty(4)
-    wd = np.empty(4)
-    cc = np.empty(4)
-    sf = np.empty(4)
-    srp = np.empty(4)
-    sy = np.empty(4)
-    c0 = np.empty(4)
-    c1 = np.empty(4)
-    c2 = np.empty(4)
-    w0 = np.empty(4)
-    w1 = np.empty(4)
-    w2 = np.empty(4)
-    d0 = np.empty(6)
-    d1 = np.empty(6)
-    d2 = np.empty(6)
-    x, j_nom, inertia, inertia_inv, air = borrow(x), borrow(j_nom), borrow(inertia), borrow(inertia_inv), borrow(air)
-    alloc, mix, c_lo, c_hi = borrow(alloc), borrow(mix), borrow(c_lo), borrow(c_hi)  # as in integrate
-    for b in range(nb_):
-        x_start[:, :] = x[b]
-        if not _begin(b, n, ne, accumulate, status, min_pair_dist, min_b3z, max_edge_len, funnel_margin):
-            continue
-        for s in range(n_sub):
-            for i in range(n):
-                xi = x[b, i]
-                # Latency: the setpoint applied now is the one commanded `depth` steps ago.
-                if depth > 0:
-                    p = ring_pos[b]
-                    for k in range(4):
-                        u[k] = ring[b, i, p, k]
-                        ring[b, i, p, k] = cmd[b, i, k]
-                else:
-                    for k in range(4):
-                        u[k] = cmd[b, i, k]
-                # Desired wrench (or channels).
-                if mode == MODE_CTBR:
-                    jm = j_nom[b, i]
-                    wx, wy, wz = xi[10], xi[11], xi[12]
-                    e0 = rate_kp[0] * (u[1] - wx)
-                    e1 = rate_kp[1] * (u[2] - wy)
-                    e2 = rate_kp[2] * (u[3] - wz)
-                    jw0 = jm[0, 0] * wx + jm[0, 1] * wy + jm[0, 2] * wz
-                    jw1 = jm[1, 0] * wx + jm[1, 1] * wy + jm[1, 2] * wz
-                    jw2 = jm[2, 0] * wx + jm[2, 1] * wy + jm[2, 2] * wz
-                    t_0 = jm[0, 0] * e0 + jm[0, 1] * e1 + jm[0, 2] * e2 + (wy * jw2 - wz * jw1)
-                    t_1 = jm[1, 0] * e0 + jm[1, 1] * e1 + jm[1, 2] * e2 + (wz * jw0 - wx * jw2)
-                    t_2 = jm[2, 0] * e0 + jm[2, 1] * e1 + jm[2, 2] * e2 + (wx * jw1 - wy * jw0)
-                    wd[0] = u[0]
-                    wd[1] = min(max(t_0, -tau_lim[b, i, 0]), tau_lim[b, i, 0])
-                    wd[2] = min(max(t_1, -tau_lim[b, i, 1]), tau_lim[b, i, 1])
-                    wd[3] = min(max(t_2, -tau_lim[b, i, 2]), tau_lim[b, i, 2])
-                else:
-                    for k in range(4):
-                        wd[k] = u[k]
-                # Allocation and the channel limits.
-                if use_mixer and mode != MODE_ROTOR:
-                    _allocate(alloc[b, i], wd, c_lo[b, i], c_hi[b, i], sf, srp, sy, cc)
-                else:
-                    for k in range(4):
-                        cc[k] = min(max(wd[k], c_lo[b, i, k]), c_hi[b, i, k])
-                # Exact first-order lag at the stage times 0, h/2, h.
-                eh = lag_half[b, i]
-                for k in range(4):
-                    if eh > 0.0:
-                        c0[k] = c_state[b, i, k]
-                        c1[k] = cc[k] + (c0[k] - cc[k]) * eh
-                        c2[k] = cc[k] + (c0[k] - cc[k]) * (eh * eh)
-                    else:
-                        c0[k] = cc[k]
-                        c1[k] = cc[k]
-                        c2[k] = cc[k]
-                    c_state[b, i, k] = c2[k]
-                if use_mixer:
-                    _matvec4(mix[b, i], c0, w0)
-                    _matvec4(mix[b, i], c1, w1)
-                    _matvec4(mix[b, i], c2, w2)
-                else:
-                    for k in range(4):
-                        w0[k] = c0[k]
-                        w1[k] = c1[k]
-                        w2[k] = c2[k]
-                for k in range(6):
-                    f_ext = ext_force[b, i, k] if k < 3 else 0.0
-                    d0[k] = dist[b, 2 * s, i, k] + f_ext
-                    d1[k] = dist[b, 2 * s + 1, i, k] + f_ext
-                    d2[k] = dist[b, 2 * s + 2, i, k] + f_ext
-                # RK4 with the stage wrenches w0 (t), w1 (t + h/2), w2 (t + h); drag inside every stage
-                jm, ji, ai = inertia[b, i], inertia_inv[b, i], air[b, i]
-                y, inv_qn = _rk4_vehicle(
-                    (xi[0], xi[1], xi[2], xi[3], xi[4], xi[5], xi[6], xi[7], xi[8], xi[9], xi[10], xi[11], xi[12]),
-                    (w0[0], w1[0], w2[0]), (w0[1], w0[2], w0[3]), (w1[1], w1[2], w1[3]), (w2[1], w2[2], w2[3]),
-                    mass[b, i], (jm[0, 0], jm[0, 1], jm[0, 2], jm[1, 0], jm[1, 1], jm[1, 2], jm[2, 0], jm[2, 1],
-                                       jm[2, 2]),
-                    (ji[0, 0], ji[0, 1], ji[0, 2], ji[1, 0], ji[1, 1], ji[1, 2], ji[2, 0], ji[2, 1], ji[2, 2]),
-                    (d0[0], d0[1], d0[2], d0[3], d0[4], d0[5]), (d1[0], d1[1], d1[2], d1[3], d1[4], d1[5]),
-                    (d2[0], d2[1], d2[2], d2[3], d2[4], d2[5]), drag_k[b, i], (ai[0], ai[1], ai[2]), h)
-                for k in range(STATE_SIZE):
-                    xi[k] = y[k] * inv_qn if 6 <= k < 10 else y[k]
-                for k in range(4):
-                    wrench_out[b, i, k] = w2[k]
-            if depth > 0:
-                ring_pos[b] = (ring_pos[b] + 1) % depth
-            if not _check_state(x, b, n, limits, min_b3z, status):
-                x[b] = x_start
-                break
-            _check_geometry(x, b, n, t0[b] + (s + 1) * h, edges, edge_d, funnel, min_pair_dist, max_edge_len,
-                            funnel_margin)
+    _integrate_staged(x, cmd, mass, inertia, inertia_inv, dist, t0, sim_dt, n_sub, edges, edge_d, funnel, limits,
+                      min_pair_dist, max_edge_len, funnel_margin, min_b3z, status, accumulate,
+                      (mode, use_mixer, alloc, mix, c_lo, c_hi, lag_half, c_state, ring, ring_pos, rate_kp, j_nom,
+                       tau_lim, drag_k, air, ext_force, wrench_out))
