@@ -386,3 +386,25 @@ def test_gaussians_are_standard_normal():
     assert abs(np.mean(x**4) - 3) < 0.05  # kurtosis
     assert abs(np.corrcoef(g[:, :-1].ravel(), g[:, 1:].ravel())[0, 1]) < 5e-3  # index k vs k + 1 (cos, sin pairs)
     assert abs(np.corrcoef(g[:-1].ravel(), g[1:].ravel())[0, 1]) < 5e-3  # counter c vs c + 1
+
+
+def test_funnel_bounds_host_side_is_the_kernels_function():
+    """``Funnel.bounds`` evaluates :func:`dynamics.funnel_bounds` (the one implementation the
+    kernels inline), keeps the shape of ``t``, and the rates are the walls' time derivatives."""
+    from quadformation_env.dynamics import funnel_bounds
+    from quadformation_env.scenarios import Funnel
+
+    fun = Funnel(L0=0.8, L_inf=0.1, U0=50.0, U_inf=0.3, a=0.7)
+    t = np.linspace(0.0, 30.0, 12).reshape(3, 4)
+    lo, up = fun.bounds(t)
+    assert lo.shape == up.shape == (3, 4)
+    for k, tk in enumerate(t.ravel()):
+        bl, bu, bl_dot, bu_dot = funnel_bounds(fun.as_array(), float(tk))
+        assert (lo.ravel()[k], up.ravel()[k]) == (bl, bu)
+        h = 1e-6
+        lp, upp, _, _ = funnel_bounds(fun.as_array(), float(tk) + h)
+        lm, upm, _, _ = funnel_bounds(fun.as_array(), float(tk) - h)
+        assert bl_dot == pytest.approx((lp - lm) / (2 * h), rel=1e-6, abs=1e-9)
+        assert bu_dot == pytest.approx((upp - upm) / (2 * h), rel=1e-6, abs=1e-9)
+    lo0, up0 = fun.bounds(0.0)
+    assert lo0.shape == () and float(lo0) == -0.8 and float(up0) == 50.0
