@@ -242,12 +242,13 @@ def _package_kernels():
             continue
         for obj in vars(mod).values():
             if isinstance(obj, CPUDispatcher) and obj.py_func.__module__.startswith("quadformation_env"):
-                kernels[(obj.py_func.__module__, obj.py_func.__qualname__)] = obj
+                kernels[id(obj)] = obj  # (closures from one factory share a qualified name)
     return kernels
 
 
 def _callees(kernel):
-    """The dispatchers a kernel's source names, directly or as ``module.name`` (static)."""
+    """The dispatchers a kernel's source names, directly, as ``module.name`` (static) or as a
+    variable of the factory that made it (a closure)."""
 
     def names(code):
         out = set(code.co_names)
@@ -256,7 +257,9 @@ def _callees(kernel):
                 out |= names(const)
         return out
 
-    glb, used = kernel.py_func.__globals__, names(kernel.py_func.__code__)
+    code, cells = kernel.py_func.__code__, kernel.py_func.__closure__ or ()
+    glb = {**kernel.py_func.__globals__, **{v: c.cell_contents for v, c in zip(code.co_freevars, cells, strict=True)}}
+    used = names(code) | set(code.co_freevars)
     found = []
     for name in used:
         obj = glb.get(name)
