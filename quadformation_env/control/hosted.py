@@ -34,8 +34,8 @@ from numba.experimental import structref
 
 from .. import obs_layout as ol
 from .._arrays import kernel_array
-from .._structs import FieldStructRef, read_only_view
-from .expert import NDIAG, STATE_SIZE, expert_batch
+from .._structs import FieldStructRef, Layout, StateProxy
+from .expert import NDIAG, NGAINS, STATE_SIZE, expert_batch
 from .gains import ExpertGains
 
 
@@ -191,8 +191,7 @@ class BatchedExpert:
                     nm["tau_max"], self.funnel, self.gain_array, self.dt, self.f_lim, self.tau_lim,
                     np.zeros(shape + (self.width,)), np.zeros(shape + (4,)), self.wrench, self.flags, self.diag,
                     self.action)
-            packed = _pack_expert(tuple(read_only_view(v) if k in _READ_ONLY else v
-                                        for k, v in zip(EXPERT_FIELDS, args, strict=True)))
+            packed = EXPERT_LAYOUT.pack(dict(zip(EXPERT_FIELDS, args, strict=True)))
             rest = self._rest = (self.v_offset, args, packed)
         return rest
 
@@ -250,8 +249,30 @@ def expert_sample(obs, applied, mu, v_offset, state, needs_init, mass, inertia, 
                 applied[b, i, 1 + c] = action[b, i, 1 + c] * tau_lim[b, i, c]
 
 
-EXPERT_FIELDS = SAMPLE_ARGS[1:]
-"""The fields of :class:`ExpertArgs`: :func:`expert_sample`'s arguments after ``obs``."""
+EXPERT_FIELDS = {
+    "applied": "(B, N, 4)",  # the wrench applied over the previous sample, N and N m
+    "mu": "(B, N, 4)",  # dynamic-similarity factors (similarity_scale); B = 0: none
+    "v_offset": "(B, N, 3)",  # the velocity input (BatchedExpert.v_offset; (B, N, 4) in velocity); B = 0: none
+    "state": "(B, N, S)",  # the controller's internal states (control.expert.STATE_SIZE)
+    "needs_init": "(B,)",  # bool: initialise the swarm's states at the next sample
+    "mass": "(B, N)",  # mass of the vehicle the kernel controls, kg
+    "inertia": "(B, N, 3, 3)",  # its inertia, kg m^2
+    "f_max": "(B, N)",  # its thrust limit, N
+    "tau_max": "(B, N, 3)",  # its torque limits, N m
+    "funnel": "(5,)",  # funnel parameters
+    "gains": "(G,)",  # ExpertGains.as_array
+    "dt": "scalar",  # control sample, s
+    "f_lim": "(B, N)",  # the action map's thrust limit, N
+    "tau_lim": "(B, N, 3)",  # the action map's torque limits, N m
+    "obs64": "(B, N, D)",  # scratch: the observation rows as float64
+    "scaled": "(B, N, 4)",  # scratch: the applied wrench in the controlled vehicle's units
+    "wrench": "(B, N, 4)",  # out: the commanded wrench, N and N m
+    "flags": "(B, N)",  # int64 out: the controller's flags
+    "diag": "(B, N, NDIAG)",  # out: diagnostics (control.expert.NDIAG)
+    "action": "(B, N, 4)",  # out: the command in action units (float32 values)
+}  # fmt: skip
+"""The fields of :class:`ExpertArgs` with their shapes: :func:`expert_sample`'s arguments after ``obs``."""
+assert tuple(EXPERT_FIELDS) == SAMPLE_ARGS[1:]
 
 
 @structref.register
@@ -259,9 +280,10 @@ class ExpertArgsType(FieldStructRef):
     """Numba type of :class:`ExpertArgs`."""
 
 
-class ExpertArgs(structref.StructRefProxy):
+class ExpertArgs(StateProxy):
     """:data:`EXPERT_FIELDS` in one compiled object: a call unboxes it once instead of 20
-    arrays (see ``envs.fused.StepArgs``)."""
+    arrays; the env's step state (``envs.fused.StepState``) holds it as its expert part
+    (:func:`empty_expert_args` in the modes that do not host the expert)."""
 
 
 structref.define_proxy(ExpertArgs, ExpertArgsType, list(EXPERT_FIELDS))
@@ -270,6 +292,27 @@ structref.define_proxy(ExpertArgs, ExpertArgsType, list(EXPERT_FIELDS))
 @nb.njit(cache=True)
 def _pack_expert(args):
     return ExpertArgs(*args)
+
+
+EXPERT_LAYOUT = Layout(EXPERT_FIELDS, read_only=_READ_ONLY, pack=_pack_expert)
+
+
+@nb.njit(cache=True, inline="always")
+def hosts_expert(e):
+    """Whether ``e`` (an :class:`ExpertArgs`) is a real expert, not :func:`empty_expert_args`."""
+    return e.action.shape[0] > 0
+
+
+def empty_expert_args() -> ExpertArgs:
+    """The expert part of a step that hosts no expert: zero-length arrays."""
+    z = np.zeros
+    return EXPERT_LAYOUT.pack({
+        "applied": z((0, 0, 4)), "mu": z((0, 0, 4)), "v_offset": z((0, 0, 3)), "state": z((0, 0, STATE_SIZE)),
+        "needs_init": z(0, dtype=bool), "mass": z((0, 0)), "inertia": z((0, 0, 3, 3)), "f_max": z((0, 0)),
+        "tau_max": z((0, 0, 3)), "funnel": z(5), "gains": z(NGAINS), "dt": 0.0, "f_lim": z((0, 0)),
+        "tau_lim": z((0, 0, 3)), "obs64": z((0, 0, 1)), "scaled": z((0, 0, 4)), "wrench": z((0, 0, 4)),
+        "flags": z((0, 0), dtype=np.int64), "diag": z((0, 0, NDIAG)), "action": z((0, 0, 4)),
+    })
 
 
 @nb.njit(cache=True, error_model="numpy")

@@ -54,13 +54,14 @@ from .. import obs_layout as ol
 from .._arrays import real_array
 from .._memory import check_memory
 from .._validate import MAX_COUNT, NON_NEGATIVE, Integer, Real
-from ..control.expert import NDIAG, NGAINS, expert_batch
-from ..control.expert import STATE_SIZE as EXPERT_STATE_SIZE
-from ..control.hosted import SAMPLE_ARGS, HostedExpert, funnel_violation
+from ..control.expert import expert_batch
+from ..control.hosted import HostedExpert, empty_expert_args, funnel_violation
 from ..control.safety import SafetyLayer
 from ..dynamics import (
-    STATE_SIZE,
+    actuator_state,
+    disturbance_state,
     euler_zyx_to_rotation,
+    plant_state,
     quaternion_to_rotation,
     rotation_to_quaternion,
     so3_exp,
@@ -70,8 +71,9 @@ from ..dynamics.actuators import MODE_ROTOR, MODE_WRENCH
 from ..dynamics.vehicle import GRAVITY
 from ..dynamics.wind import AIR_DENSITY
 from ..scenarios import CONSTRAINT_NAMES, Scenario, Target, make_scenario
+from . import action_state, sensing_state, signal_state
 from .fused import (
-    STEP_FIELDS,
+    PARTS,
     advance,
     advance_chunks,
     clip_actions,
@@ -294,37 +296,11 @@ class FormationSim:
         self.limits = np.array([c.max_speed, c.max_rate])
         self.cos_tilt_limit = math.cos(math.radians(c.tilt_limit_deg))
         self.terminate_on = tuple(c.terminate_on)
-        sn = scenario.sensor_noise
-        self.noise = np.array([sn.pos, sn.vel, sn.att, sn.rate, sn.target], dtype=np.float64)
         self._nominal_pose()
-
-        # Batch state.
-        self.x = np.zeros((b, n, STATE_SIZE))
-        self.t = np.zeros(b)
-        self.steps = np.zeros(b, dtype=np.int64)
-        self.phase = np.zeros(b)
-        self.keys = np.zeros(b, dtype=np.uint64)
-        self.counters = np.zeros(b, dtype=np.uint64)
-        self.obs = np.zeros((b, n, self.obs_dim), dtype=np.float32)
-        self.done = np.zeros(b, dtype=bool)
         self._samples = (np.zeros((b, self.samples_per_step + 1)), np.zeros((b, self.samples_per_step, 2)))
-        # Scratch for the integrator's constraint outputs.
-        ne = len(self.edges)
-        self._min_pair = np.zeros((b, n))
-        self._max_edge = np.zeros((b, ne))
-        self._funnel_m = np.zeros((b, ne))
-        self._min_b3z = np.zeros((b, n))
-        self._status = np.zeros(b, dtype=np.int64)
-        self._tstage = np.arange(2 * scenario.substeps + 1) * (0.5 * scenario.sim_dt)
-        m, ts = self.samples_per_step, len(self._tstage)
-        self._times = np.zeros((b, m, ts))  # disturbance clock of the RK4 stages of every sample
         sinusoids = scenario.disturbance.sinusoids()
         self._dist_sinusoids = None if sinusoids is None else tuple(
             np.ascontiguousarray(v, dtype=np.float64) for v in sinusoids)
-        # the disturbance at those times, tabulated here for a kind the kernel does not evaluate
-        # (a sinusoidal one it evaluates sample by sample in a scratch of its own: no table)
-        self._dist = np.zeros((b, m if self._dist_sinusoids is None else 0, ts, n, 6))
-        self._tpos = np.zeros((b, m, 3))  # target position at the end of every sample
         self._target_compiled = scenario.target.compiled() if isinstance(scenario.target, Target) else None
         self._thresholds = np.array([c.collision_distance, c.sensing_range, self.cos_tilt_limit])
         w = scenario.reward
@@ -335,6 +311,7 @@ class FormationSim:
         self.signal_keys = SIGNAL_KEYS + (("safety_intervened", "safety_amount") if mode.safety else ())
 
         self._setup_realism()
+        self._create_parts()
 
         self.expert = None
         self._safety = None
@@ -351,9 +328,44 @@ class FormationSim:
                 raise TypeError(f"safety must be a SafetyLayer, got {type(self._safety).__name__}")
             self._safety_it = np.zeros((b, n))
             self._safety_am = np.zeros((b, n))
-        elif safety is not None:
-            raise ValueError(f"safety applies to the modes {_SAFETY_MODES}, not {action_mode!r}")
+        else:
+            if safety is not None:
+                raise ValueError(f"safety applies to the modes {_SAFETY_MODES}, not {action_mode!r}")
+            self._safety_it = self._safety_am = np.zeros((b, n))  # (the kernel zeroes them; no columns read them)
+        self._parts["expert"] = self.expert._arguments()[2] if self.expert is not None else empty_expert_args()
         self._fused_arguments()
+
+    def _create_parts(self) -> None:
+        """The step state's persistent subsystem structures (:data:`envs.fused.PARTS` but the
+        action and the expert), and the core's attributes bound to their arrays."""
+        sc, b, n, m = self.scenario, self.num_swarms, self.n, self.samples_per_step
+        plant = plant_state.create(b, n, sc, self.plant, self.edges, self.edge_d, self.funnel, self.limits)
+        self.x, self.t = plant.x, plant.t
+        self._min_pair, self._max_edge, self._funnel_m = plant.min_pair, plant.max_edge, plant.funnel_margin
+        self._min_b3z, self._status = plant.min_b3z, plant.status
+        if self.actuated:
+            actuators = actuator_state.create(self._mode, self.motors, {
+                "allocation": self._alloc, "mixer": self.plant["mix"], "channel_min": self._c_lo,
+                "channel_max": self._c_hi, "lag_decay": self._lag_half, "channels": self._c_state,
+                "latency_ring": self._ring, "latency_pos": self._ring_pos, "rate_gains": self._rate_kp,
+                "nominal_inertia": self.params["inertia"], "drag_coeff": self.plant["drag_k"],
+                "air_velocity": self._air, "external_force": self._ext_force, "produced": self.produced_wrench})
+        else:
+            actuators = actuator_state.empty()
+        gusts = None if not self._gusts else {"gust": self._gust, "wind_mean": self._wind_mean,
+                                              "air_velocity": self._air, "gust_counters": self._wind_counters}
+        disturbances = disturbance_state.create(b, n, m, sc, gusts)
+        self.phase, self._tstage, self._times = disturbances.phase, disturbances.stage_offsets, disturbances.stage_times
+        self._dist = disturbances.table
+        sensing = sensing_state.create(b, n, sc, self.obs_dim, self.slot_nbr, self.slot_d)
+        self.keys, self.counters, self.noise, self.obs = sensing.keys, sensing.counters, sensing.noise, sensing.obs
+        if self._sensing_on:
+            self._sense_ring, self._sense_pos = sensing.ring, sensing.ring_pos
+        signals = signal_state.create(b, m, self._target_compiled, self._thresholds, self._weights, self._term_cols,
+                                      self.max_steps)
+        self._tpos, self.steps, self.done = signals.target_positions, signals.steps, signals.done
+        self._parts = {"plant": plant, "actuators": actuators, "disturbances": disturbances, "sensing": sensing,
+                       "signals": signals}
 
     def _check_start_in_funnel(self) -> None:
         """Refuse a nominal initial state with an edge outside the funnel at t = 0, where the
@@ -494,10 +506,6 @@ class FormationSim:
         self._gusts = sc.wind is not None and sc.wind.has_gusts
         self.sensing = sc.sensing
         self._sensing_on = not sc.sensing.is_off
-        if self._sensing_on:
-            width = MEASURED_END + ol.SLOT_SIZE * self.max_degree
-            self._sense_ring = np.zeros((b, sc.sensing.delay_steps, n, width), dtype=np.float32)
-            self._sense_pos = np.zeros(b, dtype=np.int64)
         if not self.actuated:
             return
 
@@ -543,7 +551,7 @@ class FormationSim:
             self._wind_mean = np.zeros((b, n, 3))
             self._gust = np.zeros((b, n, 3))
             self._wind_counters = np.zeros(b, dtype=np.uint64)
-            self._gust_a, self._gust_s = sc.wind.discretisation(sc.control_dt)
+            self._gust_a, self._gust_s = sc.wind.discretisation(sc.control_dt)  # (the gusts' decay and spread)
 
     def _update_lag(self, mask: np.ndarray) -> None:
         lag = self.plant["lag"][mask]
@@ -720,7 +728,9 @@ class FormationSim:
 
     def __getstate__(self) -> dict:
         state = self.__dict__.copy()
-        del state["_chunks"], state["_chunk_list"]  # compiled objects over this instance's arrays: packed again
+        # compiled objects over this instance's arrays: packed again from their fields
+        del state["_chunks"], state["_chunk_list"], state["_action_part"]
+        state["_parts"] = {k: v.fields for k, v in self._parts.items() if k != "expert"}
         return state
 
     def __setstate__(self, state: dict) -> None:
@@ -728,6 +738,8 @@ class FormationSim:
         self.__dict__.update(state)
         if "_quat0" not in state:  # pickled before reset kept the nominal pose
             self._nominal_pose()
+        self._parts = {k: PARTS[k].pack(fields) for k, fields in state["_parts"].items()}
+        self._parts["expert"] = self.expert._arguments()[2] if self.expert is not None else empty_expert_args()
         self._fused_arguments()
 
     def _nominal_pose(self) -> None:
@@ -739,87 +751,31 @@ class FormationSim:
         self._quat0 = rotation_to_quaternion(ini.nominal_rotations())
 
     def _fused_arguments(self) -> None:
-        """The persistent arguments of :func:`envs.fused.advance`, packed once into a
-        :class:`~envs.fused.StepArgs` per chunk of swarms (the arrays are updated in place and
-        never rebound; a chunk holds views of them), with
-        empty placeholders of the right dtype and rank for the parts that are off (the kernel
-        never indexes them)."""
+        """The action part of the step state (:class:`envs.action_state.ActionState`: the
+        action mode's gain and the safety layer, which the setters change) and the
+        :class:`~envs.fused.StepState` of every chunk of swarms (:func:`envs.fused.pack_chunks`:
+        a chunk holds views of the parts' arrays, which are updated in place and never rebound)."""
         sc, b, n = self.scenario, self.num_swarms, self.n
-        p, c = self.params, sc.constraints
-        kind = self.mode.kind
-        z = np.zeros
-        ex, sf = self.expert, self.safety
-        if sf is not None:
-            safety_param = sf.h_ref if self.mode.safety == "wrench" else sf.tau
-            safety = (bool(sf.enabled), float(safety_param), float(c.collision_distance), float(c.sensing_range),
-                      self._safety_it, self._safety_am, z((b, n)), z((b, n)))
-        else:
-            safety = (False, 0.0, 0.0, 0.0, z((b, n)), z((b, n)), z((b, n)), z((b, n)))
+        p, sf = self.params, self.safety
         act = self.actuated
-        max_rate = self._max_rate if act else z(3)
-        c_hi_cmd = self._c_hi if act else z((b, n, 4))
+        max_rate = self._max_rate if act else np.zeros(3)
+        c_hi_cmd = self._c_hi if act else np.zeros((b, n, 4))
         self._action_map = (p["f_max"], p["tau_max"], max_rate, c_hi_cmd)
-        head = (
-            z((b, n, self.action_dim)),  # clipped actions
-            kind, self.samples_per_step, float(sc.control_dt), self.residual_scale, *safety, *self._action_map,
-            z((b, n, 4)), z((b, n, 4)), z((b, n, 4)),
-            self.x, self.t, self._dist, self._tpos, self.phase, self._tstage, self._times,
-            *self._table_args(),
-        )
-        pl = self.plant
-        phys = (pl["mass"], pl["inertia"], pl["inertia_inv"], float(sc.sim_dt), int(sc.substeps), self.edges,
-                self.edge_d, self.funnel, self.limits, self._min_pair, self._max_edge, self._funnel_m, self._min_b3z,
-                self._status)
-        if act:
-            actuation = (True, int(self._mode), bool(self.motors), self._alloc, pl["mix"], self._c_lo, self._c_hi,
-                         self._lag_half, self._c_state, self._ring, self._ring_pos, self._rate_kp, p["inertia"],
-                         pl["drag_k"], self._air, self._ext_force, self.produced_wrench)
-        else:
-            actuation = (False, 0, False, z((0, 0, 4, 4)), z((0, 0, 4, 4)), z((0, 0, 4)), z((0, 0, 4)), z((0, 0)),
-                         z((0, 0, 4)), z((0, 0, 0, 4)), z(0, dtype=np.int64), z(3), z((0, 0, 3, 3)), z((0, 0)),
-                         z((0, 0, 3)), z((0, 0, 3)), z((0, 0, 4)))
-        if self._gusts:
-            gusts = (True, self._gust, self._wind_mean, self._wind_counters, float(self._gust_a),
-                     np.asarray(self._gust_s, dtype=np.float64), not self.wind.per_vehicle)
-        else:
-            gusts = (False, z((0, 0, 3)), z((0, 0, 3)), z(0, dtype=np.uint64), 0.0, z(3), False)
-        sense = (self.keys, self.counters, self.noise, self.slot_nbr, self.slot_d, int(sc.leader), self.obs)
-        if self._sensing_on:
-            sense += (True, self._sense_ring, self._sense_pos, float(self.sensing.dropout))
-        else:
-            sense += (False, z((0, 0, 0, 1), dtype=np.float32), z(0, dtype=np.int64), 0.0)
-        sense += (int(self.max_degree), np.ones(b, dtype=bool), np.zeros(b, dtype=bool))
-        if ex is not None:
-            ea = dict(zip(SAMPLE_ARGS, ex.sample_args(self.obs), strict=True))
-            # expert_sample's arguments less obs, funnel and the action limits (advance passes the core's own)
-            expert = (True, *(ea[k] for k in ("applied", "mu", "v_offset", "state", "needs_init", "mass", "inertia",
-                                              "f_max", "tau_max", "gains")), float(ea["dt"]),
-                      *(ea[k] for k in ("obs64", "scaled", "wrench", "flags", "diag", "action")))
-        else:
-            expert = (False, z((0, 0, 4)), z((0, 0, 4)), z((0, 0, 3)), z((0, 0, EXPERT_STATE_SIZE)),
-                      z(0, dtype=bool), z((0, 0)), z((0, 0, 3, 3)), z((0, 0)), z((0, 0, 3)), z(NGAINS), 0.0,
-                      z((0, 0, 1)), z((0, 0, 4)), z((0, 0, 4)), z((0, 0), dtype=np.int64), z((0, 0, NDIAG)),
-                      z((0, 0, 4)))
-        signals = (self._thresholds, self._weights, self._term_cols)
-        values = head + phys + actuation + gusts + sense + expert + signals + (self.steps, self.max_steps, self.done)
-        values = dict(zip(STEP_FIELDS, values, strict=True))
-        self._clipped = values["clipped"]
+        safety = None
+        if sf is not None and sf.enabled:
+            c = sc.constraints
+            safety = (sf.h_ref if self.mode.safety == "wrench" else sf.tau, c.collision_distance, c.sensing_range)
+        self._action_part = action_state.create(b, n, self.action_dim, self.mode.kind, self.samples_per_step,
+                                                sc.control_dt, self.residual_scale, self._action_map, safety,
+                                                self._safety_it, self._safety_am)
+        self._clipped = self._action_part.clipped
+        parts = {"action": self._action_part, **self._parts}
         chunk = self._chunk if self._threads == 1 else min(self._chunk, -(-b // self._threads))
-        self._chunks = pack_chunks(values, b, chunk)  # one chunk, the whole batch, when B <= chunk
+        self._chunks = pack_chunks(parts, b, chunk)  # one chunk, the whole batch, when B <= chunk
         self._chunk_list = self._chunk_bounds = None
         if self._threads > 1 and len(self._chunks) > 1:  # advance_chunks' arguments
             self._chunk_list = TypedList([args for _, _, args in self._chunks])
             self._chunk_bounds = np.array([(b0, b1) for b0, b1, _ in self._chunks], dtype=np.int64)
-
-    def _table_args(self) -> tuple:
-        """:func:`envs.fused.advance`'s ``dist_compiled ... target_prm``: the disturbance and
-        target the kernel evaluates itself (placeholders for a table the step fills)."""
-        z = np.zeros
-        sn = self._dist_sinusoids
-        dist = (False, z(6), z(0), z((0, 6)), z((0, 6))) if sn is None else (True, *sn)
-        tg = self._target_compiled
-        target = (False, 0, z(9)) if tg is None else (True, int(tg[0]), tg[1])
-        return dist + target
 
     def command(self, applied: np.ndarray) -> np.ndarray:
         """The setpoint ``(B, N, 4)`` of clipped actions ``applied`` in the action mode's units.

@@ -1,0 +1,65 @@
+"""The task-signal state structure of the env's compiled step (:func:`envs.fused.advance`).
+
+:class:`SignalState` holds the target's positions over the agent step (evaluated by the kernel
+for a ``scenarios.Target``, else tabulated by the step's Python side), what
+:func:`envs.signals.step_signals` needs beyond the plant (thresholds, reward weights, the
+terminating constraints) and the episode counters. ``B`` swarms, ``M`` control samples an
+agent step, ``C`` terminating constraints.
+"""
+
+from __future__ import annotations
+
+import numba as nb
+import numpy as np
+from numba.experimental import structref
+
+from .._structs import FieldStructRef, Layout, StateProxy
+
+SIGNAL_FIELDS = {
+    "target_positions": "(B, M, 3)",  # target position at the end of every sample, m (W)
+    "target_kind": "scalar",  # int: scenarios.targets code evaluated by the kernel; -1: tabulated
+    "target_params": "(9,)",  # its parameters (scenarios.Target.compiled)
+    "thresholds": "(3,)",  # collision distance (m), sensing range (m), cosine of the tilt limit
+    "weights": "(9,)",  # reward weights, indexed by envs.signals.W_*
+    "terminating": "(C,)",  # int64 columns of the constraints that end an episode
+    "steps": "(B,)",  # int64 agent steps of the episode
+    "max_steps": "scalar",  # truncation length, agent steps
+    "done": "(B,)",  # bool out: terminated or truncated
+}  # fmt: skip
+"""Fields of :class:`SignalState`, in order, with their shapes."""
+
+
+@structref.register
+class SignalStateType(FieldStructRef):
+    """Numba type of :class:`SignalState`."""
+
+
+class SignalState(StateProxy):
+    """:data:`SIGNAL_FIELDS` in one compiled object (:func:`create`)."""
+
+
+structref.define_proxy(SignalState, SignalStateType, list(SIGNAL_FIELDS))
+
+
+@nb.njit(cache=True)
+def _pack(args):
+    return SignalState(*args)
+
+
+LAYOUT = Layout(SIGNAL_FIELDS, read_only=("target_params", "thresholds", "weights", "terminating"), pack=_pack)
+
+
+def create(num_swarms: int, samples: int, target: tuple | None, thresholds: np.ndarray, weights: np.ndarray,
+           terminating: np.ndarray, max_steps: int) -> SignalState:
+    """The signals of ``num_swarms`` swarms and agent steps of ``samples`` control samples.
+
+    ``target``: ``scenarios.Target.compiled()`` ``(kind, parameters)``, or None for a target
+    the step's Python side tabulates. The other arrays are referenced, not copied.
+    """
+    kind, params = (-1, np.zeros(9)) if target is None else (int(target[0]), target[1])
+    return LAYOUT.pack({
+        "target_positions": np.zeros((num_swarms, samples, 3)), "target_kind": kind, "target_params": params,
+        "thresholds": thresholds, "weights": weights, "terminating": terminating,
+        "steps": np.zeros(num_swarms, dtype=np.int64), "max_steps": int(max_steps),
+        "done": np.zeros(num_swarms, dtype=bool),
+    })
