@@ -37,6 +37,14 @@ lag and latency, the ``ctbr``/``rotor`` actions, wind and drag
 (:func:`dynamics.integrate_actuated`); model mismatch (``plant``); sensing delay and dropout
 (:func:`envs.sensors.degrade`). The constraint signals are the same for every action mode:
 evaluated on the true state after every physics step.
+
+State: the arrays the compiled step reads and writes live in the subsystem structures of
+:data:`envs.fused.PARTS` (plant, actuators, wind and disturbances, sensing, hosted expert,
+task signals, built once by their modules' ``create``; the action part, which holds the
+mode's gain and the safety layer, packed again when a setter changes them). The core's
+attributes (``x``, ``t``, ``obs``, ``keys``, ``steps``, ``produced_wrench``, ...) are those
+arrays themselves, so writing into them is what the next step sees. A part that is off is its
+empty structure.
 """
 
 from __future__ import annotations
