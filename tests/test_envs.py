@@ -336,7 +336,7 @@ def test_core_pickled_without_the_nominal_pose_resets_as_before():
 
 @pytest.mark.parametrize("mode", ["wrench", "residual_velocity"])
 def test_env_and_expert_policy_pickle_mid_episode_and_fly_on_identically(mode):
-    """The compiled argument structures (the core's StepArgs, the expert's ExpertArgs) are
+    """The compiled argument structures (the core's StepState of subsystem parts, the expert's ExpertArgs) are
     not pickled but packed again over the clone's own arrays."""
     env = qf.parallel_env("paper", action_mode=mode)
     obs, _ = env.reset(seed=4)
