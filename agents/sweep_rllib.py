@@ -3,8 +3,8 @@
     python agents/sweep_rllib.py --learning-rates 1e-4 3e-4 1e-3 --seeds 0 1 --iterations 20 --out runs/sweep
     python agents/sweep_rllib.py --address auto --num-env-runners 4 --iterations 100 --out /shared/runs/sweep
 
-Every trial is RLlib's ``PPO`` on :func:`quadformation_env.rllib_training.build_ppo_config` of
-the :class:`~quadformation_env.training.TrainConfig` recipe (``--scenario``, ``--num-envs``,
+Every trial is RLlib's ``PPO`` on :func:`quadformation_env.harness.rllib_training.build_ppo_config` of
+the :class:`~quadformation_env.harness.training.TrainConfig` recipe (``--scenario``, ``--num-envs``,
 ``--num-env-runners`` as in ``agents/train_rllib.py``) with its ``lr`` and ``seed`` from the
 grid, stopped after ``--iterations`` iterations (one rollout of one episode of every swarm
 each). Tune places the trials on the cluster's CPUs (each needs ``1 + num_env_runners``), keeps
@@ -19,7 +19,8 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass
 
-from quadformation_env.training import TrainConfig, parse_dataclass_args
+from quadformation_env.harness.cli import parse_dataclass_args
+from quadformation_env.harness.training import TrainConfig
 
 D = TrainConfig
 METRIC = "env_runners/episode_return_mean"
@@ -58,8 +59,8 @@ class Args:
 def main(args: Args):
     from ray import tune
 
-    from quadformation_env.evaluation import write_json
-    from quadformation_env.rllib_training import build_ppo_config, init_ray
+    from quadformation_env.harness.rllib_training import build_ppo_config, init_ray
+    from quadformation_env.harness.runs import write_json
 
     init_ray(args.address, args.num_cpus)
     c = TrainConfig(scenario=args.scenario, num_envs=args.num_envs, n_steps=args.n_steps, batch_size=args.batch_size,

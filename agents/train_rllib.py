@@ -7,13 +7,13 @@
 
 Every vehicle of the env runner's swarms is an agent of one ``MultiAgentEnv`` stepped in one
 compiled call (:mod:`quadformation_env.wrappers.rllib`); one shared policy flies all of them.
-The defaults are :class:`~quadformation_env.training.TrainConfig`'s (``randomized_mismatch``,
+The defaults are :class:`~quadformation_env.harness.training.TrainConfig`'s (``randomized_mismatch``,
 ``residual_velocity`` bound 1 m/s, 200 ms agent step, gamma 0.95, rollouts of one 60 s episode
 of 32 swarms). ``--address``: ``local`` (default) starts Ray on this machine, ``auto`` joins the
 running cluster (``ray start --head`` / ``ray job submit``), or ``host:port``. The logic and the
 run folder (``config.json``, ``rllib.json``, ``progress.csv``, ``evaluations.json``, ``best/``
 and ``final/`` in the SB3 form that ``agents/evaluate.py --model`` flies,
-``checkpoints/iter_<k>/``) are :mod:`quadformation_env.rllib_training`. ``--resume`` continues
+``checkpoints/iter_<k>/``) are :mod:`quadformation_env.harness.rllib_training`. ``--resume`` continues
 from the newest checkpoint with the saved ``config.json`` (only ``training.RESUMABLE_FIELDS``
 may change: ``--timesteps``, ``--eval-every``, ``--checkpoint-every``, ...).
 """
@@ -22,7 +22,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from quadformation_env.training import TrainConfig, parse_dataclass_args, resume_config
+from quadformation_env.harness.cli import parse_dataclass_args
+from quadformation_env.harness.training import TrainConfig, resume_config
 
 D = TrainConfig
 
@@ -111,7 +112,7 @@ def config_from_args(args: Args) -> TrainConfig:
 
 
 def main(args: Args):
-    from quadformation_env.rllib_training import train_rllib
+    from quadformation_env.harness.rllib_training import train_rllib
 
     config = config_from_args(args)
     res = train_rllib(config, args.num_env_runners, resume=args.resume, address=args.address,

@@ -12,7 +12,7 @@ batch) goes to stderr, the table to stdout::
     python baselines/monte_carlo.py --runs 2000 --ray-address auto     # split over a Ray cluster's CPUs
 
 ``--ray-address`` (``local`` starts Ray here, ``auto`` joins the running cluster) splits the
-swarms over Ray tasks (:func:`quadformation_env.distributed.monte_carlo`, ``--chunks`` of them,
+swarms over Ray tasks (:func:`quadformation_env.harness.distributed.monte_carlo`, ``--chunks`` of them,
 default one per CPU); the results are those of the single batch for the same seeds.
 """
 
@@ -23,8 +23,9 @@ import math
 import os
 import sys
 
-from quadformation_env.evaluation import format_table, monte_carlo, write_json
-from quadformation_env.progress import SimTimeBar, status
+from quadformation_env.harness.evaluation import format_table, monte_carlo
+from quadformation_env.harness.progress import SimTimeBar, status
+from quadformation_env.harness.runs import write_json
 from quadformation_env.scenarios import all_scenario_names
 
 
@@ -53,7 +54,7 @@ def main(argv=None) -> int:
     kw = dict(duration=args.duration, seed=args.seed, position_jitter=args.jitter, max_tilt_deg=args.max_tilt,
               phase_range=args.phase_range)
     if args.ray_address:
-        from quadformation_env import distributed
+        from quadformation_env.harness import distributed
 
         res = distributed.monte_carlo(args.scenario, args.runs, chunks=args.chunks, address=args.ray_address,
                                       on_done=lambda i, r: status(f"  chunk {i}: {r.runs} swarms done"), **kw)
@@ -67,7 +68,7 @@ def main(argv=None) -> int:
     path = write_json({"summary": summary, "per_run": res.per_run()}, os.path.join(args.out, "monte_carlo.json"))
     print(f"\nwrote {path}")
     if not args.no_plots:
-        from quadformation_env.plotting import plot_monte_carlo
+        from quadformation_env.harness.plotting import plot_monte_carlo
 
         print(f"wrote {plot_monte_carlo(res, os.path.join(args.out, 'monte_carlo.png'))}")
     status(f"done: outputs in {os.path.abspath(args.out)}")

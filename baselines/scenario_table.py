@@ -1,6 +1,6 @@
 """The expert on every named scenario: settle time, formation and interception errors, violations.
 
-Runs :func:`quadformation_env.scenario_report.scenario_table` (``--runs`` swarms per scenario,
+Runs :func:`quadformation_env.harness.scenario_report.scenario_table` (``--runs`` swarms per scenario,
 batched, swarm ``b`` seeded with ``seed + b``), prints the markdown table and writes it with
 the per-scenario summaries as JSON. Progress (one bar over the scenarios, advancing with each
 one's simulated time) goes to stderr, the table to stdout::
@@ -21,9 +21,9 @@ import os
 import sys
 import time
 
-from quadformation_env.evaluation import write_json
-from quadformation_env.progress import bar, status
-from quadformation_env.scenario_report import STRESS_VARIANTS, format_markdown, scenario_table
+from quadformation_env.harness.progress import bar, status
+from quadformation_env.harness.runs import write_json
+from quadformation_env.harness.scenario_report import STRESS_VARIANTS, format_markdown, scenario_table
 from quadformation_env.scenarios import SCENARIOS
 
 
@@ -37,7 +37,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--duration", type=float, default=None, help="one episode length for all, s")
     p.add_argument("--out", default=os.path.join("outputs", "scenario_table"), help="output folder")
     p.add_argument("--ray-address", default=None, help="split every scenario's runs over Ray tasks: local (start "
-                   "Ray here), auto (the running cluster), host:port (quadformation_env.distributed)")
+                   "Ray here), auto (the running cluster), host:port (quadformation_env.harness.distributed)")
     p.add_argument("--chunks", type=int, default=None, help="Ray tasks per scenario (default: CPUs / scenarios)")
     return p.parse_args(argv)
 
@@ -49,7 +49,7 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     status(f"scenario_table: {len(names)} scenarios, {args.runs} swarms each; outputs to {args.out}")
     if args.ray_address:
-        from quadformation_env import distributed
+        from quadformation_env.harness import distributed
 
         results = distributed.scenario_table(names, runs=args.runs, seed=args.seed, durations=durations,
                                              chunks=args.chunks, address=args.ray_address,

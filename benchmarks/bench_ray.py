@@ -5,7 +5,7 @@
 
 Three measurements, each on a local Ray instance of ``--cpus`` CPUs (default: all):
 
-* **RLlib env runners**: the training recipe's PPO (:func:`quadformation_env.rllib_training.
+* **RLlib env runners**: the training recipe's PPO (:func:`quadformation_env.harness.rllib_training.
   build_ppo_config`: ``randomized_mismatch``, ``residual_velocity``, 200 ms agent step, 32
   swarms split over the runners, one 300-step episode per iteration = 28 800 agent-steps) for
   ``--iterations`` rounds after one warm-up iteration. "sampling" is the agent-steps of one
@@ -15,12 +15,12 @@ Three measurements, each on a local Ray instance of ``--cpus`` CPUs (default: al
   ``MultiAgentEnv alone`` steps one
   :class:`~quadformation_env.wrappers.rllib.SwarmMultiAgentEnv` of the same swarms with zero
   actions in this process (no RLlib): the difference is RLlib's per-agent bookkeeping.
-* **Monte Carlo**: :func:`quadformation_env.evaluation.monte_carlo` of ``--mc-runs`` swarms of
+* **Monte Carlo**: :func:`quadformation_env.harness.evaluation.monte_carlo` of ``--mc-runs`` swarms of
   ``"paper"`` for ``--mc-duration`` s in this process, against
-  :func:`quadformation_env.distributed.monte_carlo` with one chunk per CPU (Ray already
+  :func:`quadformation_env.harness.distributed.monte_carlo` with one chunk per CPU (Ray already
   started, its workers warm; the start is reported apart). The results are checked equal.
 * **Overhead per task**: ``--tasks`` tasks of a function that returns at once through
-  :func:`quadformation_env.distributed.map_chunks` (submission, scheduling, a result back),
+  :func:`quadformation_env.harness.distributed.map_chunks` (submission, scheduling, a result back),
   wall time per task with the workers already started.
 """
 
@@ -34,7 +34,8 @@ import time
 
 import numpy as np
 
-from quadformation_env.evaluation import atomic_write, monte_carlo, to_jsonable, write_json
+from quadformation_env.harness.evaluation import monte_carlo
+from quadformation_env.harness.runs import atomic_write, to_jsonable, write_json
 
 
 def _noop(**kw):
@@ -42,7 +43,7 @@ def _noop(**kw):
 
 
 def bench_env_alone(swarms: int, steps: int = 100) -> float:
-    from quadformation_env.training import TrainConfig
+    from quadformation_env.harness.training import TrainConfig
     from quadformation_env.wrappers.rllib import SwarmMultiAgentEnv, env_config
 
     env = SwarmMultiAgentEnv(env_config(TrainConfig(num_envs=swarms)))
@@ -58,8 +59,8 @@ def bench_env_alone(swarms: int, steps: int = 100) -> float:
 def bench_runners(runners: int, iterations: int) -> dict:
     from ray.rllib.execution.rollout_ops import synchronous_parallel_sample
 
-    from quadformation_env.rllib_training import build_ppo_config
-    from quadformation_env.training import TrainConfig
+    from quadformation_env.harness.rllib_training import build_ppo_config
+    from quadformation_env.harness.training import TrainConfig
 
     c = TrainConfig()
     rollout = c.n_steps * c.num_envs * 3
@@ -98,8 +99,8 @@ def main() -> None:
     import ray
     import torch
 
-    from quadformation_env import distributed
-    from quadformation_env.rllib_training import init_ray
+    from quadformation_env.harness import distributed
+    from quadformation_env.harness.rllib_training import init_ray
 
     torch.set_num_threads(1)
     out: dict = {"machine": {"cpus": os.cpu_count(), "python": platform.python_version(), "ray": ray.__version__,

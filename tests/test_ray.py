@@ -14,15 +14,15 @@ import numpy as np
 import pytest
 from _scripts import load_script
 
-from quadformation_env.distributed import chunk_bounds
+from quadformation_env.harness.distributed import chunk_bounds
 
 
 # ----------------------------------------------------------------------------- no Ray needed
 def test_core_never_imports_ray_and_a_missing_ray_names_the_extra():
     code = (
         "import sys\n"
-        "import quadformation_env, quadformation_env.wrappers, quadformation_env.distributed\n"
-        "import quadformation_env.rllib_training\n"
+        "import quadformation_env, quadformation_env.wrappers, quadformation_env.harness.distributed\n"
+        "import quadformation_env.harness.rllib_training\n"
         "env = quadformation_env.vector_env(2); env.reset(seed=0)\n"
         "assert 'ray' not in sys.modules, 'eager import of ray'\n"
         "sys.modules['ray'] = None\n"
@@ -33,7 +33,7 @@ def test_core_never_imports_ray_and_a_missing_ray_names_the_extra():
         "else:\n"
         "    raise AssertionError('no ImportError without ray')\n"
         "try:\n"
-        "    quadformation_env.distributed.monte_carlo('paper', 2)\n"
+        "    quadformation_env.harness.distributed.monte_carlo('paper', 2)\n"
         "except ImportError as exc:\n"
         "    assert 'quadformation_env[ray]' in str(exc), str(exc)\n"
         "else:\n"
@@ -55,7 +55,7 @@ def test_chunk_bounds_cover_the_seeds_in_order(n, k):
 def test_train_rllib_script_passes_every_recipe_flag_to_the_config():
     import dataclasses
 
-    from quadformation_env.training import TrainConfig
+    from quadformation_env.harness.training import TrainConfig
 
     tr = load_script("agents/train_rllib.py", "train_rllib_script")
     names = {f.name for f in dataclasses.fields(TrainConfig)}
@@ -77,7 +77,7 @@ def test_rllib_env_passes_rllibs_checks_and_rows_map_to_the_sb3_adapter():
     pytest.importorskip("stable_baselines3")
     from ray.rllib.utils.pre_checks.env import check_multiagent_environments
 
-    from quadformation_env.training import TrainConfig
+    from quadformation_env.harness.training import TrainConfig
     from quadformation_env.wrappers.rllib import SwarmMultiAgentEnv, agent_id, agent_row, env_config
     from quadformation_env.wrappers.sb3 import SB3VecEnv
 
@@ -130,14 +130,14 @@ def local_ray():
 
 
 def _jsonable(obj) -> str:
-    from quadformation_env.evaluation import to_jsonable
+    from quadformation_env.harness.runs import to_jsonable
 
     return json.dumps(to_jsonable(obj), sort_keys=True)
 
 
 def test_ray_monte_carlo_equals_local_for_the_same_seeds(local_ray):
-    from quadformation_env import distributed
-    from quadformation_env.evaluation import monte_carlo
+    from quadformation_env.harness import distributed
+    from quadformation_env.harness.evaluation import monte_carlo
 
     loc = monte_carlo("paper", 3, duration=1.0, seed=7)
     rem = distributed.monte_carlo("paper", 3, duration=1.0, seed=7, chunks=2)
@@ -149,9 +149,9 @@ def test_ray_monte_carlo_equals_local_for_the_same_seeds(local_ray):
 
 
 def test_ray_evaluate_and_scenario_table_equal_local(local_ray):
-    from quadformation_env import distributed, rl_eval
-    from quadformation_env.benchmark_policies import expert_spec, random_spec
-    from quadformation_env.scenario_report import scenario_table
+    from quadformation_env.harness import distributed, rl_eval
+    from quadformation_env.harness.policies import expert_spec, random_spec
+    from quadformation_env.harness.scenario_report import scenario_table
 
     specs = {"expert": expert_spec(), "random": random_spec(action_mode="residual_velocity", agent_dt=0.2)}
     seeds = (100000, 100001, 100002)
@@ -174,9 +174,10 @@ def test_ray_evaluate_and_scenario_table_equal_local(local_ray):
 
 def test_rllib_resume_continues_the_iteration_count_and_exports_the_sb3_form(local_ray, tmp_path):
     pytest.importorskip("stable_baselines3")
-    from quadformation_env.benchmark_policies import ObsNormalizer, sb3_spec
-    from quadformation_env.rllib_training import build_ppo_config, current_policy, train_rllib
-    from quadformation_env.training import TrainConfig, load_model
+    from quadformation_env.harness.policies import sb3_spec
+    from quadformation_env.harness.rllib_training import build_ppo_config, current_policy, train_rllib
+    from quadformation_env.harness.runs import ObsNormalizer, load_model
+    from quadformation_env.harness.training import TrainConfig
 
     out = str(tmp_path / "run")
     base = dict(num_envs=2, n_steps=5, batch_size=30, n_epochs=1, eval_every=30, checkpoint_every=30,

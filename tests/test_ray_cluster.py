@@ -33,8 +33,9 @@ def cluster():
 def test_cluster_monte_carlo_survives_a_killed_worker_and_rllib_trains_one_iteration(cluster, tmp_path):
     import ray
 
-    from quadformation_env import distributed
-    from quadformation_env.evaluation import monte_carlo, to_jsonable
+    from quadformation_env.harness import distributed
+    from quadformation_env.harness.evaluation import monte_carlo
+    from quadformation_env.harness.runs import to_jsonable
 
     assert len([n for n in ray.nodes() if n["Alive"]]) == 2
     assert ray.cluster_resources()["CPU"] == 2
@@ -55,8 +56,8 @@ def test_cluster_monte_carlo_survives_a_killed_worker_and_rllib_trains_one_itera
 
     # one RLlib iteration with its env runner on the cluster (the exported policy needs stable-baselines3)
     pytest.importorskip("stable_baselines3")
-    from quadformation_env.rllib_training import train_rllib
-    from quadformation_env.training import TrainConfig
+    from quadformation_env.harness.rllib_training import train_rllib
+    from quadformation_env.harness.training import TrainConfig
 
     c = TrainConfig(num_envs=2, n_steps=5, batch_size=30, n_epochs=1, timesteps=30, eval_every=0,
                     checkpoint_every=0, eval_seeds=(1000,), eval_duration=1.0, duration=1.0,

@@ -242,12 +242,13 @@ def _package_kernels():
             continue
         for obj in vars(mod).values():
             if isinstance(obj, CPUDispatcher) and obj.py_func.__module__.startswith("quadformation_env"):
-                kernels[(obj.py_func.__module__, obj.py_func.__qualname__)] = obj
+                kernels[id(obj)] = obj  # (closures from one factory share a qualified name)
     return kernels
 
 
 def _callees(kernel):
-    """The dispatchers a kernel's source names, directly or as ``module.name`` (static)."""
+    """The dispatchers a kernel's source names, directly, as ``module.name`` (static) or as a
+    variable of the factory that made it (a closure)."""
 
     def names(code):
         out = set(code.co_names)
@@ -256,7 +257,9 @@ def _callees(kernel):
                 out |= names(const)
         return out
 
-    glb, used = kernel.py_func.__globals__, names(kernel.py_func.__code__)
+    code, cells = kernel.py_func.__code__, kernel.py_func.__closure__ or ()
+    glb = {**kernel.py_func.__globals__, **{v: c.cell_contents for v, c in zip(code.co_freevars, cells, strict=True)}}
+    used = names(code) | set(code.co_freevars)
     found = []
     for name in used:
         obj = glb.get(name)
@@ -345,7 +348,7 @@ def test_soak_short(view):
     host's speed at two moments, and failed in CI on a host whose speed doubled or halved for
     seconds at a time.) A slowdown of the whole process, shared by both envs, is not caught
     by this; growing memory is, by the tracemalloc check."""
-    from quadformation_env.reliability import soak
+    from quadformation_env.harness.reliability import soak
 
     r = soak(view, 60_000, num_envs=16)
     assert r.nonfinite == 0
@@ -567,7 +570,8 @@ def _fake_checkpoint(root, files):
 
 def test_malformed_state_and_config_files_raise_checkpoint_errors(tmp_path):
     pytest.importorskip("stable_baselines3")
-    from quadformation_env.training import CheckpointError, TrainConfig, saved_config, train, verify_checkpoint
+    from quadformation_env.harness.runs import CheckpointError, verify_checkpoint
+    from quadformation_env.harness.training import TrainConfig, saved_config, train
 
     for k, files in enumerate(([], {"model.zip": {"size": 10}, "vecnormalize.pkl": {"size": 10}},
                                {"model.zip": "x", "vecnormalize.pkl": "y"})):
@@ -650,7 +654,7 @@ def test_check_memory_refuses_what_does_not_fit(monkeypatch):
 
 def test_remove_temporaries_deletes_what_a_killed_run_left(tmp_path):
     pytest.importorskip("stable_baselines3")
-    from quadformation_env.training import remove_temporaries
+    from quadformation_env.harness.runs import remove_temporaries
 
     out = tmp_path / "run"
     (out / "checkpoints" / "step_5").mkdir(parents=True)

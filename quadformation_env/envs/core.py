@@ -9,7 +9,10 @@ command held. In ``wrench`` mode ``M = 1`` by default: the agent's action is the
 ``residual`` mode the core hosts the expert (:mod:`quadformation_env.control`) and runs it
 at every control sample on the same observations an agent would see; the applied wrench is
 ``clip(a_expert + residual_scale * a, -1, 1)`` in action units, with the residual ``a`` held
-over the agent step.
+over the agent step. ``residual_velocity`` adds ``residual_scale * a`` (m/s) to the hosted
+expert's velocity profile instead, and ``velocity`` replaces the profile by the command
+``residual_scale * a`` (m/s, world frame) that the expert's thrust, attitude and tilt-barrier
+loops then track. Every mode is a record of :data:`envs.modes.MODES`.
 
 Action maps (per agent, ``a`` in ``[-1, 1]^4``, finite values outside are clipped; the
 limits are the vehicles' *nominal* (declared) ones, so a box means the same for every
@@ -21,6 +24,8 @@ policy and every randomised plant)::
                        onboard rate loop of dynamics.actuators.RateController makes the torque)
     rotor:             omega_k^2 = (a_k + 1) / 2 * omega_max^2      (rotor k's thrust
                        (a_k + 1) / 2 * k_f omega_max^2; needs a motor model on every vehicle)
+    residual_velocity: v_ref = vartheta + residual_scale * a   (m/s, world; a in [-1, 1]^3)
+    velocity:          v_ref = residual_scale * a              (m/s, world; a in [-1, 1]^3)
 
 Parameters: ``params`` are the nominal vehicle parameters (what the expert is given and
 what the action maps use); ``plant`` are those of the simulated vehicles, per swarm, equal
@@ -32,6 +37,14 @@ lag and latency, the ``ctbr``/``rotor`` actions, wind and drag
 (:func:`dynamics.integrate_actuated`); model mismatch (``plant``); sensing delay and dropout
 (:func:`envs.sensors.degrade`). The constraint signals are the same for every action mode:
 evaluated on the true state after every physics step.
+
+State: the arrays the compiled step reads and writes live in the subsystem structures of
+:data:`envs.fused.PARTS` (plant, actuators, wind and disturbances, sensing, hosted expert,
+task signals, built once by their modules' ``create``; the action part, which holds the
+mode's gain and the safety layer, packed again when a setter changes them). The core's
+attributes (``x``, ``t``, ``obs``, ``keys``, ``steps``, ``produced_wrench``, ...) are those
+arrays themselves, so writing into them is what the next step sees. A part that is off is its
+empty structure.
 """
 
 from __future__ import annotations
@@ -49,25 +62,26 @@ from .. import obs_layout as ol
 from .._arrays import real_array
 from .._memory import check_memory
 from .._validate import MAX_COUNT, NON_NEGATIVE, Integer, Real
-from ..control.expert import NDIAG, NGAINS, expert_batch
-from ..control.expert import STATE_SIZE as EXPERT_STATE_SIZE
-from ..control.hosted import SAMPLE_ARGS, HostedExpert, funnel_violation
+from ..control.expert import expert_batch
+from ..control.hosted import HostedExpert, empty_expert_args, funnel_violation
 from ..control.safety import SafetyLayer
 from ..dynamics import (
-    STATE_SIZE,
+    actuator_state,
+    disturbance_state,
     euler_zyx_to_rotation,
+    plant_state,
     quaternion_to_rotation,
     rotation_to_quaternion,
     so3_exp,
     stack_vehicles,
 )
-from ..dynamics.actuators import MODE_CTBR, MODE_ROTOR, MODE_WRENCH
+from ..dynamics.actuators import MODE_ROTOR, MODE_WRENCH
 from ..dynamics.vehicle import GRAVITY
 from ..dynamics.wind import AIR_DENSITY
-from ..scenarios import CONSTRAINT_NAMES, Scenario, Target
+from ..scenarios import CONSTRAINT_NAMES, Scenario, Target, make_scenario
+from . import action_state, sensing_state, signal_state
 from .fused import (
-    ACTION_KINDS,
-    STEP_FIELDS,
+    PARTS,
     advance,
     advance_chunks,
     clip_actions,
@@ -75,31 +89,34 @@ from .fused import (
     pack_chunks,
     setpoint,
 )
+from .modes import (
+    ACTION_MODES,  # noqa: F401 (re-exported: envs.ACTION_MODES)
+    DEFAULT_HOSTED_AGENT_DT,
+    HOSTED_MODES,  # noqa: F401
+    KIND_RESIDUAL_VELOCITY,
+    KIND_VELOCITY,
+    MODES,
+    RESIDUAL_MODES,  # noqa: F401
+)
+from .modes import action_mode as mode_record
 from .sensors import MEASURED_END, degrade, observe
-from .signals import SIG_COSTS, SIG_MARGINS, SIG_SAFETY, SIG_TERMS
+from .signals import REWARD_TERMS, SIG_COSTS, SIG_MARGINS, SIG_SAFETY, SIG_TERMS
 
-ACTION_MODES = ("wrench", "residual", "residual_velocity", "ctbr", "rotor")
-RESIDUAL_MODES = ("residual", "residual_velocity")
-"""Modes in which the core hosts the expert and the action is a residual on it."""
-_MODE_CODES = {"wrench": MODE_WRENCH, "residual": MODE_WRENCH, "residual_velocity": MODE_WRENCH,
-               "ctbr": MODE_CTBR, "rotor": MODE_ROTOR}
 TERMINATION_REASONS = ("", "collision", "connectivity", "funnel", "overturn", "non_finite", "diverged")
 """Values of ``infos[agent]["termination_reason"]``; ``""`` while the episode runs or on truncation."""
 _REASONS = np.array(TERMINATION_REASONS, dtype=object)
 SIGNAL_KEYS = ("cost", *(f"cost_{k}" for k in CONSTRAINT_NAMES), *(f"margin_{k}" for k in CONSTRAINT_NAMES),
-               "reward_formation", "reward_target", "reward_control", "reward_cost", "reward_alive",
-               "reward_termination", "formation_error")
+               *(f"reward_{k}" for k in REWARD_TERMS), "formation_error")
 """Per-agent float ``info`` entries (``StepResult.signals`` columns, laid out as ``envs.signals.SIG_*``);
-residual modes add ``safety_intervened`` and ``safety_amount``."""
+the modes with a safety layer (``ActionMode.safety``) add ``safety_intervened`` and ``safety_amount``."""
 assert (SIGNAL_KEYS.index("cost_collision"), SIGNAL_KEYS.index("margin_collision"),
         SIGNAL_KEYS.index("reward_formation"), len(SIGNAL_KEYS)) == (SIG_COSTS, SIG_MARGINS, SIG_TERMS, SIG_SAFETY)
 
-DEFAULT_RESIDUAL_AGENT_DT = 0.02
-"""Default agent step in residual modes: 50 Hz, the expert runs at its own 500 Hz inside."""
-DEFAULT_RESIDUAL_SCALE = 0.05
+_SAFETY_MODES = tuple(k for k, m in MODES.items() if m.safety)
+DEFAULT_RESIDUAL_AGENT_DT = DEFAULT_HOSTED_AGENT_DT
+"""Default agent step in the modes that host the expert, s (``envs.modes``)."""
+DEFAULT_RESIDUAL_SCALE = MODES["residual"].scale
 """Default residual gain of ``residual`` mode, action units (a fraction of each actuator range)."""
-DEFAULT_VELOCITY_RESIDUAL_SCALE = 0.5
-"""Default bound of ``residual_velocity`` mode, m/s per component (``dv = scale * a``)."""
 
 
 def _compile_kernels() -> None:
@@ -129,7 +146,8 @@ def _actuated(scenario: Scenario, action_mode: str) -> bool:
     rnd = scenario.randomization
     return bool(
         scenario.motors or any(v.lag > 0 for v in scenario.vehicles) or (rnd is not None and rnd.lag is not None)
-        or scenario.actuation.latency_steps > 0 or action_mode in ("ctbr", "rotor") or scenario.wind is not None
+        or scenario.actuation.latency_steps > 0 or mode_record(action_mode).actuator != MODE_WRENCH
+        or scenario.wind is not None
         or any(v.drag_area > 0 for v in scenario.vehicles)
     )
 
@@ -162,11 +180,15 @@ class FormationSim:
     Args:
         scenario: The task (see :mod:`quadformation_env.scenarios`).
         num_swarms: ``B``.
-        action_mode: ``"wrench"``, ``"residual"``, ``"ctbr"`` or ``"rotor"`` (module docstring).
+        action_mode: One of :data:`envs.modes.ACTION_MODES` (``"wrench"``, ``"residual"``,
+            ``"residual_velocity"``, ``"ctbr"``, ``"rotor"``, ``"velocity"``; module docstring).
         agent_dt: Agent step in s; a whole multiple of ``scenario.control_dt``. Default:
-            ``control_dt``, :data:`DEFAULT_RESIDUAL_AGENT_DT` in residual mode.
+            ``control_dt``, :data:`DEFAULT_RESIDUAL_AGENT_DT` in the modes that host the expert.
         max_steps: Agent steps before truncation; default ``round(duration / agent_dt)``.
-        residual_scale: Residual gain in action units (residual modes only).
+        residual_scale: The action's gain ``ActionMode.scale`` (``residual``: action units;
+            ``residual_velocity``, ``velocity``: m/s per component); unused by the other modes.
+        safety: The :class:`control.safety.SafetyLayer` of the modes that have one (``residual``,
+            ``residual_velocity``; default ``SafetyLayer()``, on).
         expert_gains: :class:`quadformation_env.control.ExpertGains` for the hosted expert
             (default: the scenario's ``expert_gains`` overrides).
         threads: Threads that share the swarms of a step (default 1: the calling thread
@@ -206,8 +228,7 @@ class FormationSim:
         if not isinstance(scenario, Scenario):
             raise TypeError(f"scenario must be a Scenario, got {type(scenario).__name__}")
         _kernel_cache.compile_with_notice((advance, expert_batch), _compile_kernels)  # once per process
-        if action_mode not in ACTION_MODES:
-            raise ValueError(f"action_mode must be one of {ACTION_MODES}, got {action_mode!r}")
+        mode = mode_record(action_mode)
         Integer(1, _MAX_SWARMS)("num_swarms", num_swarms)
         Real(0.0, lo_open=True, optional=True)("agent_dt", agent_dt)
         Integer(1, _MAX_STEPS, optional=True)("max_steps", max_steps)
@@ -216,12 +237,13 @@ class FormationSim:
         self.num_swarms = b = int(num_swarms)
         self.n = n = scenario.n
         self.action_mode = action_mode
+        self.mode = mode
         cdt = scenario.control_dt
         if agent_dt is not None and agent_dt > scenario.duration:
             raise ValueError(f"agent_dt = {agent_dt} s is longer than the episode (Scenario.duration = "
                              f"{scenario.duration} s)")
         if agent_dt is None:
-            agent_dt = max(cdt, DEFAULT_RESIDUAL_AGENT_DT) if action_mode in RESIDUAL_MODES else cdt
+            agent_dt = cdt if mode.default_agent_dt is None else max(cdt, mode.default_agent_dt)
         ratio = agent_dt / cdt
         if not (abs(ratio - round(ratio)) <= 1e-9 * ratio and round(ratio) >= 1):
             raise ValueError(
@@ -236,11 +258,10 @@ class FormationSim:
             max_steps = max(1, round(scenario.duration / self.agent_dt))
         self.max_steps = int(max_steps)
         if residual_scale is None:
-            residual_scale = (DEFAULT_VELOCITY_RESIDUAL_SCALE if action_mode == "residual_velocity"
-                              else DEFAULT_RESIDUAL_SCALE)
+            residual_scale = 0.0 if mode.scale is None else mode.scale
         self._residual_scale = float(residual_scale)
-        self.obs_dim = ol.obs_dim(scenario.graph.max_degree, with_expert=action_mode in RESIDUAL_MODES)
-        self.action_dim = 3 if action_mode == "residual_velocity" else 4
+        self.obs_dim = ol.obs_dim(scenario.graph.max_degree, with_expert=mode.hosts_expert)
+        self.action_dim = mode.dim
         self.state_dim = 18 * n + 6 + 1
         per_swarm = self.memory_per_swarm(scenario, action_mode, self.samples_per_step)
         check_memory(b * per_swarm, f"{b} swarms of this configuration", per_swarm)
@@ -251,9 +272,9 @@ class FormationSim:
         self.params = {k: np.ascontiguousarray(np.broadcast_to(v, (b,) + v.shape)) for k, v in veh.items()}
         self.nominal = self.params
         self.plant = {k: self.params[k].copy() for k in ("mass", "inertia", "inertia_inv")}
-        if action_mode == "rotor" and not scenario.motors:
+        if mode.needs_motors and not scenario.motors:
             raise ValueError(
-                "action_mode='rotor' commands the four rotors and needs a motor model on every vehicle "
+                f"action_mode={action_mode!r} commands the four rotors and needs a motor model on every vehicle "
                 "(VehicleParams.motor, e.g. dynamics.CRAZYFLIE or the 'crazyflie' scenario); this scenario's "
                 "vehicles have ideal actuators: use 'wrench', 'residual' or 'ctbr'"
             )
@@ -283,37 +304,11 @@ class FormationSim:
         self.limits = np.array([c.max_speed, c.max_rate])
         self.cos_tilt_limit = math.cos(math.radians(c.tilt_limit_deg))
         self.terminate_on = tuple(c.terminate_on)
-        sn = scenario.sensor_noise
-        self.noise = np.array([sn.pos, sn.vel, sn.att, sn.rate, sn.target], dtype=np.float64)
         self._nominal_pose()
-
-        # Batch state.
-        self.x = np.zeros((b, n, STATE_SIZE))
-        self.t = np.zeros(b)
-        self.steps = np.zeros(b, dtype=np.int64)
-        self.phase = np.zeros(b)
-        self.keys = np.zeros(b, dtype=np.uint64)
-        self.counters = np.zeros(b, dtype=np.uint64)
-        self.obs = np.zeros((b, n, self.obs_dim), dtype=np.float32)
-        self.done = np.zeros(b, dtype=bool)
         self._samples = (np.zeros((b, self.samples_per_step + 1)), np.zeros((b, self.samples_per_step, 2)))
-        # Scratch for the integrator's constraint outputs.
-        ne = len(self.edges)
-        self._min_pair = np.zeros((b, n))
-        self._max_edge = np.zeros((b, ne))
-        self._funnel_m = np.zeros((b, ne))
-        self._min_b3z = np.zeros((b, n))
-        self._status = np.zeros(b, dtype=np.int64)
-        self._tstage = np.arange(2 * scenario.substeps + 1) * (0.5 * scenario.sim_dt)
-        m, ts = self.samples_per_step, len(self._tstage)
-        self._times = np.zeros((b, m, ts))  # disturbance clock of the RK4 stages of every sample
         sinusoids = scenario.disturbance.sinusoids()
         self._dist_sinusoids = None if sinusoids is None else tuple(
             np.ascontiguousarray(v, dtype=np.float64) for v in sinusoids)
-        # the disturbance at those times, tabulated here for a kind the kernel does not evaluate
-        # (a sinusoidal one it evaluates sample by sample in a scratch of its own: no table)
-        self._dist = np.zeros((b, m if self._dist_sinusoids is None else 0, ts, n, 6))
-        self._tpos = np.zeros((b, m, 3))  # target position at the end of every sample
         self._target_compiled = scenario.target.compiled() if isinstance(scenario.target, Target) else None
         self._thresholds = np.array([c.collision_distance, c.sensing_range, self.cos_tilt_limit])
         w = scenario.reward
@@ -321,26 +316,64 @@ class FormationSim:
         self._weights = np.array([w.formation, w.target, w.control, w.cost, w.alive, w.formation_scale,
                                   w.target_scale, self.agent_dt, w.termination_penalty(horizon)])
         self._term_cols = np.array([CONSTRAINT_NAMES.index(k) for k in self.terminate_on], dtype=np.int64)
-        self.signal_keys = SIGNAL_KEYS + (("safety_intervened", "safety_amount") if action_mode in RESIDUAL_MODES
-                                          else ())
+        self.signal_keys = SIGNAL_KEYS + (("safety_intervened", "safety_amount") if mode.safety else ())
 
         self._setup_realism()
+        self._create_parts()
 
         self.expert = None
         self._safety = None
-        if action_mode in RESIDUAL_MODES:
+        if mode.hosts_expert:
             self._check_start_in_funnel()
             self.expert = HostedExpert(self, expert_gains)
-            if action_mode == "residual_velocity":
+            if mode.kind == KIND_RESIDUAL_VELOCITY:
                 self.expert.v_offset = np.zeros((b, n, 3))
+            elif mode.kind == KIND_VELOCITY:  # the command replaces the profile: its weight is 0
+                self.expert.v_offset = np.zeros((b, n, 4))
+        if mode.safety is not None:
             self._safety = SafetyLayer() if safety is None else safety
             if not isinstance(self._safety, SafetyLayer):
                 raise TypeError(f"safety must be a SafetyLayer, got {type(self._safety).__name__}")
             self._safety_it = np.zeros((b, n))
             self._safety_am = np.zeros((b, n))
-        elif safety is not None:
-            raise ValueError(f"safety applies to the residual modes {RESIDUAL_MODES}, not {action_mode!r}")
+        else:
+            if safety is not None:
+                raise ValueError(f"safety applies to the modes {_SAFETY_MODES}, not {action_mode!r}")
+            self._safety_it = self._safety_am = np.zeros((b, n))  # (the kernel zeroes them; no columns read them)
+        self._parts["expert"] = self.expert._arguments()[2] if self.expert is not None else empty_expert_args()
         self._fused_arguments()
+
+    def _create_parts(self) -> None:
+        """The step state's persistent subsystem structures (:data:`envs.fused.PARTS` but the
+        action and the expert), and the core's attributes bound to their arrays."""
+        sc, b, n, m = self.scenario, self.num_swarms, self.n, self.samples_per_step
+        plant = plant_state.create(b, n, sc, self.plant, self.edges, self.edge_d, self.funnel, self.limits)
+        self.x, self.t = plant.x, plant.t
+        self._min_pair, self._max_edge, self._funnel_m = plant.min_pair, plant.max_edge, plant.funnel_margin
+        self._min_b3z, self._status = plant.min_b3z, plant.status
+        if self.actuated:
+            actuators = actuator_state.create(self._mode, self.motors, {
+                "allocation": self._alloc, "mixer": self.plant["mix"], "channel_min": self._c_lo,
+                "channel_max": self._c_hi, "lag_decay": self._lag_half, "channels": self._c_state,
+                "latency_ring": self._ring, "latency_pos": self._ring_pos, "rate_gains": self._rate_kp,
+                "nominal_inertia": self.params["inertia"], "drag_coeff": self.plant["drag_k"],
+                "air_velocity": self._air, "external_force": self._ext_force, "produced": self.produced_wrench})
+        else:
+            actuators = actuator_state.empty()
+        gusts = None if not self._gusts else {"gust": self._gust, "wind_mean": self._wind_mean,
+                                              "air_velocity": self._air, "gust_counters": self._wind_counters}
+        disturbances = disturbance_state.create(b, n, m, sc, gusts)
+        self.phase, self._tstage, self._times = disturbances.phase, disturbances.stage_offsets, disturbances.stage_times
+        self._dist = disturbances.table
+        sensing = sensing_state.create(b, n, sc, self.obs_dim, self.slot_nbr, self.slot_d)
+        self.keys, self.counters, self.noise, self.obs = sensing.keys, sensing.counters, sensing.noise, sensing.obs
+        if self._sensing_on:
+            self._sense_ring, self._sense_pos = sensing.ring, sensing.ring_pos
+        signals = signal_state.create(b, m, self._target_compiled, self._thresholds, self._weights, self._term_cols,
+                                      self.max_steps)
+        self._tpos, self.steps, self.done = signals.target_positions, signals.steps, signals.done
+        self._parts = {"plant": plant, "actuators": actuators, "disturbances": disturbances, "sensing": sensing,
+                       "signals": signals}
 
     def _check_start_in_funnel(self) -> None:
         """Refuse a nominal initial state with an edge outside the funnel at t = 0, where the
@@ -360,6 +393,17 @@ class FormationSim:
         params = inspect.signature(FormationSim.__init__).parameters
         return frozenset(k for k, p in params.items() if p.kind is p.KEYWORD_ONLY)
 
+    @classmethod
+    def build(cls, scenario="paper", num_swarms: int = 1, **kwargs) -> FormationSim:
+        """The core of ``make_scenario(scenario, **overrides)`` and ``num_swarms`` swarms: the
+        keywords the constructor takes (:meth:`keywords`: ``action_mode``, ``agent_dt``, ...) go
+        to it, every other one is a ``Scenario`` override (an unknown name raises ``TypeError``
+        there). What every view and the harness build their core with."""
+        core_kw = cls.keywords()
+        sim = {k: v for k, v in kwargs.items() if k in core_kw}
+        overrides = {k: v for k, v in kwargs.items() if k not in core_kw}
+        return cls(make_scenario(scenario, **overrides), num_swarms, **sim)
+
     @staticmethod
     def memory_per_swarm(scenario: Scenario, action_mode: str = "wrench", samples_per_step: int = 1) -> int:
         """Bytes one swarm of ``scenario`` takes in a core and its env view (estimated).
@@ -372,8 +416,9 @@ class FormationSim:
         """
         n, e, k = scenario.n, len(scenario.graph.edges), scenario.graph.max_degree
         m, stages = samples_per_step, 2 * scenario.substeps + 1
-        hosted = action_mode in RESIDUAL_MODES
-        signals = len(SIGNAL_KEYS) + (2 if hosted else 0)
+        record = mode_record(action_mode)
+        hosted = record.hosts_expert
+        signals = len(SIGNAL_KEYS) + (2 if record.safety else 0)
         doubles = (
             42 * n  # nominal and plant parameters: mass, inertia and its inverse, thrust and torque limits
             + 13 * n + 8  # state; clock, steps, phase, keys, counters, status
@@ -444,13 +489,13 @@ class FormationSim:
 
     @property
     def safety(self) -> SafetyLayer | None:
-        """The residual modes' :class:`SafetyLayer`, else None (settable in the residual modes)."""
+        """The :class:`SafetyLayer` of a mode that has one (``ActionMode.safety``), else None (settable there)."""
         return self._safety
 
     @safety.setter
     def safety(self, value: SafetyLayer) -> None:
-        if self.expert is None:
-            raise ValueError(f"safety applies to the residual modes {RESIDUAL_MODES}, not {self.action_mode!r}")
+        if self.mode.safety is None:
+            raise ValueError(f"safety applies to the modes {_SAFETY_MODES}, not {self.action_mode!r}")
         if not isinstance(value, SafetyLayer):
             raise TypeError(f"safety must be a SafetyLayer, got {type(value).__name__}")
         self._safety = value
@@ -469,10 +514,6 @@ class FormationSim:
         self._gusts = sc.wind is not None and sc.wind.has_gusts
         self.sensing = sc.sensing
         self._sensing_on = not sc.sensing.is_off
-        if self._sensing_on:
-            width = MEASURED_END + ol.SLOT_SIZE * self.max_degree
-            self._sense_ring = np.zeros((b, sc.sensing.delay_steps, n, width), dtype=np.float32)
-            self._sense_pos = np.zeros(b, dtype=np.int64)
         if not self.actuated:
             return
 
@@ -502,12 +543,12 @@ class FormationSim:
         hover_w[:, 0] = p["mass"][0] * GRAVITY
         hover_c = np.einsum("nij,nj->ni", alloc, hover_w) if self.motors else hover_w
         self._hover_c = np.clip(hover_c, c_lo, c_hi)
-        self._hover_u = self._hover_c if self.action_mode == "rotor" else hover_w
+        self._hover_u = self._hover_c if self.mode.actuator == MODE_ROTOR else hover_w
         self._c_state = bcast(self._hover_c)
         self._ring = np.zeros((b, n, sc.actuation.latency_steps, 4))
         self._ring[:] = self._hover_u[None, :, None, :]
         self._ring_pos = np.zeros(b, dtype=np.int64)
-        self._mode = _MODE_CODES[self.action_mode]
+        self._mode = self.mode.actuator
         rl = sc.actuation.rate_loop
         self._rate_kp = np.array(rl.kp, dtype=np.float64)
         self._max_rate = np.array(rl.max_rate, dtype=np.float64)
@@ -518,7 +559,7 @@ class FormationSim:
             self._wind_mean = np.zeros((b, n, 3))
             self._gust = np.zeros((b, n, 3))
             self._wind_counters = np.zeros(b, dtype=np.uint64)
-            self._gust_a, self._gust_s = sc.wind.discretisation(sc.control_dt)
+            self._gust_a, self._gust_s = sc.wind.discretisation(sc.control_dt)  # (the gusts' decay and spread)
 
     def _update_lag(self, mask: np.ndarray) -> None:
         lag = self.plant["lag"][mask]
@@ -695,7 +736,9 @@ class FormationSim:
 
     def __getstate__(self) -> dict:
         state = self.__dict__.copy()
-        del state["_chunks"], state["_chunk_list"]  # compiled objects over this instance's arrays: packed again
+        # compiled objects over this instance's arrays: packed again from their fields
+        del state["_chunks"], state["_chunk_list"], state["_action_part"]
+        state["_parts"] = {k: v.fields for k, v in self._parts.items() if k != "expert"}
         return state
 
     def __setstate__(self, state: dict) -> None:
@@ -703,6 +746,8 @@ class FormationSim:
         self.__dict__.update(state)
         if "_quat0" not in state:  # pickled before reset kept the nominal pose
             self._nominal_pose()
+        self._parts = {k: PARTS[k].pack(fields) for k, fields in state["_parts"].items()}
+        self._parts["expert"] = self.expert._arguments()[2] if self.expert is not None else empty_expert_args()
         self._fused_arguments()
 
     def _nominal_pose(self) -> None:
@@ -714,87 +759,31 @@ class FormationSim:
         self._quat0 = rotation_to_quaternion(ini.nominal_rotations())
 
     def _fused_arguments(self) -> None:
-        """The persistent arguments of :func:`envs.fused.advance`, packed once into a
-        :class:`~envs.fused.StepArgs` per chunk of swarms (the arrays are updated in place and
-        never rebound; a chunk holds views of them), with
-        empty placeholders of the right dtype and rank for the parts that are off (the kernel
-        never indexes them)."""
+        """The action part of the step state (:class:`envs.action_state.ActionState`: the
+        action mode's gain and the safety layer, which the setters change) and the
+        :class:`~envs.fused.StepState` of every chunk of swarms (:func:`envs.fused.pack_chunks`:
+        a chunk holds views of the parts' arrays, which are updated in place and never rebound)."""
         sc, b, n = self.scenario, self.num_swarms, self.n
-        p, c = self.params, sc.constraints
-        kind = ACTION_KINDS[self.action_mode]
-        z = np.zeros
-        ex, sf = self.expert, self.safety
-        if ex is not None:
-            safety_param = sf.h_ref if self.action_mode == "residual" else sf.tau
-            safety = (bool(sf.enabled), float(safety_param), float(c.collision_distance), float(c.sensing_range),
-                      self._safety_it, self._safety_am, z((b, n)), z((b, n)))
-        else:
-            safety = (False, 0.0, 0.0, 0.0, z((b, n)), z((b, n)), z((b, n)), z((b, n)))
+        p, sf = self.params, self.safety
         act = self.actuated
-        max_rate = self._max_rate if act else z(3)
-        c_hi_cmd = self._c_hi if act else z((b, n, 4))
+        max_rate = self._max_rate if act else np.zeros(3)
+        c_hi_cmd = self._c_hi if act else np.zeros((b, n, 4))
         self._action_map = (p["f_max"], p["tau_max"], max_rate, c_hi_cmd)
-        head = (
-            z((b, n, self.action_dim)),  # clipped actions
-            kind, self.samples_per_step, float(sc.control_dt), self.residual_scale, *safety, *self._action_map,
-            z((b, n, 4)), z((b, n, 4)), z((b, n, 4)),
-            self.x, self.t, self._dist, self._tpos, self.phase, self._tstage, self._times,
-            *self._table_args(),
-        )
-        pl = self.plant
-        phys = (pl["mass"], pl["inertia"], pl["inertia_inv"], float(sc.sim_dt), int(sc.substeps), self.edges,
-                self.edge_d, self.funnel, self.limits, self._min_pair, self._max_edge, self._funnel_m, self._min_b3z,
-                self._status)
-        if act:
-            actuation = (True, int(self._mode), bool(self.motors), self._alloc, pl["mix"], self._c_lo, self._c_hi,
-                         self._lag_half, self._c_state, self._ring, self._ring_pos, self._rate_kp, p["inertia"],
-                         pl["drag_k"], self._air, self._ext_force, self.produced_wrench)
-        else:
-            actuation = (False, 0, False, z((0, 0, 4, 4)), z((0, 0, 4, 4)), z((0, 0, 4)), z((0, 0, 4)), z((0, 0)),
-                         z((0, 0, 4)), z((0, 0, 0, 4)), z(0, dtype=np.int64), z(3), z((0, 0, 3, 3)), z((0, 0)),
-                         z((0, 0, 3)), z((0, 0, 3)), z((0, 0, 4)))
-        if self._gusts:
-            gusts = (True, self._gust, self._wind_mean, self._wind_counters, float(self._gust_a),
-                     np.asarray(self._gust_s, dtype=np.float64), not self.wind.per_vehicle)
-        else:
-            gusts = (False, z((0, 0, 3)), z((0, 0, 3)), z(0, dtype=np.uint64), 0.0, z(3), False)
-        sense = (self.keys, self.counters, self.noise, self.slot_nbr, self.slot_d, int(sc.leader), self.obs)
-        if self._sensing_on:
-            sense += (True, self._sense_ring, self._sense_pos, float(self.sensing.dropout))
-        else:
-            sense += (False, z((0, 0, 0, 1), dtype=np.float32), z(0, dtype=np.int64), 0.0)
-        sense += (int(self.max_degree), np.ones(b, dtype=bool), np.zeros(b, dtype=bool))
-        if ex is not None:
-            ea = dict(zip(SAMPLE_ARGS, ex.sample_args(self.obs), strict=True))
-            # expert_sample's arguments less obs, funnel and the action limits (advance passes the core's own)
-            expert = (True, *(ea[k] for k in ("applied", "mu", "v_offset", "state", "needs_init", "mass", "inertia",
-                                              "f_max", "tau_max", "gains")), float(ea["dt"]),
-                      *(ea[k] for k in ("obs64", "scaled", "wrench", "flags", "diag", "action")))
-        else:
-            expert = (False, z((0, 0, 4)), z((0, 0, 4)), z((0, 0, 3)), z((0, 0, EXPERT_STATE_SIZE)),
-                      z(0, dtype=bool), z((0, 0)), z((0, 0, 3, 3)), z((0, 0)), z((0, 0, 3)), z(NGAINS), 0.0,
-                      z((0, 0, 1)), z((0, 0, 4)), z((0, 0, 4)), z((0, 0), dtype=np.int64), z((0, 0, NDIAG)),
-                      z((0, 0, 4)))
-        signals = (self._thresholds, self._weights, self._term_cols)
-        values = head + phys + actuation + gusts + sense + expert + signals + (self.steps, self.max_steps, self.done)
-        values = dict(zip(STEP_FIELDS, values, strict=True))
-        self._clipped = values["clipped"]
+        safety = None
+        if sf is not None and sf.enabled:
+            c = sc.constraints
+            safety = (sf.h_ref if self.mode.safety == "wrench" else sf.tau, c.collision_distance, c.sensing_range)
+        self._action_part = action_state.create(b, n, self.action_dim, self.mode.kind, self.samples_per_step,
+                                                sc.control_dt, self.residual_scale, self._action_map, safety,
+                                                self._safety_it, self._safety_am)
+        self._clipped = self._action_part.clipped
+        parts = {"action": self._action_part, **self._parts}
         chunk = self._chunk if self._threads == 1 else min(self._chunk, -(-b // self._threads))
-        self._chunks = pack_chunks(values, b, chunk)  # one chunk, the whole batch, when B <= chunk
+        self._chunks = pack_chunks(parts, b, chunk)  # one chunk, the whole batch, when B <= chunk
         self._chunk_list = self._chunk_bounds = None
         if self._threads > 1 and len(self._chunks) > 1:  # advance_chunks' arguments
             self._chunk_list = TypedList([args for _, _, args in self._chunks])
             self._chunk_bounds = np.array([(b0, b1) for b0, b1, _ in self._chunks], dtype=np.int64)
-
-    def _table_args(self) -> tuple:
-        """:func:`envs.fused.advance`'s ``dist_compiled ... target_prm``: the disturbance and
-        target the kernel evaluates itself (placeholders for a table the step fills)."""
-        z = np.zeros
-        sn = self._dist_sinusoids
-        dist = (False, z(6), z(0), z((0, 6)), z((0, 6))) if sn is None else (True, *sn)
-        tg = self._target_compiled
-        target = (False, 0, z(9)) if tg is None else (True, int(tg[0]), tg[1])
-        return dist + target
 
     def command(self, applied: np.ndarray) -> np.ndarray:
         """The setpoint ``(B, N, 4)`` of clipped actions ``applied`` in the action mode's units.
@@ -809,20 +798,22 @@ class FormationSim:
         out = np.empty((self.num_swarms, self.n, 4))
         a = np.zeros(out.shape)
         a[..., : applied.shape[2]] = applied
-        setpoint(ACTION_KINDS[self.action_mode], a, *self._action_map, out)
+        setpoint(self.mode.kind, a, *self._action_map, out)
         return out
 
     def hover_action(self) -> np.ndarray:
         """``(B, N, 4)`` actions that hold the *nominal* vehicles at hover in this action mode.
 
-        ``wrench``/``ctbr``: thrust ``m g``, no torque / zero body rates; ``rotor``: each rotor
-        a quarter of ``m g`` (with the nominal allocation); ``residual``: the zero residual.
+        ``ActionMode.hover``: ``"thrust"`` (``wrench``, ``ctbr``): thrust ``m g``, no torque /
+        zero body rates; ``"rotor"``: each rotor a quarter of ``m g`` (with the nominal
+        allocation); ``"zero"``: the zero action (the residual modes: the expert; ``velocity``:
+        a zero velocity command). ``(B, N, action_dim)``.
         """
         p = self.params
-        a = np.zeros((self.num_swarms, self.n, 4))
-        if self.action_mode in ("wrench", "ctbr"):
+        a = np.zeros((self.num_swarms, self.n, self.action_dim))
+        if self.mode.hover == "thrust":
             a[..., 0] = 2.0 * p["mass"] * GRAVITY / p["f_max"] - 1.0
-        elif self.action_mode == "rotor":
+        elif self.mode.hover == "rotor":
             a[:] = 2.0 * self._hover_c / self._c_hi - 1.0
         return a
 

@@ -42,12 +42,12 @@ Configuration: RLlib builds the env from a dict (``env_config``) with ``num_swar
 ``scenario`` (a registered name), ``observe_time``, ``info_keys`` and every core keyword or
 scenario override of :func:`quadformation_env.vector_env` (``action_mode``, ``agent_dt``,
 ``residual_scale``, ``duration``, ``reward``, ...); :func:`env_config` builds it from a
-:class:`~quadformation_env.training.TrainConfig`.
+:class:`~quadformation_env.harness.training.TrainConfig`.
 
 Observation statistics: :class:`SharedMeanStdFilter` is RLlib's ``MeanStdFilter`` with one
 running mean and standard deviation for all agents (one policy sees all of them), merged over
 the env runners after every iteration; :func:`obs_normalizer` turns its state into the
-:class:`~quadformation_env.benchmark_policies.ObsNormalizer` the evaluation harness applies.
+:class:`~quadformation_env.harness.runs.ObsNormalizer` the evaluation harness applies.
 """
 
 from __future__ import annotations
@@ -70,8 +70,8 @@ except ImportError as exc:  # pragma: no cover - exercised only without the extr
     ) from exc
 
 from .. import obs_layout as ol
-from ..benchmark_policies import ObsNormalizer
 from ..envs.parallel import checked_seed
+from ..harness.runs import ObsNormalizer
 from .sb3 import build_core
 
 __all__ = [
@@ -102,7 +102,7 @@ def agent_row(aid: str, n_agents: int) -> int:
 
 
 def env_config(config, num_swarms: int | None = None, info_keys: Iterable[str] = DEFAULT_INFO_KEYS) -> dict:
-    """The ``env_config`` of a :class:`~quadformation_env.training.TrainConfig`'s training env.
+    """The ``env_config`` of a :class:`~quadformation_env.harness.training.TrainConfig`'s training env.
 
     ``num_swarms`` defaults to ``config.num_envs``.
     """

@@ -1,7 +1,7 @@
 """Multi-agent PPO (Ray RLlib, new API stack) on the batched core, with the SB3 path's recipe.
 
->>> from quadformation_env.training import TrainConfig
->>> from quadformation_env.rllib_training import train_rllib
+>>> from quadformation_env.harness.training import TrainConfig
+>>> from quadformation_env.harness.rllib_training import train_rllib
 >>> res = train_rllib(TrainConfig(timesteps=10**6, out_dir="runs/rllib0"), num_env_runners=1)  # doctest: +SKIP
 
 Ray is imported inside the functions (the ``ray`` extra); importing this module needs neither
@@ -18,7 +18,7 @@ The setup
   (``count_steps_by="agent_steps"``), each runner sampling one whole episode of its swarms
   (``n_steps`` = 300 agent steps of 200 ms in the recipe), as the SB3 path's rollout holds one
   episode of every training swarm.
-* PPO: the :class:`~quadformation_env.training.TrainConfig` fields map one to one
+* PPO: the :class:`~quadformation_env.harness.training.TrainConfig` fields map one to one
   (``learning_rate`` -> ``lr``, ``gae_lambda`` -> ``lambda_``, ``clip_range`` -> ``clip_param``,
   ``n_epochs`` -> ``num_epochs``, ``batch_size`` -> ``minibatch_size``, ``max_grad_norm`` ->
   ``grad_clip``, ``vf_coef``, ``ent_coef``, ``gamma``); no KL penalty (SB3 has none);
@@ -33,7 +33,7 @@ What a run folder holds
 =======================
 
 ================================  ==========================================================
-``config.json``                   the :class:`~quadformation_env.training.TrainConfig`
+``config.json``                   the :class:`~quadformation_env.harness.training.TrainConfig`
 ``rllib.json``                    the RLlib settings (``num_env_runners``, Ray and RLlib versions)
 ``progress.csv``                  one row per iteration: timesteps, iteration, wall time,
                                   agent-steps/s, sampling and learning time, episode return,
@@ -67,19 +67,20 @@ from typing import Any
 
 import numpy as np
 
-from .benchmark_policies import CONFIG_FILE, MODEL_FILE, VECNORM_FILE, ObsNormalizer
-from .evaluation import write_json
+from ..scenarios import make_scenario
 from .rl_eval import common_metric_dt, run_policy, selection_key
-from .scenarios import make_scenario
-from .training import (
-    SELECTION_METRICS,
-    TrainConfig,
-    _check_resume_config,
-    _mkdtemp,
-    _read_run_json,
-    _replace_dir,
+from .runs import (
+    CONFIG_FILE,
+    MODEL_FILE,
+    VECNORM_FILE,
+    ObsNormalizer,
+    mkdtemp,
+    read_run_json,
     remove_temporaries,
+    replace_dir,
+    write_json,
 )
+from .training import SELECTION_METRICS, TrainConfig, _check_resume_config
 
 __all__ = ["RLLIB_FILE", "RLlibResult", "TorchActor", "build_ppo_config", "current_policy", "export_policy",
            "init_ray", "latest_rllib_checkpoint", "train_rllib"]
@@ -119,7 +120,7 @@ def build_ppo_config(config: TrainConfig, num_env_runners: int = 1):
     from ray.rllib.core.rl_module.multi_rl_module import MultiRLModuleSpec
     from ray.rllib.core.rl_module.rl_module import RLModuleSpec
 
-    from .wrappers.rllib import POLICY_ID, SharedMeanStdFilter, SwarmMultiAgentEnv, env_config
+    from ..wrappers.rllib import POLICY_ID, SharedMeanStdFilter, SwarmMultiAgentEnv, env_config
 
     swarms = _swarms_per_runner(config, num_env_runners)
     n = make_scenario(config.scenario).n
@@ -152,13 +153,13 @@ def build_ppo_config(config: TrainConfig, num_env_runners: int = 1):
 
 
 def _to_shared(agent_id, *args, **kwargs):
-    from .wrappers.rllib import POLICY_ID
+    from ..wrappers.rllib import POLICY_ID
 
     return POLICY_ID
 
 
 def _module(algo):
-    from .wrappers.rllib import POLICY_ID
+    from ..wrappers.rllib import POLICY_ID
 
     return algo.learner_group._learner.module[POLICY_ID]
 
@@ -183,7 +184,7 @@ class TorchActor:
     """The deterministic policy of an RLlib PPO module: ``tanh`` MLP -> mean action, clipped to [-1, 1].
 
     ``predict(obs (R, D) float32 normalised, deterministic=True) -> (actions (R, A), None)``
-    and ``observation_space`` are what :class:`~quadformation_env.benchmark_policies.SB3Actor`
+    and ``observation_space`` are what :class:`~quadformation_env.harness.policies.SB3Actor`
     uses, so the evaluation harness flies it as an in-memory ``model``.
     """
 
@@ -219,7 +220,7 @@ def _actor_and_value(algo):
 
 
 def _normalizer(algo) -> ObsNormalizer:
-    from .wrappers.rllib import obs_normalizer
+    from ..wrappers.rllib import obs_normalizer
 
     state = algo.env_runner_group.local_env_runner._env_to_module.get_state()
     filt = next(v for k, v in state.items() if "SharedMeanStdFilter" in k or "shared" in v)
@@ -240,7 +241,7 @@ def export_policy(algo, config: TrainConfig, folder: str, extra: dict | None = N
     from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import VecNormalize
 
-    from .wrappers.sb3 import SB3VecEnv
+    from ..wrappers.sb3 import SB3VecEnv
 
     actor, value = _actor_and_value(algo)
     norm = _normalizer(algo)
@@ -339,7 +340,7 @@ def _metric(result: dict, *path, default=None):
 
 
 def _lifetime_steps(result: dict) -> float:
-    from .wrappers.rllib import POLICY_ID
+    from ..wrappers.rllib import POLICY_ID
 
     v = _metric(result, "env_runners", "num_module_steps_sampled_lifetime", POLICY_ID)
     return float(v) if v is not None else math.nan
@@ -350,7 +351,7 @@ def train_rllib(config: TrainConfig, num_env_runners: int = 1, *, resume: bool =
     """Train (``resume=True``: continue) multi-agent PPO with RLlib; see the module docstring.
 
     Args:
-        config: The recipe (:class:`~quadformation_env.training.TrainConfig`; ``out_dir`` is
+        config: The recipe (:class:`~quadformation_env.harness.training.TrainConfig`; ``out_dir`` is
             the run folder, ``timesteps`` the agent-steps to reach, ``eval_every`` /
             ``checkpoint_every`` in agent-steps, ``keep_checkpoints``).
         num_env_runners: Ray actors that sample (0: the driver samples).
@@ -374,13 +375,13 @@ def train_rllib(config: TrainConfig, num_env_runners: int = 1, *, resume: bool =
     if resume:
         if not os.path.isfile(cfg_path):
             raise FileNotFoundError(f"nothing to resume in {c.out_dir!r}: no {CONFIG_FILE}")
-        _check_resume_config(_read_run_json(cfg_path, dict), c)
+        _check_resume_config(read_run_json(cfg_path, dict), c)
         remove_temporaries(c.out_dir)
         ckpt = latest_rllib_checkpoint(c.out_dir)
         if ckpt is None:
             raise FileNotFoundError(f"nothing to resume in {c.out_dir!r}: no checkpoints/iter_<k>")
-        state = _read_run_json(os.path.join(ckpt, STATE_FILE), dict)
-        saved = _read_run_json(os.path.join(c.out_dir, RLLIB_FILE), dict)
+        state = read_run_json(os.path.join(ckpt, STATE_FILE), dict)
+        saved = read_run_json(os.path.join(c.out_dir, RLLIB_FILE), dict)
         if int(saved["num_env_runners"]) != int(num_env_runners):
             log(f"note: the run was started with {saved['num_env_runners']} env runners, continuing with "
                 f"{num_env_runners}")
@@ -402,7 +403,7 @@ def train_rllib(config: TrainConfig, num_env_runners: int = 1, *, resume: bool =
         steps, iteration = int(state["timesteps"]), int(state["iteration"])
         best_key = tuple(state["best_key"]) if state.get("best_key") is not None else None
         ev_path = os.path.join(c.out_dir, "evaluations.json")
-        evaluations = [e for e in _read_run_json(ev_path, list) if e["timesteps"] <= steps] if os.path.isfile(
+        evaluations = [e for e in read_run_json(ev_path, list) if e["timesteps"] <= steps] if os.path.isfile(
             ev_path) else []
         progress = _ProgressCSV(os.path.join(c.out_dir, "progress.csv"), keep_until=steps)
         log(f"resumed {c.out_dir} at iteration {iteration}, {steps:,} agent-steps (RLlib's count: {algo.iteration})")
@@ -432,10 +433,10 @@ def train_rllib(config: TrainConfig, num_env_runners: int = 1, *, resume: bool =
         improved = best_key is None or key < best_key
         if improved:
             best_key = key
-            tmp = _mkdtemp(".tmp_best_", c.out_dir)
+            tmp = mkdtemp(".tmp_best_", c.out_dir)
             try:
                 export_policy(algo, c, tmp, extra=row)
-                _replace_dir(tmp, os.path.join(c.out_dir, "best"))
+                replace_dir(tmp, os.path.join(c.out_dir, "best"))
             except BaseException:
                 shutil.rmtree(tmp, ignore_errors=True)
                 raise
@@ -455,13 +456,13 @@ def train_rllib(config: TrainConfig, num_env_runners: int = 1, *, resume: bool =
         t = time.perf_counter()
         root = os.path.join(c.out_dir, "checkpoints")
         os.makedirs(root, exist_ok=True)
-        tmp = _mkdtemp(f".tmp_iter_{iteration}_", root)
+        tmp = mkdtemp(f".tmp_iter_{iteration}_", root)
         try:
             algo.save_to_path(os.path.abspath(os.path.join(tmp, "algorithm")))
             write_json({"iteration": iteration, "timesteps": steps, "rllib_iteration": int(algo.iteration),
                         "best_key": list(best_key) if best_key is not None else None,
                         "evaluations": len(evaluations), "written_at": time.time()}, os.path.join(tmp, STATE_FILE))
-            _replace_dir(tmp, os.path.join(root, f"iter_{iteration}"))
+            replace_dir(tmp, os.path.join(root, f"iter_{iteration}"))
         except BaseException:
             shutil.rmtree(tmp, ignore_errors=True)
             raise
@@ -520,10 +521,10 @@ def train_rllib(config: TrainConfig, num_env_runners: int = 1, *, resume: bool =
             checkpoint()
             next_ckpt = next_multiple(c.checkpoint_every)
     checkpoint()
-    tmp = _mkdtemp(".tmp_final_", c.out_dir)
+    tmp = mkdtemp(".tmp_final_", c.out_dir)
     try:
         export_policy(algo, c, tmp)
-        _replace_dir(tmp, os.path.join(c.out_dir, "final"))
+        replace_dir(tmp, os.path.join(c.out_dir, "final"))
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise

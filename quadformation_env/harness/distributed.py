@@ -1,12 +1,12 @@
 """Seeds split over Ray tasks: Monte Carlo, policy evaluation and the scenario table on a cluster.
 
->>> from quadformation_env import distributed
+>>> from quadformation_env.harness import distributed
 >>> res = distributed.monte_carlo("paper", runs=1000, duration=30.0, address="auto")  # doctest: +SKIP
 
 Each function takes the same arguments as its single-process counterpart
-(:func:`quadformation_env.evaluation.monte_carlo`,
-:func:`quadformation_env.rl_eval.evaluate`,
-:func:`quadformation_env.scenario_report.scenario_table`), cuts the seed list into
+(:func:`quadformation_env.harness.evaluation.monte_carlo`,
+:func:`quadformation_env.harness.rl_eval.evaluate`,
+:func:`quadformation_env.harness.scenario_report.scenario_table`), cuts the seed list into
 contiguous chunks, runs each chunk as one Ray task (one batched core, one CPU) and
 concatenates the chunks in seed order. Every swarm draws only from its own seed's generator
 and the metrics reduce episode by episode, so the per-run results are identical to the
@@ -116,7 +116,7 @@ def _mc_chunk(**kw):
 
 
 def merge_monte_carlo(parts: Sequence, seed: int, wall_time: float):
-    """One :class:`~quadformation_env.evaluation.MonteCarloResult` from chunks in seed order."""
+    """One :class:`~quadformation_env.harness.evaluation.MonteCarloResult` from chunks in seed order."""
     from .evaluation import MonteCarloResult
 
     first = parts[0]
@@ -139,7 +139,7 @@ def merge_monte_carlo(parts: Sequence, seed: int, wall_time: float):
 def monte_carlo(scenario="paper", runs: int = 200, *, seed: int = 0, chunks: int | None = None,
                 address: str | None = None, num_cpus: int | None = None, max_retries: int = DEFAULT_MAX_RETRIES,
                 fault_marker: str | None = None, on_done=None, **kwargs):
-    """:func:`quadformation_env.evaluation.monte_carlo` with its swarms split over Ray tasks.
+    """:func:`quadformation_env.harness.evaluation.monte_carlo` with its swarms split over Ray tasks.
 
     Chunk ``[a, b)`` runs ``b - a`` swarms seeded ``seed + a, ...``; the result equals the
     single-process call's except ``wall_time`` (the distributed run's) and ``compile_time``
@@ -166,7 +166,7 @@ def _policy_chunk(**kw):
 
 
 def merge_policy_evals(parts: Sequence):
-    """One :class:`~quadformation_env.rl_eval.PolicyEval` from chunks in seed order (``wall_time``
+    """One :class:`~quadformation_env.harness.rl_eval.PolicyEval` from chunks in seed order (``wall_time``
     the sum of the chunks', ``example`` the first chunk's)."""
     from .rl_eval import PolicyEval
 
@@ -190,15 +190,15 @@ def evaluate(policies, scenario="paper", seeds: Sequence[int] = (), duration: fl
              metric_dt: float | None = None, chunks: int | None = None, address: str | None = None,
              num_cpus: int | None = None, max_retries: int = DEFAULT_MAX_RETRIES, fault_marker: str | None = None,
              progress: Callable | None = None, keep_example: bool = True, **kwargs):
-    """:func:`quadformation_env.rl_eval.evaluate` with every policy's seeds split over Ray tasks.
+    """:func:`quadformation_env.harness.rl_eval.evaluate` with every policy's seeds split over Ray tasks.
 
     All policies' chunks are submitted at once. The result equals the single-process call's
     except ``PolicyEval.wall_time`` (the sum of the chunks' wall times). ``progress(name,
     policy_eval)`` is called as each policy's last chunk finishes. ``kwargs``:
     ``steady_window`` and scenario overrides, as for the local function (no ``on_step``).
     """
+    from ..scenarios import make_scenario
     from .rl_eval import STEADY_WINDOW, EvalResult, common_metric_dt
-    from .scenarios import make_scenario
 
     if not isinstance(policies, Mapping):
         specs = list(policies)
@@ -247,7 +247,7 @@ def _scenario_chunk(**kw):
 
 
 def merge_scenario_results(parts: Sequence):
-    """One :class:`~quadformation_env.scenario_report.ScenarioResult` from chunks in seed order
+    """One :class:`~quadformation_env.harness.scenario_report.ScenarioResult` from chunks in seed order
     (``wall_s`` the sum of the chunks')."""
     from .scenario_report import ScenarioResult
 
@@ -268,13 +268,13 @@ def scenario_table(names: list[str] | None = None, *, runs: int = 4, seed: int =
                    durations: dict[str, float] | None = None, chunks: int | None = None,
                    address: str | None = None, num_cpus: int | None = None,
                    max_retries: int = DEFAULT_MAX_RETRIES, fault_marker: str | None = None, progress=None):
-    """:func:`quadformation_env.scenario_report.scenario_table` with every scenario's runs split
+    """:func:`quadformation_env.harness.scenario_report.scenario_table` with every scenario's runs split
     over Ray tasks (``chunks`` per scenario, default the cluster's CPUs over the scenarios).
 
     ``progress(result)`` is called as each scenario's last chunk finishes. The results equal
     the single-process call's except ``wall_s`` (the sum of the chunks')."""
+    from ..scenarios import SCENARIOS, all_scenario_names
     from .scenario_report import DEFAULT_DURATIONS, STRESS_VARIANTS
-    from .scenarios import SCENARIOS, all_scenario_names
 
     names = list(SCENARIOS) if names is None else list(names)
     unknown = sorted(set(names) - set(all_scenario_names()) - set(STRESS_VARIANTS))

@@ -1,7 +1,7 @@
 """Evaluation harness: learned and analytic policies on the same seeds, under the same constraints.
 
->>> from quadformation_env import rl_eval
->>> from quadformation_env.benchmark_policies import expert_spec, hover_spec
+>>> from quadformation_env.harness import rl_eval
+>>> from quadformation_env.policies import expert_spec, hover_spec
 >>> res = rl_eval.evaluate({"expert": expert_spec(), "hover": hover_spec()}, "paper",
 ...                        seeds=rl_eval.held_out_seeds(32), duration=20.0)   # doctest: +SKIP
 >>> print(res.markdown())                                                     # doctest: +SKIP
@@ -10,7 +10,7 @@
 How a policy is run
 ===================
 
-Each policy (:class:`~quadformation_env.benchmark_policies.PolicySpec`) gets its own batched
+Each policy (:class:`~quadformation_env.policies.PolicySpec`) gets its own batched
 core of ``S = len(seeds)`` swarms in its own action mode; swarm ``b`` is reset from
 ``gymnasium.utils.seeding.np_random(seeds[b])``, exactly as ``parallel_env().reset(seed=s)``.
 The sensor noise is counter-based per swarm (keyed at reset, advanced once per control
@@ -35,7 +35,7 @@ flies the expert's trajectory bitwise, and so the metrics are bitwise the expert
   (dominated by the initial transient).
 * ``interception_ss_m`` / ``interception_mean_m``: ``|p_leader - p_T|`` averaged over the last
   10 s / the whole episode.
-* ``settle_time_s``: :func:`quadformation_env.evaluation.settle_time` of ``max |e_ij|`` on the grid.
+* ``settle_time_s``: :func:`quadformation_env.harness.evaluation.settle_time` of ``max |e_ij|`` on the grid.
 * ``control_effort``: mean over control samples and agents of ``|a|^2``, ``a`` the *applied*
   action in action units (after the residual is added and clipped; the thrust channel is 0 at
   half ``f_max``, the paper vehicle's hover), from the core's per-sample record
@@ -68,7 +68,6 @@ import json
 import math
 import os
 import textwrap
-import time
 import warnings
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -76,10 +75,11 @@ from typing import Any
 
 import numpy as np
 
-from .benchmark_policies import PolicySpec, build_actor, expert_spec, seeded_generators
-from .envs.core import FormationSim
-from .evaluation import atomic_write, settle_time, to_jsonable, write_json
-from .scenarios import CONSTRAINT_NAMES, make_scenario
+from ..scenarios import CONSTRAINT_NAMES, make_scenario
+from .metrics import EPS_T, settle_time, t_interval, wilson_interval
+from .policies import PolicySpec, expert_spec
+from .rollout import METRIC_DT, record
+from .runs import atomic_write, to_jsonable, write_json
 
 __all__ = [
     "BOOL_METRICS",
@@ -98,13 +98,9 @@ __all__ = [
     "plot_trajectories",
     "retune_interception_gain",
     "selection_key",
-    "t_interval",
     "trajectories_figure",
-    "wilson_interval",
 ]
 
-METRIC_DT = 0.02
-"""Default sampling period (s) of the metric time series: the residual modes' agent step."""
 STEADY_WINDOW = 10.0
 """Length (s) of the final window of the steady-state metrics."""
 SELECTION_SEEDS: tuple[int, ...] = tuple(range(1000, 1008))
@@ -115,7 +111,6 @@ RETUNE_GRID: tuple[float, ...] = (0.5, 0.6, 0.75, 1.0, 1.5, 2.0)
 """``k_T`` values (1/s) searched by :func:`retune_interception_gain` (the default is 0.5). The
 steps below 1 are there because the constraint usually binds early: in ``combined_mismatch``
 ``k_T = 0.75`` already leaves the funnel on 3 of the 8 selection seeds and ``k_T = 1`` on all 8."""
-_EPS_T = 1e-9
 
 FLOAT_METRICS = (
     "formation_mean_m", "formation_ss_m", "formation_rms_m", "interception_mean_m", "interception_ss_m",
@@ -132,48 +127,6 @@ def held_out_seeds(n: int, base: int = HELD_OUT_BASE) -> tuple[int, ...]:
     if n < 1:
         raise ValueError(f"need at least one held-out seed, got {n}")
     return tuple(range(base, base + int(n)))
-
-
-# ---------------------------------------------------------------------------------------------
-# Intervals
-# ---------------------------------------------------------------------------------------------
-_T975 = (12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179, 2.160, 2.145,
-         2.131, 2.120, 2.110, 2.101, 2.093, 2.086, 2.080, 2.074, 2.069, 2.064, 2.060, 2.056, 2.052, 2.048,
-         2.045, 2.042)
-_Z975 = 1.959963984540054
-
-
-def _t975(df: int) -> float:
-    """Two-sided 95 % quantile of Student's t (table to 30 df, Cornish-Fisher beyond: error < 1e-4)."""
-    if df <= 30:
-        return _T975[df - 1]
-    z = _Z975
-    return z + (z**3 + z) / (4 * df) + (5 * z**5 + 16 * z**3 + 3 * z) / (96 * df**2)
-
-
-def t_interval(x) -> tuple[float, float]:
-    """95 % t-interval of the mean of the finite values of ``x`` (NaNs if fewer than 2)."""
-    x = np.asarray(x, dtype=np.float64)
-    x = x[np.isfinite(x)]
-    if len(x) < 2:
-        m = float(x[0]) if len(x) else math.nan
-        return (m, m) if len(x) else (math.nan, math.nan)
-    m, s = float(x.mean()), float(x.std(ddof=1))
-    h = _t975(len(x) - 1) * s / math.sqrt(len(x))
-    return m - h, m + h
-
-
-def wilson_interval(k: int, n: int, z: float = _Z975) -> tuple[float, float]:
-    """Wilson score interval for ``k`` successes in ``n`` trials (95 % by default)."""
-    if n <= 0:
-        return math.nan, math.nan
-    p = k / n
-    den = 1.0 + z * z / n
-    centre = (p + z * z / (2 * n)) / den
-    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
-    lo = 0.0 if k == 0 else max(0.0, centre - half)  # exact ends: rounding gave 7e-18 for 0/50
-    hi = 1.0 if k == n else min(1.0, centre + half)
-    return lo, hi
 
 
 # ---------------------------------------------------------------------------------------------
@@ -235,150 +188,20 @@ class PolicyEval:
         return rows
 
 
-def _build_core(spec: PolicySpec, scenario, num: int, duration: float | None, overrides: Mapping) -> FormationSim:
-    """``FormationSim`` for ``spec``: core keywords to the core, the rest to ``make_scenario``."""
-    core_kw = FormationSim.keywords()
-    kw = spec.core_kwargs()
-    sim_kw = {k: v for k, v in kw.items() if k in core_kw}
-    sc_over = {**overrides, **{k: v for k, v in kw.items() if k not in core_kw}}
-    if duration is not None:
-        sc_over["duration"] = float(duration)
-    return FormationSim(make_scenario(scenario, **sc_over), num, **sim_kw)
-
-
-class _SampleRecorder:
-    """Accumulates effort and torque peaks over every control sample from the core's
-    per-sample records (``FormationSim.sample_effort``, ``sample_torque_peak``, ``sample_times``)."""
-
-    def __init__(self, core: FormationSim) -> None:
-        self.core = core
-        b = core.num_swarms
-        self.sq, self.count = np.zeros(b), np.zeros(b)
-        self.tau_peak, self.tau_peak1 = np.zeros(b), np.zeros(b)
-        self.count1 = np.zeros(b)
-        self.wrench = core.action_mode == "wrench" or core.action_mode.startswith("residual")
-        if not self.wrench:
-            self.tau_peak[:] = self.tau_peak1[:] = np.nan
-
-    def update(self, live: np.ndarray) -> None:
-        """Add the control samples of the last agent step of the swarms in ``live``."""
-        core = self.core
-        for k in range(core.samples_per_step):  # sample by sample: the sums do not depend on the agent step
-            self.sq += np.where(live, core.sample_effort[:, k], 0.0)
-            self.count += live
-            if self.wrench:
-                tau = core.sample_torque_peak[:, k]
-                self.tau_peak = np.where(live, np.maximum(self.tau_peak, tau), self.tau_peak)
-                late = live & (core.sample_times[:, k] > 1.0 + _EPS_T)
-                self.count1 += late
-                self.tau_peak1 = np.where(late, np.maximum(self.tau_peak1, tau), self.tau_peak1)
-
-
-def _edge_stats(core: FormationSim) -> tuple[np.ndarray, np.ndarray]:
-    pos = core.x[..., 0:3]
-    e = np.linalg.norm(pos[:, core.edges[:, 0]] - pos[:, core.edges[:, 1]], axis=-1) - core.edge_d
-    return np.sqrt((e * e).mean(-1)), np.abs(e).max(-1)
-
-
 def run_policy(spec: PolicySpec, scenario="paper", seeds: Sequence[int] = SELECTION_SEEDS,
                duration: float | None = None, *, metric_dt: float = METRIC_DT,
                steady_window: float = STEADY_WINDOW, keep_example: bool = False, label: str | None = None,
                on_step: Callable[[float, float], None] | None = None, **scenario_overrides) -> PolicyEval:
-    """Run one policy on ``seeds`` (one batched core) and measure every episode (module docstring).
+    """Run one policy on ``seeds`` (:func:`~quadformation_env.harness.rollout.record`) and measure every
+    episode (module docstring).
 
     ``on_step(t, t_end)`` is called after every agent step (simulated time reached, episode length, s)."""
-    seeds = tuple(int(s) for s in seeds)
-    if len(set(seeds)) != len(seeds):
-        raise ValueError("seeds must be distinct")
-    t_wall = time.perf_counter()
-    core = _build_core(spec, scenario, len(seeds), duration, scenario_overrides)
-    b, n = core.num_swarms, core.n
-    ratio = metric_dt / core.agent_dt
-    stride = round(ratio)
-    if stride < 1 or abs(ratio - stride) > 1e-9 * ratio:
-        raise ValueError(f"metric_dt = {metric_dt} s must be a whole multiple of {spec.label}'s agent step "
-                         f"{core.agent_dt} s; pass evaluate(..., metric_dt=) a common multiple")
-    if core.max_steps % stride:
-        raise ValueError(f"the episode ({core.max_steps} agent steps of {core.agent_dt} s) is not a whole number of "
-                         f"metric samples of {metric_dt} s; choose a duration that is a multiple of metric_dt")
-    n_samples = core.max_steps // stride + 1
-    t_end = core.max_steps * core.agent_dt
-    sc = core.scenario
-    d_c, cos_lim = sc.constraints.collision_distance, core.cos_tilt_limit
-    leader = sc.leader
-
-    obs = core.reset(seeded_generators(seeds))
-    actor = build_actor(spec, core, seeds)
-    actor.reset()
-    alive = np.ones(b, dtype=bool)
-    rec = _SampleRecorder(core)
-
-    t_grid = np.arange(n_samples) * (stride * core.agent_dt)
-    f_rms = np.full((n_samples, b), np.nan)
-    e_max = np.full((n_samples, b), np.nan)
-    icpt = np.full((n_samples, b), np.nan)
-    ex_pos = np.full((n_samples, n, 3), np.nan) if keep_example else None
-    ex_tgt = np.full((n_samples, 3), np.nan) if keep_example else None
-
-    def sample(k: int, rows: np.ndarray) -> None:
-        rms, emax = _edge_stats(core)
-        tp = sc.target.position(core.t)
-        ic = np.linalg.norm(core.x[:, leader, 0:3] - tp, axis=-1)
-        f_rms[k, rows], e_max[k, rows], icpt[k, rows] = rms[rows], emax[rows], ic[rows]
-        if keep_example and rows[0]:
-            ex_pos[k], ex_tgt[k] = core.x[0, :, 0:3], tp[0]
-
-    sample(0, alive)
-    pos0 = core.x[..., 0:3]
-    iu, ju = np.triu_indices(n, 1)
-    min_dist = np.linalg.norm(pos0[:, iu] - pos0[:, ju], axis=-1).min(-1) if n > 1 else np.full(b, np.inf)
-    min_b3z = (1.0 - 2.0 * (core.x[..., 7] ** 2 + core.x[..., 8] ** 2)).min(-1)
-    violated = {k: np.zeros(b, dtype=bool) for k in CONSTRAINT_NAMES}
-    ret, live_steps = np.zeros(b), np.zeros(b)
-    safety: dict[str, list[np.ndarray]] = {}
-    reason = np.full(b, "", dtype=object)
-    end_time = np.full(b, np.nan)
-    for step in range(core.max_steps):
-        with np.errstate(all="ignore"):
-            act = np.asarray(actor.act(obs), dtype=np.float32)
-        if not alive.all():
-            act = np.where(alive[:, None, None], act, np.float32(0.0))
-        live = alive.copy()
-        res = core.step(act)
-        if on_step is not None:
-            on_step((step + 1) * core.agent_dt, t_end)
-        rec.update(live)
-        info = res.info
-        min_dist = np.where(live, np.minimum(min_dist, info["margin_collision"].min(-1) + d_c), min_dist)
-        min_b3z = np.where(live, np.minimum(min_b3z, info["margin_overturn"].min(-1) + cos_lim), min_b3z)
-        for k in CONSTRAINT_NAMES:
-            violated[k] |= live & (info[f"cost_{k}"] > 0).any(-1)
-        ret += np.where(live, res.reward.mean(-1), 0.0)
-        live_steps += live
-        for key, val in info.items():
-            if key.startswith("safety") and np.asarray(val).dtype.kind in "biuf":
-                v = np.asarray(val, dtype=np.float64).reshape(b, -1)
-                acc = safety.setdefault(key, [np.zeros(b), np.zeros(b), np.zeros(b)])
-                acc[0] += np.where(live, (v != 0).sum(-1), 0.0)
-                acc[1] += np.where(live, v.sum(-1), 0.0)
-                acc[2] += np.where(live, v.shape[1], 0)
-        if (step + 1) % stride == 0:
-            sample((step + 1) // stride, live)
-        done = live & (res.terminated | res.truncated)
-        if done.any():
-            idx = np.flatnonzero(done)
-            reason[idx] = [r if r else "truncated" for r in info["termination_reason"][idx]]
-            end_time[idx] = info["time"][idx]
-            alive &= ~done
-        if not alive.any():
-            break
-        obs = res.obs
-    if alive.any():  # cannot happen with max_steps steps; guards against a core that never truncates
-        reason[alive] = "truncated"
-        end_time[alive] = core.t[alive]
-
+    r = record(spec, scenario, seeds, duration, metric_dt=metric_dt, keep_example=keep_example, on_step=on_step,
+               **scenario_overrides)
+    seeds, t_grid, t_end, b = r.seeds, r.t, r.t_end, len(r.seeds)
+    f_rms, e_max, icpt, reason = r.formation_rms, r.edge_max, r.interception, r.termination
     truncated = reason == "truncated"
-    window = t_grid >= t_end - steady_window - _EPS_T
+    window = t_grid >= t_end - steady_window - EPS_T
     metrics: dict[str, np.ndarray] = {}
     # Reductions over time episode by episode on 1-D rows, so a seed's numbers do not depend on the
     # batch it ran in (numpy's summation order over an axis of a 2-D array depends on its shape).
@@ -398,34 +221,31 @@ def run_policy(spec: PolicySpec, scenario="paper", seeds: Sequence[int] = SELECT
         settle[j] = np.nan if st is None else st
     metrics["settle_time_s"] = settle
     with np.errstate(invalid="ignore", divide="ignore"):
-        metrics["control_effort"] = np.where(rec.count > 0, rec.sq / np.maximum(rec.count, 1), np.nan)
-    metrics["torque_peak_Nm"] = rec.tau_peak
-    metrics["torque_peak_after_1s_Nm"] = np.where(rec.count1 > 0, rec.tau_peak1, np.nan)
-    metrics["min_distance_m"] = min_dist
-    metrics["min_b3z"] = min_b3z
-    metrics["episode_return"] = ret
-    metrics["end_time_s"] = end_time
+        metrics["control_effort"] = np.where(r.effort_count > 0, r.effort_sq / np.maximum(r.effort_count, 1), np.nan)
+    metrics["torque_peak_Nm"] = r.torque_peak
+    metrics["torque_peak_after_1s_Nm"] = np.where(r.torque_count_after_1s > 0, r.torque_peak_after_1s, np.nan)
+    metrics["min_distance_m"] = r.min_distance
+    metrics["min_b3z"] = r.min_b3z
+    metrics["episode_return"] = r.episode_return
+    metrics["end_time_s"] = r.end_time
     any_v = np.zeros(b, dtype=bool)
     for k in CONSTRAINT_NAMES:
-        metrics[f"violated_{k}"] = violated[k]
-        any_v |= violated[k]
+        metrics[f"violated_{k}"] = r.violated[k]
+        any_v |= r.violated[k]
     metrics["violated_any"] = any_v
     metrics["failed"] = any_v | ~truncated
     metrics["survived"] = truncated.copy()
     metrics["settled"] = np.isfinite(settle)
     extra = {}
-    for key, (nz, tot, cnt) in sorted(safety.items()):
+    for key, (nz, tot, cnt) in sorted(r.safety.items()):
         with np.errstate(invalid="ignore", divide="ignore"):
             extra[f"{key}_rate"] = nz / np.maximum(cnt, 1)
             extra[f"{key}_mean"] = tot / np.maximum(cnt, 1)
-    example = None
-    if keep_example:
-        example = {"t": t_grid, "positions": ex_pos, "target": ex_tgt, "leader": np.array(leader)}
     return PolicyEval(
         label=label or spec.label, spec=spec.describe(), seeds=seeds, metrics=metrics,
         termination=[str(r) for r in reason], extra=extra,
-        series={"t": t_grid, "formation_rms": f_rms, "interception": icpt}, example=example,
-        wall_time=time.perf_counter() - t_wall,
+        series={"t": t_grid, "formation_rms": f_rms, "interception": icpt}, example=r.example,
+        wall_time=r.wall_time,
     )
 
 
@@ -625,7 +445,7 @@ def retune_interception_gain(scenario="paper", seeds: Sequence[int] = SELECTION_
     gains stay the scenario's.
     ``on_step`` as in :func:`evaluate` (one policy per ``k_T``, named ``k_T=<value>``).
     """
-    from .control.hosted import scenario_gains
+    from ..control.hosted import scenario_gains
 
     base = scenario_gains(make_scenario(scenario)) if base_gains is None else base_gains
     values = sorted({float(k) for k in grid} | {float(base.k_T)})
