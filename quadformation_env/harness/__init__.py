@@ -22,6 +22,10 @@ Modules, each importing only those listed above it (no import circle):
 * :mod:`~quadformation_env.harness.plotting`, :mod:`~quadformation_env.harness.replay`: figures
   and interactive HTML replays.
 * :mod:`~quadformation_env.harness.reliability`: the soak run (memory and step time over long runs).
+* :mod:`~quadformation_env.harness.rllib_training`: multi-agent PPO with Ray RLlib on the batched
+  core (the ``ray`` extra, imported inside its functions).
+* :mod:`~quadformation_env.harness.distributed`: Monte Carlo, evaluation and the scenario table
+  with their seeds split over Ray tasks.
 
 Nothing is imported here: ``import quadformation_env.harness.metrics`` loads that module and
 the ones it needs only.
