@@ -14,9 +14,9 @@ import numpy as np
 import pytest
 
 import quadformation_env as qf
+from quadformation_env.dynamics.disturbances import Push
 from quadformation_env.envs.modes import MODES
 from quadformation_env.envs.signals import REWARD_TERMS
-from quadformation_env.dynamics.disturbances import Push
 from quadformation_env.harness import rl_eval
 from quadformation_env.harness.policies import PolicySpec, expert_spec, hover_spec, random_spec
 from quadformation_env.scenarios import Constraints, RewardWeights
