@@ -16,7 +16,9 @@ model folder is not given is skipped with a note; ``residual`` without ``--model
 shipped checkpoint :data:`SHIPPED_RESIDUAL`
 (``agents/checkpoints/residual_velocity_randomized_mismatch``, the ``residual_velocity`` policy
 of the training recipe, trained over randomised mismatch), so the script works right after
-install. ``--safety-off`` adds, for every residual model, a row flown with the safety layer
+install. ``ippo``, ``mappo`` and ``ppo_lagrangian`` fly the run folders of ``agents/train_marl.py``
+given by ``--ippo-model``, ``--mappo-model`` and ``--ppo-lagrangian-model`` (without one, the
+checkpoint ``agents/checkpoints/<algo>_paper`` where one is shipped; else skipped with a note). ``--safety-off`` adds, for every residual model, a row flown with the safety layer
 disabled (``SafetyLayer(enabled=False)``; same model, same seeds), label suffix ``[safety off]``.
 
 Episodes run on held-out seeds ``--seed-base, --seed-base + 1, ...`` (default 100000...),
@@ -52,6 +54,8 @@ from quadformation_env.harness.runs import read_run_config, write_json
 from quadformation_env.scenarios import make_scenario
 
 ALL_POLICIES = ("expert", "expert_retuned", "residual", "ppo", "hover", "random", "gradient")
+MARL_POLICIES = ("ippo", "mappo", "ppo_lagrangian")
+"""The from-scratch learners of ``agents/train_marl.py`` (``--policies``; their folders ``--<algo>-model``)."""
 MIN_REPORT_EPISODES = 32
 SHIPPED_RESIDUAL = os.path.join(os.path.dirname(os.path.abspath(__file__)), "checkpoints",
                                 "residual_velocity_randomized_mismatch")
@@ -77,6 +81,12 @@ class Args:
     """also fly every residual model with the safety layer disabled (extra rows, label suffix [safety off])"""
     ppo_model: tuple[str, ...] = ()
     """pure PPO model folders"""
+    ippo_model: tuple[str, ...] = ()
+    """IPPO run folders (agents/train_marl.py --algo ippo); none: agents/checkpoints/ippo_paper if shipped"""
+    mappo_model: tuple[str, ...] = ()
+    """MAPPO run folders (--algo mappo); none: agents/checkpoints/mappo_paper if shipped"""
+    ppo_lagrangian_model: tuple[str, ...] = ()
+    """PPO-Lagrangian run folders (--algo ppo_lagrangian); none: agents/checkpoints/ppo_lagrangian_paper if shipped"""
     out: str = "results/eval"
     """output folder"""
     seed_base: int = rl_eval.HELD_OUT_BASE
@@ -222,6 +232,20 @@ def build_specs(args: Args, notes: list[str]) -> dict:
             for path, label in zip(args.ppo_model, model_labels("ppo", args.ppo_model), strict=True):
                 _check_mode(path, residual=False)
                 specs[label] = sb3_spec(path, label=label)
+        elif name in MARL_POLICIES:
+            models = getattr(args, f"{name}_model")
+            if not models:
+                shipped = os.path.join(os.path.dirname(SHIPPED_RESIDUAL), f"{name}_paper")
+                if os.path.isdir(shipped):
+                    models = (shipped,)
+                    notes.append(f"{name}: no --{name.replace('_', '-')}-model given, flying the shipped checkpoint "
+                                 f"{shipped}")
+                else:
+                    notes.append(f"{name}: skipped (no --{name.replace('_', '-')}-model folder given and no shipped "
+                                 "checkpoint)")
+            for path, label in zip(models, model_labels(name, models), strict=True):
+                _check_mode(path, residual=False)
+                specs[label] = sb3_spec(path, label=label)
         elif name == "hover":
             specs["hover"] = hover_spec()
         elif name == "random":
@@ -229,7 +253,7 @@ def build_specs(args: Args, notes: list[str]) -> dict:
         elif name == "gradient":
             specs["gradient"] = gradient_spec()
         else:
-            raise SystemExit(f"unknown policy {name!r}; choose from {ALL_POLICIES} (or residual_ppo)")
+            raise SystemExit(f"unknown policy {name!r}; choose from {ALL_POLICIES + MARL_POLICIES} (or residual_ppo)")
     return specs
 
 
@@ -263,7 +287,7 @@ def main(args: Args) -> rl_eval.EvalResult:
         result = rl_eval.evaluate(specs, args.scenario, seeds, args.duration, progress=progress, on_step=bars)
     finally:
         bars.close()
-    for kind in ("residual", "residual_ppo", "ppo"):
+    for kind in ("residual", "residual_ppo", "ppo", *MARL_POLICIES):
         for off in (False, True):
             runs = [k for k in specs if k.startswith(kind + "[") and k.endswith("[safety off]") == off]
             if len(runs) > 1:

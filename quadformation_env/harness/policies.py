@@ -183,15 +183,24 @@ class SB3Actor:
     """A stable-baselines3 model flying every agent (parameter sharing: rows ``b N + i``).
 
     With ``observe_time=False`` the clock column (``obs_layout.TIME``) is removed from the
-    observation before the model sees it, as the training adapter removed it.
+    observation before the model sees it, as the training adapter removed it. A centralised-critic
+    model (MAPPO, :class:`~quadformation_env.harness.marl.CentralCriticPolicy`) flies on the own
+    observation alone: its actor (``policy.act_own``) with the first ``actor_obs_dim`` columns of
+    the normaliser; the global state its critic was trained on is never needed.
     """
 
     def __init__(self, model, normalizer: ObsNormalizer | None, obs_dim: int, observe_time: bool = True) -> None:
-        space = model.observation_space
+        shape = tuple(model.observation_space.shape)
         want = obs_dim - (0 if observe_time else 1)
-        if tuple(space.shape) != (want,):
+        self.own_dim = getattr(model.policy, "actor_obs_dim", None)
+        if self.own_dim is not None:  # the actor's columns of [own observation, global state]
+            shape = (int(self.own_dim),)
+            if normalizer is not None and normalizer.mean.shape[-1] > self.own_dim:
+                normalizer = dataclasses.replace(normalizer, mean=normalizer.mean[..., : self.own_dim],
+                                                 var=normalizer.var[..., : self.own_dim])
+        if shape != (want,):
             raise ValueError(
-                f"the model observes {tuple(space.shape)} but this env's observation is ({want},) as the model "
+                f"the model observes {shape} but this env's observation is ({want},) as the model "
                 "was trained to see it: it was trained in another action mode or scenario (residual modes add the "
                 "expert's 4 numbers)"
             )
@@ -209,6 +218,8 @@ class SB3Actor:
             rows = np.delete(rows, ol.TIME, axis=1)
         if self.normalizer is not None:
             rows = self.normalizer(rows)
+        if self.own_dim is not None:
+            return self.model.policy.act_own(rows).astype(np.float32).reshape(b, n, -1)
         act, _ = self.model.predict(rows, deterministic=True)
         return np.asarray(act, dtype=np.float32).reshape(b, n, -1)
 
@@ -290,14 +301,16 @@ def sb3_spec(model_dir: str | os.PathLike, label: str | None = None, **kw) -> Po
     """A trained model from a run folder (``runs/x``, ``runs/x/best`` or a checkpoint folder).
 
     The action mode, agent step, residual scale and whether the model sees the clock come
-    from the run's ``config.json``, so the model flies the interface it was trained on.
+    from the run's ``config.json``, so the model flies the interface it was trained on. The
+    default label is ``residual`` in a residual mode, else the run's ``algo`` (``ippo``,
+    ``mappo``, ``ppo_lagrangian``; ``ppo`` for a run without one).
     """
     model_dir = os.fspath(model_dir)
     cfg = read_run_config(model_dir)
     mode = cfg.get("action_mode", "residual")
     scaled = MODES[mode].scale is not None
     return PolicySpec(
-        "sb3", label=label or ("residual" if MODES[mode].residual else "ppo"), action_mode=mode,
+        "sb3", label=label or ("residual" if MODES[mode].residual else cfg.get("algo") or "ppo"), action_mode=mode,
         agent_dt=cfg.get("agent_dt"), residual_scale=cfg.get("residual_scale") if scaled else None,
         observe_time=bool(cfg.get("observe_time", True)), model_dir=model_dir, **kw,
     )

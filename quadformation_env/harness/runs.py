@@ -291,12 +291,13 @@ def verify_checkpoint(path: str) -> dict[str, Any]:
 
 def load_checkpoint(path: str, venv, device: str = "cpu"):
     """``(model, vecnormalize, state)`` from a verified checkpoint, ``venv`` wrapped by the saved statistics."""
-    from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import VecNormalize
+
+    from .marl import algo_class
 
     state = verify_checkpoint(path)
     vn = VecNormalize.load(os.path.join(path, VECNORM_FILE), venv)
-    model = PPO.load(os.path.join(path, MODEL_FILE), env=vn, device=device)
+    model = algo_class((state.get("config") or {}).get("algo")).load(os.path.join(path, MODEL_FILE), env=vn, device=device)
     if int(model.num_timesteps) != state["num_timesteps"]:
         raise CheckpointError(f"checkpoint {path!r}: the model has {model.num_timesteps} timesteps, {STATE_FILE} says "
                               f"{state['num_timesteps']}; refusing to use it")
@@ -306,11 +307,12 @@ def load_checkpoint(path: str, venv, device: str = "cpu"):
 def load_model(model_dir: str | os.PathLike, device: str = "cpu"):
     """``(model, ObsNormalizer | None, config dict)`` of a run, ``best/`` or checkpoint folder (for evaluation).
 
+    The model's class follows the run's ``algo`` (:func:`quadformation_env.harness.marl.algo_class`).
+
     A checkpoint folder (with ``state.json``) is verified first (:func:`verify_checkpoint`).
     """
     require_sb3()
-    from stable_baselines3 import PPO
-
+    from .marl import algo_class
 
     model_dir = os.fspath(model_dir)
     if os.path.isfile(os.path.join(model_dir, STATE_FILE)):
@@ -318,10 +320,11 @@ def load_model(model_dir: str | os.PathLike, device: str = "cpu"):
     path = os.path.join(model_dir, MODEL_FILE)
     if not os.path.isfile(path):
         raise FileNotFoundError(f"no {MODEL_FILE} in {model_dir!r}")
-    model = PPO.load(path, device=device)
+    config = read_run_config(model_dir)
+    model = algo_class(config.get("algo")).load(path, device=device)
     vpath = os.path.join(model_dir, VECNORM_FILE)
     normalizer = ObsNormalizer.load(vpath) if os.path.isfile(vpath) else None
-    return model, normalizer, read_run_config(model_dir)
+    return model, normalizer, config
 
 
 @dataclass(frozen=True)

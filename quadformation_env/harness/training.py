@@ -74,6 +74,7 @@ from ..envs import ACTION_MODES, TERMINATION_REASONS
 from ..envs.modes import MODES, RESIDUAL_MODES
 from ..scenarios import CONSTRAINT_NAMES, RewardWeights, make_scenario
 from .cli import given_fields
+from .marl import ALGOS, algo_class
 from .policies import PolicySpec
 from .progress import status
 from .rl_eval import SELECTION_SEEDS, common_metric_dt, run_policy, selection_key
@@ -130,6 +131,20 @@ transient), 5 % of each actuator's range on its wrench."""
 class TrainConfig:
     """Everything a training run depends on (saved as ``config.json``)."""
 
+    algo: str = "ippo"
+    """Learner (:mod:`quadformation_env.harness.marl`): ``"ippo"`` (PPO, shared parameters, actor and
+    critic on the agent's own observation), ``"mappo"`` (a centralised critic on the swarm's
+    agent-relative global state, the actor on the own observation) or ``"ppo_lagrangian"`` (PPO
+    with a cost critic and a multiplier learned by dual ascent on :attr:`cost_budget`)."""
+    cost_budget: float = 10.0
+    """``ppo_lagrangian``: budget of the expected summed ``cost`` of one agent-episode (cost units:
+    constraints violated per agent step, summed over the episode's agent steps; so it scales with
+    ``1 / agent_dt``: 10 at 100 ms is one constraint violated for 1 s of a 60 s episode)."""
+    lagrangian_lr: float = 0.02
+    """``ppo_lagrangian``: dual-ascent step ``lambda <- max(0, lambda + lagrangian_lr (J_c - cost_budget))``
+    once per rollout."""
+    lagrangian_init: float = 0.0
+    """``ppo_lagrangian``: initial multiplier (>= 0)."""
     scenario: str = "randomized_mismatch"
     """Registered scenario name (the default draws mass, inertia, lag and wind anew per episode)."""
     duration: float | None = None
@@ -224,6 +239,14 @@ class TrainConfig:
     """1: SB3's table on stdout after each rollout; 0: quiet (CSV only)."""
 
     def __post_init__(self) -> None:
+        if self.algo not in ALGOS:
+            raise ValueError(f"algo must be one of {ALGOS}, got {self.algo!r}")
+        for name in ("cost_budget", "lagrangian_lr", "lagrangian_init"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float, np.floating, np.integer)) or not (
+                    math.isfinite(v) and v >= 0):
+                raise ValueError(f"TrainConfig.{name} must be a finite number >= 0, got {v!r}")
+            object.__setattr__(self, name, float(v))
         if self.action_mode not in ACTION_MODES:
             raise ValueError(f"action_mode must be one of the core's ACTION_MODES {ACTION_MODES}, "
                              f"got {self.action_mode!r}")
@@ -374,7 +397,7 @@ def _make_env(config: TrainConfig, seed: int):
     from ..wrappers.sb3 import SB3VecEnv
 
     raw = SB3VecEnv(config.num_envs, config.scenario, seed=seed, info_keys=("cost", "termination_reason"),
-                    observe_time=config.observe_time,
+                    observe_time=config.observe_time, global_state=config.algo == "mappo",
                     **config.env_kwargs())
     timer = EnvTimer(raw)
     return VecMonitor(timer), timer
@@ -397,16 +420,27 @@ def zero_action_net(model) -> None:
 
 
 def make_model(config: TrainConfig, venv):
-    """A fresh ``PPO`` for ``venv`` with ``config``'s hyper-parameters (action layer zeroed if asked)."""
-    from stable_baselines3 import PPO
-
+    """A fresh model of ``config.algo`` for ``venv`` with ``config``'s hyper-parameters (action layer
+    zeroed if asked): SB3 ``PPO`` with the ``MlpPolicy`` (``ippo``) or
+    :class:`~quadformation_env.harness.marl.CentralCriticPolicy` (``mappo``), or
+    :class:`~quadformation_env.harness.marl.PPOLagrangian` (``ppo_lagrangian``)."""
     arch = list(config.net_arch)
-    model = PPO(
-        "MlpPolicy", venv, learning_rate=config.learning_rate, n_steps=config.n_steps, batch_size=config.batch_size,
+    policy: Any = "MlpPolicy"
+    policy_kwargs: dict[str, Any] = {"net_arch": {"pi": arch, "vf": arch}, "log_std_init": config.log_std_init}
+    extra: dict[str, Any] = {}
+    if config.algo == "mappo":
+        from .marl import CentralCriticPolicy
+
+        policy = CentralCriticPolicy
+        policy_kwargs["actor_obs_dim"] = int(venv.get_attr("own_obs_dim")[0])
+    elif config.algo == "ppo_lagrangian":
+        extra = {"cost_budget": config.cost_budget, "lagrangian_lr": config.lagrangian_lr,
+                 "lagrangian_init": config.lagrangian_init}
+    model = algo_class(config.algo)(
+        policy, venv, learning_rate=config.learning_rate, n_steps=config.n_steps, batch_size=config.batch_size,
         n_epochs=config.n_epochs, gamma=config.gamma, gae_lambda=config.gae_lambda, clip_range=config.clip_range,
         ent_coef=config.ent_coef, vf_coef=config.vf_coef, max_grad_norm=config.max_grad_norm,
-        policy_kwargs={"net_arch": {"pi": arch, "vf": arch}, "log_std_init": config.log_std_init},
-        seed=config.seed, device=config.device, verbose=0,
+        policy_kwargs=policy_kwargs, seed=config.seed, device=config.device, verbose=0, **extra,
     )
     if config.zero_init:
         zero_action_net(model)
@@ -718,6 +752,8 @@ def _next_multiple(steps: int, every: int) -> int:
 
 
 def _check_resume_config(saved: dict, config: TrainConfig) -> None:
+    defaults = {f.name: f.default for f in dataclasses.fields(TrainConfig) if f.default is not dataclasses.MISSING}
+    saved = {**{k: v for k, v in defaults.items() if k not in saved}, **saved}  # fields added after the run
     new = config.to_dict()
     diff = sorted(k for k in set(saved) | set(new) if k not in RESUMABLE_FIELDS and saved.get(k) != new.get(k))
     if diff:

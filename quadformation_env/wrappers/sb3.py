@@ -50,6 +50,11 @@ first ``reset()``.
 every observation the adapter returns, ``terminal_observation`` included; the training
 library uses it so that a learned policy cannot key on the clock of its training horizon
 (the funnel bounds, which converge to constants, still tell it how far the episode is).
+``global_state=True`` appends to every row the swarm's agent-relative global state
+(:func:`~quadformation_env.wrappers.central_state.agent_relative_state`, ``18 N + 6`` numbers
+from ``FormationSim.state()``) after the observation, ``terminal_observation`` included (taken
+before the autoreset): the input of a centralised critic (MAPPO,
+:mod:`quadformation_env.harness.marl`), whose actor reads only the first columns.
 ``last_info`` holds the core's batched ``info`` of the last step (arrays ``(B, N)`` or
 ``(B,)``), for callbacks that aggregate over rows without the per-row dicts.
 
@@ -92,6 +97,7 @@ from .._arrays import real_array
 from ..dynamics.vehicle import GRAVITY, wrench_to_action
 from ..envs.core import FormationSim
 from ..envs.parallel import agent_action, agent_infos, checked_seed
+from .central_state import agent_relative_state, central_state_dim
 
 __all__ = ["SB3VecEnv", "SingleAgentView", "build_core", "make_sb3_vec_env"]
 
@@ -124,16 +130,19 @@ class SB3VecEnv(VecEnv):
             ``"TimeLimit.truncated"`` and ``"terminal_observation"`` are always there. A
             short list (e.g. ``("cost", "termination_reason")``) makes ``step`` cheaper.
         observe_time: Keep the clock column in the observations (``False``: removed).
+        global_state: Append the agent-relative global state (``18 N + 6`` columns) to each row.
         **env_kwargs: ``action_mode``, ``agent_dt``, ``max_steps``, ``residual_scale``,
             ``expert_gains`` and scenario overrides, as for
             :func:`quadformation_env.vector_env`.
     """
 
     def __init__(self, num_swarms: int = 1, scenario="paper", *, seed: int | None = None,
-                 info_keys: Iterable[str] | None = None, observe_time: bool = True, **env_kwargs) -> None:
+                 info_keys: Iterable[str] | None = None, observe_time: bool = True, global_state: bool = False,
+                 **env_kwargs) -> None:
         self.core = build_core(num_swarms, scenario, **env_kwargs)
         self.info_keys = None if info_keys is None else frozenset(info_keys)
         self.observe_time = bool(observe_time)
+        self.global_state = bool(global_state)
         self.last_info: dict[str, np.ndarray] = {}
         self.scenario = self.core.scenario
         self.num_swarms = b = self.core.num_swarms
@@ -143,6 +152,9 @@ class SB3VecEnv(VecEnv):
         self._swarm_seeds: list[int] | None = None
         self._actions: np.ndarray | None = None
         obs_dim = self.core.obs_dim - (0 if self.observe_time else 1)
+        self.own_obs_dim = obs_dim
+        if self.global_state:
+            obs_dim += central_state_dim(n)
         obs_space = spaces.Box(-np.inf, np.inf, (obs_dim,), np.float32)
         act_space = spaces.Box(-1.0, 1.0, (self.core.action_dim,), np.float32)
         super().__init__(b * n, obs_space, act_space)
@@ -194,11 +206,22 @@ class SB3VecEnv(VecEnv):
         self.reset_infos = [{} for _ in range(self.num_envs)]
         self._actions = None
         self.last_info = {}
-        return self._policy_obs(obs.reshape(self.num_envs, -1))
+        return self._policy_obs(obs.reshape(self.num_envs, -1), self._central())
 
-    def _policy_obs(self, obs: np.ndarray) -> np.ndarray:
-        """A copy of ``obs`` (``(..., D)``) as the policy sees it (the clock removed unless ``observe_time``)."""
-        return obs.copy() if self.observe_time else np.delete(obs, ol.TIME, axis=-1)
+    def _central(self, swarms: np.ndarray | None = None) -> np.ndarray | None:
+        """Agent-relative global states ``(B N, G)`` (or ``(k, N, G)`` of ``swarms``); None without ``global_state``."""
+        if not self.global_state:
+            return None
+        feats = agent_relative_state(self.core.state(), self.n_agents)
+        return feats.reshape(self.num_envs, -1) if swarms is None else feats[swarms]
+
+    def _policy_obs(self, obs: np.ndarray, central: np.ndarray | None = None) -> np.ndarray:
+        """A copy of ``obs`` (``(..., D)``) as the policy sees it (the clock removed unless ``observe_time``;
+        ``central``, the matching agent-relative global states, appended with ``global_state``)."""
+        out = obs.copy() if self.observe_time else np.delete(obs, ol.TIME, axis=-1)
+        if central is not None:
+            out = np.concatenate([out, central.astype(out.dtype, copy=False)], axis=-1)
+        return out
 
     # ------------------------------------------------------------------ step
     def step_async(self, actions: np.ndarray) -> None:
@@ -230,13 +253,13 @@ class SB3VecEnv(VecEnv):
         infos = self._row_infos(res.info, res.truncated & ~res.terminated)
         if done.any():
             swarms = np.flatnonzero(done)
-            last = self._policy_obs(res.obs[swarms])  # (k, N, D): the buffer is overwritten by the reset
+            last = self._policy_obs(res.obs[swarms], self._central(swarms))  # (k, N, D): before the reset
             for j, sb in enumerate(swarms):
                 base = sb * n
                 for i in range(n):
                     infos[base + i]["terminal_observation"] = last[j, i]
             self.core.reset(self._rngs, done)
-        obs = self._policy_obs(self.core.obs.reshape(self.num_envs, -1))
+        obs = self._policy_obs(self.core.obs.reshape(self.num_envs, -1), self._central())
         rewards = res.reward.reshape(-1).astype(np.float32)
         dones = np.repeat(done, n)
         return obs, rewards, dones, infos
@@ -289,13 +312,15 @@ class SB3VecEnv(VecEnv):
     def _lookup(self, name: str) -> Any:
         if hasattr(self.core, name):
             return getattr(self.core, name)
-        if name in ("render_mode", "scenario", "agent_dt", "action_mode", "num_swarms", "n_agents"):
+        if name in ("render_mode", "scenario", "agent_dt", "action_mode", "num_swarms", "n_agents", "own_obs_dim",
+                    "global_state"):
             return getattr(self, name)
         raise AttributeError(f"neither the core ({type(self.core).__name__}) nor {type(self).__name__} has {name!r}")
 
     def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
         """The core's attribute (or this adapter's ``render_mode``, ``scenario``, ``agent_dt``,
-        ``action_mode``, ``num_swarms``, ``n_agents``), once per requested row (the same object)."""
+        ``action_mode``, ``num_swarms``, ``n_agents``, ``own_obs_dim``, ``global_state``), once per
+        requested row (the same object)."""
         value = self._lookup(attr_name)
         return [value] * len(self._rows(indices))
 
