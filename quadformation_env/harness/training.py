@@ -23,6 +23,10 @@ The setup
   residual and the exploration noise small.
 * Pure PPO (``action_mode="wrench"``) flies thrust and torques directly at the scenario's
   ``control_dt`` (2 ms in ``"paper"``: 30 000 agent steps per 60 s episode).
+* ``algo`` picks the learner (:mod:`quadformation_env.harness.marl`): ``"ippo"`` (SB3 PPO, the
+  default), ``"mappo"`` (the adapter appends the agent-relative global state to each row for a
+  centralised critic; the actor reads the own observation) or ``"ppo_lagrangian"`` (a cost
+  critic and a dual-ascent multiplier on :attr:`TrainConfig.cost_budget`).
 
 What a run folder holds
 =======================
