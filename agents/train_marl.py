@@ -2,7 +2,7 @@
 
     python agents/train_marl.py --algo ippo --seed 0 --out runs/ippo_paper_s0
     python agents/train_marl.py --algo mappo --seed 0 --out runs/mappo_paper_s0
-    python agents/train_marl.py --algo ppo_lagrangian --cost-budget 10 --seed 0 --out runs/ppolag_paper_s0
+    python agents/train_marl.py --algo ppo_lagrangian --cost-budget 30 --seed 0 --out runs/ppolag_paper_s0
     python agents/train_marl.py --out runs/ippo_paper_s0 --timesteps 3e6 --resume
 
 Every learner shares one actor over the agents, which acts on the agent's own observation

@@ -210,7 +210,7 @@ def _lagrangian_class():
 
         policy_aliases = {"MlpPolicy": cost_policy}
 
-        def __init__(self, policy, env, *, cost_budget: float = 10.0, lagrangian_lr: float = 0.02,
+        def __init__(self, policy, env, *, cost_budget: float = 30.0, lagrangian_lr: float = 0.002,
                      lagrangian_init: float = 0.0, cost_key: str = "cost", **kwargs) -> None:
             if not (math.isfinite(lagrangian_init) and lagrangian_init >= 0):
                 raise ValueError(f"lagrangian_init must be >= 0, got {lagrangian_init!r}")

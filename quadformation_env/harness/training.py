@@ -140,13 +140,13 @@ class TrainConfig:
     critic on the agent's own observation), ``"mappo"`` (a centralised critic on the swarm's
     agent-relative global state, the actor on the own observation) or ``"ppo_lagrangian"`` (PPO
     with a cost critic and a multiplier learned by dual ascent on :attr:`cost_budget`)."""
-    cost_budget: float = 10.0
+    cost_budget: float = 30.0
     """``ppo_lagrangian``: budget of the expected summed ``cost`` of one agent-episode (cost units:
     constraints violated per agent step, summed over the episode's agent steps; so it scales with
-    ``1 / agent_dt``: 10 at 100 ms is one constraint violated for 1 s of a 60 s episode)."""
-    lagrangian_lr: float = 0.02
+    ``1 / agent_dt``: 30 at 100 ms is one constraint violated for 3 s, 5 % of a 60 s episode)."""
+    lagrangian_lr: float = 0.002
     """``ppo_lagrangian``: dual-ascent step ``lambda <- max(0, lambda + lagrangian_lr (J_c - cost_budget))``
-    once per rollout."""
+    once per rollout (an episode cost 150 over the budget raises lambda by 0.3)."""
     lagrangian_init: float = 0.0
     """``ppo_lagrangian``: initial multiplier (>= 0)."""
     scenario: str = "randomized_mismatch"
