@@ -23,9 +23,15 @@ PPO-Lagrangian
 ==============
 
 Per agent row, ``c_t`` is the step's ``info["cost"]`` (the number of the four constraints
-violated during the step, 0..4; ``docs/environment.md``). The constraint is
-``J_c = E[sum_t c_t over an episode] <= cost_budget`` (per-episode, undiscounted, as
-Safety-Gymnasium's ``cost_limit``). After each rollout:
+violated during the step, 0..4; ``docs/environment.md``), plus ``termination_cost`` on the step
+that terminates the episode (a collision or an overturn; not a truncation at the time limit).
+The constraint is ``J_c = E[sum_t c_t over an episode] <= cost_budget`` (per-episode,
+undiscounted, as Safety-Gymnasium's ``cost_limit``). Safety-Gymnasium's episodes never end on
+a violation; here they do, and without the termination cost a per-episode sum is smallest
+for an episode that ends early: a pilot on ``paper`` without it learned to collide (every
+held-out episode) at a multiplier of about 20. The training harness sets ``termination_cost``
+to the episode's agent steps (one constraint violated for a whole episode).
+After each rollout:
 
 1. ``J_c`` is measured as the mean summed cost of the agent-episodes that ended in the rollout
    (none ended: ``lambda`` is left as it is);
@@ -203,6 +209,7 @@ def _lagrangian_class():
             cost_budget: Budget of the expected summed cost of one agent-episode.
             lagrangian_lr: Step size of the dual ascent on the multiplier.
             lagrangian_init: Initial multiplier (>= 0).
+            termination_cost: Cost added on a row's terminating step (not on a truncation).
             cost_key: Info key of the per-row step cost.
             **kwargs: As for SB3 ``PPO`` (``normalize_advantage`` is always off: the combined
                 advantage is built from the standardised reward advantage).
@@ -211,12 +218,14 @@ def _lagrangian_class():
         policy_aliases = {"MlpPolicy": cost_policy}
 
         def __init__(self, policy, env, *, cost_budget: float = 30.0, lagrangian_lr: float = 0.002,
-                     lagrangian_init: float = 0.0, cost_key: str = "cost", **kwargs) -> None:
+                     lagrangian_init: float = 0.0, termination_cost: float = 0.0, cost_key: str = "cost",
+                     **kwargs) -> None:
             if not (math.isfinite(lagrangian_init) and lagrangian_init >= 0):
                 raise ValueError(f"lagrangian_init must be >= 0, got {lagrangian_init!r}")
             self.cost_budget = float(cost_budget)
             self.lagrangian_lr = float(lagrangian_lr)
             self.lagrange_multiplier = float(lagrangian_init)
+            self.termination_cost = float(termination_cost)
             self.cost_key = str(cost_key)
             self.last_episode_cost = math.nan
             kwargs["normalize_advantage"] = False
@@ -265,6 +274,9 @@ def _lagrangian_class():
                     return False
                 self._update_info_buffer(infos, dones)
                 costs = np.array([float(info.get(self.cost_key, 0.0)) for info in infos])
+                for idx in np.flatnonzero(dones):
+                    if not infos[idx].get("TimeLimit.truncated", False):
+                        costs[idx] += self.termination_cost
                 self._ep_cost += costs
                 for idx in np.flatnonzero(dones):
                     ended.append(float(self._ep_cost[idx]))

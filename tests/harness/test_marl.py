@@ -108,7 +108,10 @@ def test_mappo_actor_ignores_the_other_agents_state():
 # PPO-Lagrangian: the multiplier follows the cost against the budget
 # ---------------------------------------------------------------------------------------------
 class _CostlyEnv(gym.Env):
-    """A 1-D toy: zero reward, ``info["cost"] = 1`` every step, episodes of 5 steps (terminated)."""
+    """A 1-D toy: zero reward, ``info["cost"] = 1`` every step, episodes of 5 steps (terminated, or
+    truncated with ``truncate``)."""
+
+    truncate = False
 
     observation_space = gym.spaces.Box(-1.0, 1.0, (1,), np.float32)
     action_space = gym.spaces.Box(-1.0, 1.0, (1,), np.float32)
@@ -120,10 +123,16 @@ class _CostlyEnv(gym.Env):
 
     def step(self, action):
         self.t += 1
-        return np.zeros(1, np.float32), 0.0, self.t >= 5, False, {"cost": 1.0}
+        end = self.t >= 5
+        return np.zeros(1, np.float32), 0.0, end and not self.truncate, end and self.truncate, {"cost": 1.0}
 
 
-def _multipliers(budget: float, init: float, lr: float, rollouts: int = 4) -> list[float]:
+class _TruncatedCostlyEnv(_CostlyEnv):
+    truncate = True
+
+
+def _multipliers(budget: float, init: float, lr: float, rollouts: int = 4, env_class=_CostlyEnv,
+                 termination_cost: float = 0.0) -> list[float]:
     from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.vec_env import DummyVecEnv
 
@@ -136,9 +145,10 @@ def _multipliers(budget: float, init: float, lr: float, rollouts: int = 4) -> li
         def _on_rollout_end(self) -> None:
             seen.append(self.model.lagrange_multiplier)
 
-    env = DummyVecEnv([_CostlyEnv, _CostlyEnv])
+    env = DummyVecEnv([env_class, env_class])
     model = PPOLagrangian("MlpPolicy", env, n_steps=10, batch_size=10, n_epochs=1, cost_budget=budget,
-                          lagrangian_lr=lr, lagrangian_init=init, seed=0, policy_kwargs={"net_arch": [8]})
+                          lagrangian_lr=lr, lagrangian_init=init, termination_cost=termination_cost, seed=0,
+                          policy_kwargs={"net_arch": [8]})
     model.learn(total_timesteps=rollouts * 20, callback=Record())
     return [init, *seen]
 
@@ -154,6 +164,11 @@ def test_multiplier_rises_above_the_budget_and_falls_below_it():
     np.testing.assert_allclose(down, [1.0, 0.7, 0.4, 0.1, 0.0], atol=1e-9)
     flat = _multipliers(budget=5.0, init=0.3, lr=0.1)
     np.testing.assert_allclose(flat, 0.3, rtol=1e-12)
+    # A terminated episode adds termination_cost (5 + 10 = 15 > 8); a truncated one does not (5 < 8).
+    up = _multipliers(budget=8.0, init=0.0, lr=0.1, termination_cost=10.0)
+    np.testing.assert_allclose(np.diff(up), 0.1 * (15.0 - 8.0), rtol=1e-9)
+    down = _multipliers(budget=8.0, init=1.0, lr=0.1, termination_cost=10.0, env_class=_TruncatedCostlyEnv)
+    np.testing.assert_allclose(down, [1.0, 0.7, 0.4, 0.1, 0.0], atol=1e-9)
 
 
 def test_cost_critic_learns_the_cost_return():
@@ -201,6 +216,7 @@ def test_learner_smoke_run_writes_reloads_flies_and_resumes(algo, tmp_path):
         assert model.observation_space.shape[0] == model.policy.actor_obs_dim + central_state_dim(3)
     if algo == "ppo_lagrangian":
         lam = model.lagrange_multiplier
+        assert model.termination_cost == 30.0  # None: the episode's agent steps, 3 s / 0.1 s
         assert lam > 0  # budget 0: any cost raises it
         with open(os.path.join(out, "progress.csv")) as fh:
             assert "lagrangian/multiplier" in fh.readline()
