@@ -18,7 +18,8 @@ shipped checkpoint :data:`SHIPPED_RESIDUAL`
 of the training recipe, trained over randomised mismatch), so the script works right after
 install. ``ippo``, ``mappo`` and ``ppo_lagrangian`` fly the run folders of ``agents/train_marl.py``
 given by ``--ippo-model``, ``--mappo-model`` and ``--ppo-lagrangian-model`` (without one, the
-checkpoint ``agents/checkpoints/<algo>_paper`` where one is shipped; else skipped with a note). ``--safety-off`` adds, for every residual model, a row flown with the safety layer
+checkpoint ``agents/checkpoints/<algo>_paper`` where one is shipped; else skipped with a note).
+``--safety-off`` adds, for every residual model, a row flown with the safety layer
 disabled (``SafetyLayer(enabled=False)``; same model, same seeds), label suffix ``[safety off]``.
 
 Episodes run on held-out seeds ``--seed-base, --seed-base + 1, ...`` (default 100000...),

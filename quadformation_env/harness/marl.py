@@ -70,14 +70,9 @@ from typing import Any
 
 import numpy as np
 
-__all__ = [
-    "ALGOS",
-    "CentralCriticPolicy",
-    "CostActorCriticPolicy",
-    "PPOLagrangian",
-    "algo_class",
-    "dual_update",
-]
+__all__ = ["ALGOS", "algo_class", "dual_update"]
+"""The names that import without stable-baselines3; ``CentralCriticPolicy``, ``CostActorCriticPolicy``
+and ``PPOLagrangian`` are module attributes built on first access (they subclass SB3's classes)."""
 
 ALGOS = ("ippo", "mappo", "ppo_lagrangian")
 """The learners :class:`~quadformation_env.harness.training.TrainConfig` ``algo`` names."""

@@ -297,7 +297,8 @@ def load_checkpoint(path: str, venv, device: str = "cpu"):
 
     state = verify_checkpoint(path)
     vn = VecNormalize.load(os.path.join(path, VECNORM_FILE), venv)
-    model = algo_class((state.get("config") or {}).get("algo")).load(os.path.join(path, MODEL_FILE), env=vn, device=device)
+    cls = algo_class((state.get("config") or {}).get("algo"))
+    model = cls.load(os.path.join(path, MODEL_FILE), env=vn, device=device)
     if int(model.num_timesteps) != state["num_timesteps"]:
         raise CheckpointError(f"checkpoint {path!r}: the model has {model.num_timesteps} timesteps, {STATE_FILE} says "
                               f"{state['num_timesteps']}; refusing to use it")
