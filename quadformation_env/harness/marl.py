@@ -23,14 +23,15 @@ PPO-Lagrangian
 ==============
 
 Per agent row, ``c_t`` is the step's ``info["cost"]`` (the number of the four constraints
-violated during the step, 0..4; ``docs/environment.md``), plus ``termination_cost`` on the step
-that terminates the episode (a collision or an overturn; not a truncation at the time limit).
-The constraint is ``J_c = E[sum_t c_t over an episode] <= cost_budget`` (per-episode,
-undiscounted, as Safety-Gymnasium's ``cost_limit``). Safety-Gymnasium's episodes never end on
-a violation; here they do, and without the termination cost a per-episode sum is smallest
-for an episode that ends early: a pilot on ``paper`` without it learned to collide (every
-held-out episode) at a multiplier of about 20. The training harness sets ``termination_cost``
-to the episode's agent steps (one constraint violated for a whole episode).
+violated during the step, 0..4; ``docs/environment.md``), plus, on the step that terminates
+the episode (a collision or an overturn; not a truncation at the time limit),
+``termination_cost * (episode_steps - steps taken)``: the episode is charged as if
+``termination_cost`` constraints stayed violated for the agent steps it lost. The constraint
+is ``J_c = E[sum_t c_t over an episode] <= cost_budget`` (per-episode, undiscounted, as
+Safety-Gymnasium's ``cost_limit``). Safety-Gymnasium's episodes never end on a violation;
+here they do, and without that charge a per-episode sum is smallest for an episode that ends
+early: a pilot on ``paper`` without it learned to collide (every held-out episode) at a
+multiplier of about 20.
 After each rollout:
 
 1. ``J_c`` is measured as the mean summed cost of the agent-episodes that ended in the rollout
@@ -204,7 +205,9 @@ def _lagrangian_class():
             cost_budget: Budget of the expected summed cost of one agent-episode.
             lagrangian_lr: Step size of the dual ascent on the multiplier.
             lagrangian_init: Initial multiplier (>= 0).
-            termination_cost: Cost added on a row's terminating step (not on a truncation).
+            termination_cost: Cost per agent step the episode lost, charged on a row's terminating
+                step (not on a truncation).
+            episode_steps: Agent steps of a whole episode (``None``: no charge).
             cost_key: Info key of the per-row step cost.
             **kwargs: As for SB3 ``PPO`` (``normalize_advantage`` is always off: the combined
                 advantage is built from the standardised reward advantage).
@@ -213,21 +216,22 @@ def _lagrangian_class():
         policy_aliases = {"MlpPolicy": cost_policy}
 
         def __init__(self, policy, env, *, cost_budget: float = 30.0, lagrangian_lr: float = 0.002,
-                     lagrangian_init: float = 0.0, termination_cost: float = 0.0, cost_key: str = "cost",
-                     **kwargs) -> None:
+                     lagrangian_init: float = 0.0, termination_cost: float = 0.0, episode_steps: int | None = None,
+                     cost_key: str = "cost", **kwargs) -> None:
             if not (math.isfinite(lagrangian_init) and lagrangian_init >= 0):
                 raise ValueError(f"lagrangian_init must be >= 0, got {lagrangian_init!r}")
             self.cost_budget = float(cost_budget)
             self.lagrangian_lr = float(lagrangian_lr)
             self.lagrange_multiplier = float(lagrangian_init)
             self.termination_cost = float(termination_cost)
+            self.episode_steps = None if episode_steps is None else int(episode_steps)
             self.cost_key = str(cost_key)
             self.last_episode_cost = math.nan
             kwargs["normalize_advantage"] = False
             super().__init__(policy, env, **kwargs)
 
         def _excluded_save_params(self) -> list[str]:
-            return [*super()._excluded_save_params(), "_cost_buf", "_ep_cost"]
+            return [*super()._excluded_save_params(), "_cost_buf", "_ep_cost", "_ep_steps"]
 
         def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
             state, other = super()._get_torch_save_params()
@@ -241,6 +245,7 @@ def _lagrangian_class():
             ep = getattr(self, "_ep_cost", None)
             if ep is None or ep.shape != (n_envs,):
                 self._ep_cost = np.zeros(n_envs)
+                self._ep_steps = np.zeros(n_envs, np.int64)
             return buf
 
         def collect_rollouts(self, env, callback, rollout_buffer, n_rollout_steps: int) -> bool:
@@ -269,10 +274,14 @@ def _lagrangian_class():
                     return False
                 self._update_info_buffer(infos, dones)
                 costs = np.array([float(info.get(self.cost_key, 0.0)) for info in infos])
-                for idx in np.flatnonzero(dones):
-                    if not infos[idx].get("TimeLimit.truncated", False):
-                        costs[idx] += self.termination_cost
+                self._ep_steps += 1
+                if self.episode_steps is not None and self.termination_cost:
+                    for idx in np.flatnonzero(dones):
+                        if not infos[idx].get("TimeLimit.truncated", False):
+                            lost = max(0, self.episode_steps - int(self._ep_steps[idx]))
+                            costs[idx] += self.termination_cost * lost
                 self._ep_cost += costs
+                self._ep_steps[dones] = 0
                 for idx in np.flatnonzero(dones):
                     ended.append(float(self._ep_cost[idx]))
                     self._ep_cost[idx] = 0.0

@@ -149,10 +149,10 @@ class TrainConfig:
     once per rollout (an episode cost 150 over the budget raises lambda by 0.3)."""
     lagrangian_init: float = 0.0
     """``ppo_lagrangian``: initial multiplier (>= 0)."""
-    termination_cost: float | None = None
-    """``ppo_lagrangian``: cost added on the agent step that terminates an episode (collision or
-    overturn; ``None``: the episode's agent steps ``max_steps``, one constraint violated for a whole
-    episode), so that ending an episode early never lowers its summed cost."""
+    termination_cost: float = 1.0
+    """``ppo_lagrangian``: cost per agent step an episode lost, charged on the step that terminates it
+    (collision or overturn; not the time limit): 1 charges the lost steps as if one constraint
+    stayed violated, so ending an episode early never lowers its summed cost below that."""
     scenario: str = "randomized_mismatch"
     """Registered scenario name (the default draws mass, inertia, lag and wind anew per episode)."""
     duration: float | None = None
@@ -251,8 +251,6 @@ class TrainConfig:
             raise ValueError(f"algo must be one of {ALGOS}, got {self.algo!r}")
         for name in ("cost_budget", "lagrangian_lr", "lagrangian_init", "termination_cost"):
             v = getattr(self, name)
-            if v is None and name == "termination_cost":
-                continue
             if isinstance(v, bool) or not isinstance(v, (int, float, np.floating, np.integer)) or not (
                     math.isfinite(v) and v >= 0):
                 raise ValueError(f"TrainConfig.{name} must be a finite number >= 0, got {v!r}")
@@ -444,10 +442,9 @@ def make_model(config: TrainConfig, venv):
         policy = CentralCriticPolicy
         policy_kwargs["actor_obs_dim"] = int(venv.get_attr("own_obs_dim")[0])
     elif config.algo == "ppo_lagrangian":
-        term = config.termination_cost
         extra = {"cost_budget": config.cost_budget, "lagrangian_lr": config.lagrangian_lr,
-                 "lagrangian_init": config.lagrangian_init,
-                 "termination_cost": float(venv.get_attr("max_steps")[0]) if term is None else term}
+                 "lagrangian_init": config.lagrangian_init, "termination_cost": config.termination_cost,
+                 "episode_steps": int(venv.get_attr("max_steps")[0])}
     model = algo_class(config.algo)(
         policy, venv, learning_rate=config.learning_rate, n_steps=config.n_steps, batch_size=config.batch_size,
         n_epochs=config.n_epochs, gamma=config.gamma, gae_lambda=config.gae_lambda, clip_range=config.clip_range,

@@ -132,7 +132,7 @@ class _TruncatedCostlyEnv(_CostlyEnv):
 
 
 def _multipliers(budget: float, init: float, lr: float, rollouts: int = 4, env_class=_CostlyEnv,
-                 termination_cost: float = 0.0) -> list[float]:
+                 termination_cost: float = 0.0, episode_steps: int | None = None) -> list[float]:
     from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.vec_env import DummyVecEnv
 
@@ -147,7 +147,8 @@ def _multipliers(budget: float, init: float, lr: float, rollouts: int = 4, env_c
 
     env = DummyVecEnv([env_class, env_class])
     model = PPOLagrangian("MlpPolicy", env, n_steps=10, batch_size=10, n_epochs=1, cost_budget=budget,
-                          lagrangian_lr=lr, lagrangian_init=init, termination_cost=termination_cost, seed=0,
+                          lagrangian_lr=lr, lagrangian_init=init, termination_cost=termination_cost,
+                          episode_steps=episode_steps, seed=0,
                           policy_kwargs={"net_arch": [8]})
     model.learn(total_timesteps=rollouts * 20, callback=Record())
     return [init, *seen]
@@ -164,10 +165,12 @@ def test_multiplier_rises_above_the_budget_and_falls_below_it():
     np.testing.assert_allclose(down, [1.0, 0.7, 0.4, 0.1, 0.0], atol=1e-9)
     flat = _multipliers(budget=5.0, init=0.3, lr=0.1)
     np.testing.assert_allclose(flat, 0.3, rtol=1e-12)
-    # A terminated episode adds termination_cost (5 + 10 = 15 > 8); a truncated one does not (5 < 8).
-    up = _multipliers(budget=8.0, init=0.0, lr=0.1, termination_cost=10.0)
-    np.testing.assert_allclose(np.diff(up), 0.1 * (15.0 - 8.0), rtol=1e-9)
-    down = _multipliers(budget=8.0, init=1.0, lr=0.1, termination_cost=10.0, env_class=_TruncatedCostlyEnv)
+    # A terminated episode of 5 of episode_steps = 9 is charged termination_cost for each lost step
+    # (5 + 2 * 4 = 13 > 8); a truncated one is not (5 < 8).
+    up = _multipliers(budget=8.0, init=0.0, lr=0.1, termination_cost=2.0, episode_steps=9)
+    np.testing.assert_allclose(np.diff(up), 0.1 * (13.0 - 8.0), rtol=1e-9)
+    down = _multipliers(budget=8.0, init=1.0, lr=0.1, termination_cost=2.0, episode_steps=9,
+                        env_class=_TruncatedCostlyEnv)
     np.testing.assert_allclose(down, [1.0, 0.7, 0.4, 0.1, 0.0], atol=1e-9)
 
 
@@ -216,7 +219,7 @@ def test_learner_smoke_run_writes_reloads_flies_and_resumes(algo, tmp_path):
         assert model.observation_space.shape[0] == model.policy.actor_obs_dim + central_state_dim(3)
     if algo == "ppo_lagrangian":
         lam = model.lagrange_multiplier
-        assert model.termination_cost == 30.0  # None: the episode's agent steps, 3 s / 0.1 s
+        assert (model.termination_cost, model.episode_steps) == (1.0, 30)  # 3 s / 0.1 s
         assert lam > 0  # budget 0: any cost raises it
         with open(os.path.join(out, "progress.csv")) as fh:
             assert "lagrangian/multiplier" in fh.readline()
