@@ -192,7 +192,7 @@ class SB3Actor:
     def __init__(self, model, normalizer: ObsNormalizer | None, obs_dim: int, observe_time: bool = True) -> None:
         shape = tuple(model.observation_space.shape)
         want = obs_dim - (0 if observe_time else 1)
-        self.own_dim = getattr(model.policy, "actor_obs_dim", None)
+        self.own_dim = getattr(getattr(model, "policy", None), "actor_obs_dim", None)  # MAPPO only
         if self.own_dim is not None:  # the actor's columns of [own observation, global state]
             shape = (int(self.own_dim),)
             if normalizer is not None and normalizer.mean.shape[-1] > self.own_dim:
