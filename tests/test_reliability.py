@@ -97,7 +97,7 @@ def test_other_configuration_errors(factory, pattern):
 # ----------------------------------------------------------------------------- faults
 def test_expert_near_its_domain_edges_stays_finite_and_flags():
     """A vehicle tilted to 89.9 degrees and an edge 0.1 mm inside the funnel wall: finite,
-    saturated commands (the kernel-level clamp flag is tested in test_expert_unit.py)."""
+    saturated commands (the kernel-level clamp flag is tested in tests/control/test_expert.py)."""
     from quadformation_env.control.expert import FLAG_THRUST_SAT, FLAG_TILT_SAT, FLAG_TORQUE_SAT
 
     pos = ((0.0, 0.0, 0.0), (0.3001, 0.0, 0.0), (0.15, 0.9, 0.0))

@@ -8,7 +8,7 @@ the RK4 physics steps with the constraint checks (:func:`dynamics.integrate` or
 the expert's next command (:func:`control.hosted.expert_sample`). Each of these is the one
 implementation of its part; this function only sequences them, so a fused step gives the
 same numbers, bit for bit, as calling the parts one by one from Python
-(``tests/test_performance.py`` checks it against a recorded fixture of the parts so called).
+(``tests/envs/test_fused.py`` checks it against a recorded fixture of the parts so called).
 
 The kernel also evaluates the disturbance and the target at every sample when they are of a
 compiled kind (sinusoids: ``Disturbance.sinusoids``; a ``scenarios.Target``). What stays in

@@ -2,7 +2,7 @@
 
 ``pre_soa_rollouts.npz`` was recorded by running this file with that commit's package on the
 path (``PYTHONPATH=<checkout of df9fc97> python tests/data/pre_soa_rollouts.py``);
-``tests/test_performance.py`` runs :func:`rollouts` on the current code and compares. The
+``tests/envs/test_fused.py`` runs :func:`rollouts` on the current code and compares. The
 rollouts cover the kernels whose rounding the blocked layout changes: the ideal-actuator
 RK4 with the hosted expert and sensor noise (``paper``, 15 s), the actuator/wind kernel
 (``combined_mismatch``, ``gusty_wind``), wrench mode with the sinusoidal wind, and batches of
@@ -32,7 +32,7 @@ def rollouts() -> dict[str, np.ndarray]:
     """Every rollout's states at the snapshots, its final observation and termination flags.
 
     (Rewards are left out: the reward is a function of the recorded signals, checked against
-    its definition by ``tests/test_reward.py``.)"""
+    its definition by ``tests/envs/test_signals.py``.)"""
     import quadformation_env as qf
     from quadformation_env.envs import FormationSim
 

@@ -1,4 +1,4 @@
-"""Reference rollouts for the bitwise "realism features off" test (``tests/test_realism_reference.py``).
+"""Reference rollouts for the bitwise "realism features off" test (``tests/envs/test_reference_rollouts.py``).
 
 The fixture ``reference_rollouts.npz`` beside this file was recorded with the code *before*
 the realism features (motor model, latency, randomisation, wind and gusts, pushes, sensor
@@ -9,7 +9,7 @@ With every feature off, the current code must reproduce it bit for bit.
 The expert's directional derivatives (§5.3, §7.5) were central differences then; they are
 forward mode now (``ExpertGains.derivatives``), which rounds differently. The rollouts here
 therefore ask for ``derivatives="central"``, the implementation the fixture was recorded with;
-``tests/test_expert_closed_loop.py`` checks that the two fly the same trajectories to
+``tests/control/test_expert_closed_loop.py`` checks that the two fly the same trajectories to
 floating-point tolerance.
 
 Re-record only when a change of the *defaults* is intended (and say so in the commit)::
@@ -18,7 +18,7 @@ Re-record only when a change of the *defaults* is intended (and say so in the co
 
 Each rollout returns a dict of arrays: global states (``env.state()``), observations
 (float32) and a few info arrays, subsampled every ``EVERY`` steps plus the last one. Rewards
-are not recorded: they are a function of these signals that ``tests/test_reward.py`` checks
+are not recorded: they are a function of these signals that ``tests/envs/test_signals.py`` checks
 against the definition of ``RewardWeights``.
 """
 

@@ -353,7 +353,7 @@ def test_trajectories_agree_with_the_implementation_before_the_structure_of_arra
     import os
     import sys
 
-    sys.path.insert(0, os.path.join(os.path.dirname(__file__), "data"))
+    sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "data"))
     import pre_soa_rollouts as pre
 
     ref = np.load(pre.FIXTURE)

@@ -12,7 +12,7 @@ rotation matrix algebraically instead of through ``asin``/``atan2``, and the tar
 evaluated by a compiled function: the same equations, rounded differently. The rollouts must
 therefore agree to floating-point tolerance: ``1e-9`` relative (the largest deviation
 measured, 8e-11, is in the closed loop of the expert with random residual actions), while the
-float32 observations, the 0/1 costs and termination match exactly. ``tests/test_performance.py``
+float32 observations, the 0/1 costs and termination match exactly. ``tests/envs/test_fused.py``
 checks bit for bit that the fused step kernel equals its parts called one by one.
 """
 
@@ -26,7 +26,7 @@ import pytest
 
 import quadformation_env as qf
 
-sys.path.insert(0, os.path.join(os.path.dirname(__file__), "data"))
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "data"))
 import reference_rollouts as rr  # noqa: E402
 
 

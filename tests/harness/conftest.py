@@ -1,6 +1,0 @@
-"""The tests of :mod:`quadformation_env.harness`; ``tests/`` on the path for its shared helpers."""
-
-import os
-import sys
-
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
