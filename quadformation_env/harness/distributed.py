@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import os
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
@@ -198,15 +198,9 @@ def evaluate(policies, scenario="paper", seeds: Sequence[int] = (), duration: fl
     ``steady_window`` and scenario overrides, as for the local function (no ``on_step``).
     """
     from ..scenarios import make_scenario
-    from .rl_eval import STEADY_WINDOW, EvalResult, common_metric_dt
+    from .rl_eval import STEADY_WINDOW, EvalResult, common_metric_dt, policy_dict
 
-    if not isinstance(policies, Mapping):
-        specs = list(policies)
-        policies = {s.label: s for s in specs}
-        if len(policies) != len(specs):
-            raise ValueError("policy labels must be distinct; pass a dict name -> spec")
-    if not policies:
-        raise ValueError("no policies to evaluate")
+    policies = policy_dict(policies)
     seeds = tuple(int(s) for s in seeds)
     if metric_dt is None:
         metric_dt = common_metric_dt(policies.values())

@@ -194,9 +194,35 @@ def _lagrangian_class():
     import torch as th
     from gymnasium import spaces
     from stable_baselines3 import PPO
+    from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.utils import obs_as_tensor
 
     _, cost_policy = _policy_classes()
+
+    class _CostRecorder(BaseCallback):
+        """The PPOLagrangian's part of a rollout, run by SB3's loop around the training's own
+        callback ``inner``: each step's costs (``_step_costs``) before ``inner``'s step, and the
+        rollout's end (``_end_rollout``) before ``inner``'s."""
+
+        def __init__(self, algo, buf, inner) -> None:
+            super().__init__()
+            self.algo, self.buf, self.inner = algo, buf, inner
+            algo._ended = []
+            self.init_callback(algo)
+
+        def update_child_locals(self, locals_) -> None:
+            self.inner.update_locals(locals_)
+
+        def _on_rollout_start(self) -> None:
+            self.inner.on_rollout_start()
+
+        def _on_step(self) -> bool:
+            self.algo._step_costs(self.buf, self.locals["infos"], self.locals["dones"])
+            return self.inner.on_step()
+
+        def _on_rollout_end(self) -> None:
+            self.algo._end_rollout(self.buf, self.locals["new_obs"], self.locals["dones"])
+            self.inner.on_rollout_end()
 
     class PPOLagrangian(PPO):
         """PPO-Lagrangian (module docstring): SB3 ``PPO`` with a cost critic and a learned multiplier.
@@ -231,7 +257,7 @@ def _lagrangian_class():
             super().__init__(policy, env, **kwargs)
 
         def _excluded_save_params(self) -> list[str]:
-            return [*super()._excluded_save_params(), "_cost_buf", "_ep_cost", "_ep_steps"]
+            return [*super()._excluded_save_params(), "_cost_buf", "_ep_cost", "_ep_steps", "_ended"]
 
         def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
             state, other = super()._get_torch_save_params()
@@ -249,78 +275,58 @@ def _lagrangian_class():
             return buf
 
         def collect_rollouts(self, env, callback, rollout_buffer, n_rollout_steps: int) -> bool:
-            """SB3's ``OnPolicyAlgorithm.collect_rollouts`` (Box actions, no gSDE) with the step costs,
-            their values, the dual update and the combined advantage."""
-            assert self._last_obs is not None, "No previous observation was provided"
+            """SB3's ``OnPolicyAlgorithm.collect_rollouts`` with a :class:`_CostRecorder` first among
+            the callbacks: it takes each step's costs from the infos, and at the rollout's end the
+            cost values, the dual update and the combined advantage."""
             if not isinstance(self.action_space, spaces.Box) or self.use_sde:
                 raise NotImplementedError("PPOLagrangian supports Box actions without gSDE")
-            self.policy.set_training_mode(False)
-            buf = self._cost_arrays(n_rollout_steps, env.num_envs)
-            ended: list[float] = []
-            n_steps = 0
-            rollout_buffer.reset()
-            callback.on_rollout_start()
-            while n_steps < n_rollout_steps:
-                with th.no_grad():
-                    obs_tensor = obs_as_tensor(self._last_obs, self.device)
-                    actions, values, log_probs = self.policy(obs_tensor)
-                    cost_values = self.policy.predict_cost_values(obs_tensor)
-                actions = actions.cpu().numpy()
-                clipped = np.clip(actions, self.action_space.low, self.action_space.high)
-                new_obs, rewards, dones, infos = env.step(clipped)
-                self.num_timesteps += env.num_envs
-                callback.update_locals(locals())
-                if not callback.on_step():
-                    return False
-                self._update_info_buffer(infos, dones)
-                costs = np.array([float(info.get(self.cost_key, 0.0)) for info in infos])
-                self._ep_steps += 1
-                if self.episode_steps is not None and self.termination_cost:
-                    for idx in np.flatnonzero(dones):
-                        if not infos[idx].get("TimeLimit.truncated", False):
-                            lost = max(0, self.episode_steps - int(self._ep_steps[idx]))
-                            costs[idx] += self.termination_cost * lost
-                self._ep_cost += costs
-                self._ep_steps[dones] = 0
+            recorder = _CostRecorder(self, self._cost_arrays(n_rollout_steps, env.num_envs), callback)
+            return super().collect_rollouts(env, recorder, rollout_buffer, n_rollout_steps)
+
+        def _step_costs(self, buf, infos, dones) -> None:
+            """The step's costs (with the termination charge and the truncation bootstrap) into
+            ``buf`` at the rollout buffer's position; the ended agent-episodes' costs into
+            ``self._ended``."""
+            costs = np.array([float(info.get(self.cost_key, 0.0)) for info in infos])
+            self._ep_steps += 1
+            if self.episode_steps is not None and self.termination_cost:
                 for idx in np.flatnonzero(dones):
-                    ended.append(float(self._ep_cost[idx]))
-                    self._ep_cost[idx] = 0.0
-                    if infos[idx].get("terminal_observation") is not None and infos[idx].get(
-                            "TimeLimit.truncated", False):
-                        terminal_obs = self.policy.obs_to_tensor(infos[idx]["terminal_observation"])[0]
-                        with th.no_grad():
-                            rewards[idx] += self.gamma * self.policy.predict_values(terminal_obs)[0].item()
-                            costs[idx] += self.gamma * self.policy.predict_cost_values(terminal_obs)[0].item()
-                pos = rollout_buffer.pos
-                buf["costs"][pos] = costs
-                buf["values"][pos] = cost_values.cpu().numpy().reshape(-1)
-                rollout_buffer.add(self._last_obs, actions, rewards, self._last_episode_starts, values, log_probs)
-                self._last_obs = new_obs
-                self._last_episode_starts = dones
-                n_steps += 1
+                    if not infos[idx].get("TimeLimit.truncated", False):
+                        costs[idx] += self.termination_cost * max(0, self.episode_steps - int(self._ep_steps[idx]))
+            self._ep_cost += costs
+            self._ep_steps[dones] = 0
+            for idx in np.flatnonzero(dones):
+                self._ended.append(float(self._ep_cost[idx]))
+                self._ep_cost[idx] = 0.0
+                if infos[idx].get("terminal_observation") is not None and infos[idx].get("TimeLimit.truncated", False):
+                    terminal_obs = self.policy.obs_to_tensor(infos[idx]["terminal_observation"])[0]
+                    with th.no_grad():
+                        costs[idx] += self.gamma * self.policy.predict_cost_values(terminal_obs)[0].item()
+            buf["costs"][self.rollout_buffer.pos] = costs
+
+        def _end_rollout(self, buf, new_obs, dones) -> None:
+            """Cost values of the rollout's observations, the cost GAE, the dual update and the
+            combined advantage ``(A_r - lambda A_c) / (1 + lambda)`` into the rollout buffer."""
+            rb = self.rollout_buffer
             with th.no_grad():
-                last_obs = obs_as_tensor(new_obs, self.device)
-                values = self.policy.predict_values(last_obs)
-                last_cost = self.policy.predict_cost_values(last_obs).cpu().numpy().reshape(-1)
-            rollout_buffer.compute_returns_and_advantage(last_values=values, dones=dones)
-            self._cost_gae(rollout_buffer, buf, last_cost, dones)
-            if ended:
-                self.last_episode_cost = float(np.mean(ended))
+                obs = obs_as_tensor(rb.observations.reshape(-1, *self.observation_space.shape), self.device)
+                buf["values"][:] = self.policy.predict_cost_values(obs).cpu().numpy().reshape(buf["values"].shape)
+                last = obs_as_tensor(new_obs, self.device)
+                last_cost = self.policy.predict_cost_values(last).cpu().numpy().reshape(-1)
+            self._cost_gae(rb, buf, last_cost, dones)
+            if self._ended:
+                self.last_episode_cost = float(np.mean(self._ended))
                 self.lagrange_multiplier = dual_update(self.lagrange_multiplier, self.last_episode_cost,
                                                        self.cost_budget, self.lagrangian_lr)
             lam = self.lagrange_multiplier
-            adv_r = rollout_buffer.advantages
-            adv_r = (adv_r - adv_r.mean()) / (adv_r.std() + 1e-8)
+            adv_r = (rb.advantages - rb.advantages.mean()) / (rb.advantages.std() + 1e-8)
             adv_c = buf["adv"] - buf["adv"].mean()
-            rollout_buffer.advantages = ((adv_r - lam * adv_c) / (1.0 + lam)).astype(np.float32)
+            rb.advantages = ((adv_r - lam * adv_c) / (1.0 + lam)).astype(np.float32)
             self.logger.record("lagrangian/multiplier", lam)
             self.logger.record("lagrangian/budget", self.cost_budget)
-            self.logger.record("lagrangian/episodes", len(ended))
-            if ended:
+            self.logger.record("lagrangian/episodes", len(self._ended))
+            if self._ended:
                 self.logger.record("lagrangian/episode_cost", self.last_episode_cost)
-            callback.update_locals(locals())
-            callback.on_rollout_end()
-            return True
 
         def _cost_gae(self, rollout_buffer, buf, last_values: np.ndarray, dones: np.ndarray) -> None:
             """GAE of the costs into ``buf["adv"]`` and ``buf["returns"]`` (SB3's recursion)."""

@@ -363,6 +363,19 @@ def common_metric_dt(specs) -> float:
     return dt
 
 
+def policy_dict(policies) -> dict[str, PolicySpec]:
+    """``policies`` (a dict name -> spec, or specs named by their labels) as a non-empty dict;
+    ``ValueError`` for two specs with one label or none at all."""
+    if not isinstance(policies, Mapping):
+        specs = list(policies)
+        policies = {s.label: s for s in specs}
+        if len(policies) != len(specs):
+            raise ValueError("policy labels must be distinct; pass a dict name -> spec")
+    if not policies:
+        raise ValueError("no policies to evaluate")
+    return dict(policies)
+
+
 def evaluate(policies: Mapping[str, PolicySpec] | Sequence[PolicySpec], scenario="paper",
              seeds: Sequence[int] = SELECTION_SEEDS, duration: float | None = None, *,
              metric_dt: float | None = None,
@@ -383,13 +396,7 @@ def evaluate(policies: Mapping[str, PolicySpec] | Sequence[PolicySpec], scenario
         on_step: Called as ``on_step(name, t, t_end)`` after every agent step of each policy (s).
         **scenario_overrides: Scenario fields for every policy's env.
     """
-    if not isinstance(policies, Mapping):
-        specs = list(policies)
-        policies = {s.label: s for s in specs}
-        if len(policies) != len(specs):
-            raise ValueError("policy labels must be distinct; pass a dict name -> spec")
-    if not policies:
-        raise ValueError("no policies to evaluate")
+    policies = policy_dict(policies)
     if metric_dt is None:
         metric_dt = common_metric_dt(policies.values())
     seeds = tuple(int(s) for s in seeds)

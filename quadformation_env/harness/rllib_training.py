@@ -76,11 +76,10 @@ from .runs import (
     ObsNormalizer,
     mkdtemp,
     read_run_json,
-    remove_temporaries,
     replace_dir,
     write_json,
 )
-from .training import SELECTION_METRICS, TrainConfig, _check_resume_config
+from .training import SELECTION_METRICS, TrainConfig, open_run
 
 __all__ = ["RLLIB_FILE", "RLlibResult", "TorchActor", "build_ppo_config", "current_policy", "export_policy",
            "init_ray", "latest_rllib_checkpoint", "train_rllib"]
@@ -368,26 +367,15 @@ def train_rllib(config: TrainConfig, num_env_runners: int = 1, *, resume: bool =
     import ray
 
     c = config
-    os.makedirs(c.out_dir, exist_ok=True)
     cfg_path = os.path.join(c.out_dir, CONFIG_FILE)
     t_start = time.perf_counter()
-    ckpt = None
+    ckpt = open_run(c, resume, latest_rllib_checkpoint, "checkpoints/iter_<k>")
     if resume:
-        if not os.path.isfile(cfg_path):
-            raise FileNotFoundError(f"nothing to resume in {c.out_dir!r}: no {CONFIG_FILE}")
-        _check_resume_config(read_run_json(cfg_path, dict), c)
-        remove_temporaries(c.out_dir)
-        ckpt = latest_rllib_checkpoint(c.out_dir)
-        if ckpt is None:
-            raise FileNotFoundError(f"nothing to resume in {c.out_dir!r}: no checkpoints/iter_<k>")
         state = read_run_json(os.path.join(ckpt, STATE_FILE), dict)
         saved = read_run_json(os.path.join(c.out_dir, RLLIB_FILE), dict)
         if int(saved["num_env_runners"]) != int(num_env_runners):
             log(f"note: the run was started with {saved['num_env_runners']} env runners, continuing with "
                 f"{num_env_runners}")
-    elif os.path.exists(cfg_path) or latest_rllib_checkpoint(c.out_dir) is not None:
-        raise FileExistsError(f"{c.out_dir!r} already holds a run; pass resume=True (--resume) to continue it "
-                              "or choose another out_dir")
     write_json(c.to_dict(), cfg_path)
     write_json({"num_env_runners": int(num_env_runners), "ray": ray.__version__,
                 "swarms_per_runner": _swarms_per_runner(c, num_env_runners)}, os.path.join(c.out_dir, RLLIB_FILE))

@@ -69,6 +69,7 @@ import os
 import shutil
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -771,6 +772,32 @@ def _check_resume_config(saved: dict, config: TrainConfig) -> None:
                          f"{sorted(RESUMABLE_FIELDS)} may change")
 
 
+def open_run(config: TrainConfig, resume: bool, latest: Callable[[str], str | None], pattern: str) -> str | None:
+    """Check ``config.out_dir`` for a new run or a resume; the checkpoint to resume from, or None.
+
+    A new run needs a folder without a run (``FileExistsError`` otherwise). A resume needs the
+    run's ``config.json`` (its configuration may differ only in :data:`RESUMABLE_FIELDS`,
+    ``ValueError`` otherwise) and a checkpoint, the newest by ``latest(out_dir)``
+    (``FileNotFoundError`` naming ``pattern`` when there is none); unfinished temporaries are
+    removed first. Shared by the SB3 and the RLlib training loops.
+    """
+    os.makedirs(config.out_dir, exist_ok=True)
+    cfg_path = os.path.join(config.out_dir, CONFIG_FILE)
+    if not resume:
+        if os.path.exists(cfg_path) or latest(config.out_dir) is not None:
+            raise FileExistsError(f"{config.out_dir!r} already holds a run; pass resume=True (--resume) to continue "
+                                  "it or choose another out_dir")
+        return None
+    if not os.path.isfile(cfg_path):
+        raise FileNotFoundError(f"nothing to resume in {config.out_dir!r}: no {CONFIG_FILE}")
+    _check_resume_config(read_run_json(cfg_path, dict), config)
+    remove_temporaries(config.out_dir)
+    ckpt = latest(config.out_dir)
+    if ckpt is None:
+        raise FileNotFoundError(f"nothing to resume in {config.out_dir!r}: no {pattern}")
+    return ckpt
+
+
 def _resume_seed(seed: int, steps: int) -> int:
     """A fresh, reproducible seed for the env and torch after a resume at ``steps``."""
     return int(np.random.SeedSequence([int(seed), int(steps)]).generate_state(1, np.uint32)[0])
@@ -797,18 +824,10 @@ def train(config: TrainConfig, resume: bool = False) -> TrainResult:
     import torch
 
     c = config
-    os.makedirs(c.out_dir, exist_ok=True)
     cfg_path = os.path.join(c.out_dir, CONFIG_FILE)
     t_start = time.perf_counter()
-
+    ckpt = open_run(c, resume, latest_checkpoint, "checkpoints/step_<n>")
     if resume:
-        if not os.path.isfile(cfg_path):
-            raise FileNotFoundError(f"nothing to resume in {c.out_dir!r}: no {CONFIG_FILE}")
-        _check_resume_config(read_run_json(cfg_path, dict), c)
-        remove_temporaries(c.out_dir)
-        ckpt = latest_checkpoint(c.out_dir)
-        if ckpt is None:
-            raise FileNotFoundError(f"nothing to resume in {c.out_dir!r}: no checkpoints/step_<n>")
         start_steps = verify_checkpoint(ckpt)["num_timesteps"]  # before building or writing anything
         write_json(c.to_dict(), cfg_path)  # the resumable fields as now run (e.g. a longer timesteps)
         seed = _resume_seed(c.seed, start_steps)
@@ -830,9 +849,6 @@ def train(config: TrainConfig, resume: bool = False) -> TrainResult:
             evaluations = [e for e in read_run_json(ev_path, list) if e["timesteps"] <= start_steps]
         logger = _make_logger(c, keep_until=start_steps)
     else:
-        if os.path.exists(cfg_path) or latest_checkpoint(c.out_dir) is not None:
-            raise FileExistsError(f"{c.out_dir!r} already holds a run; pass resume=True (--resume) to continue it "
-                                  "or choose another out_dir")
         write_json(c.to_dict(), cfg_path)
         start_steps = 0
         _set_threads(c)

@@ -46,7 +46,6 @@ def agent_relative_state(state: np.ndarray, n: int) -> np.ndarray:
     pos = veh[..., 0:3]  # (B, N, 3)
     order = (np.arange(n)[:, None] + np.arange(n)[None, :]) % n  # order[i, k] = (i + k) mod N
     rolled = veh[:, order]  # (B, N_i, N_k, 18)
-    rolled = rolled.copy()
     rolled[..., 0:3] -= pos[:, :, None, :]
     out = np.empty((b, n, central_state_dim(n)), dtype=np.float32)
     out[..., : 18 * n] = rolled.reshape(b, n, 18 * n)
