@@ -26,6 +26,7 @@ Sampling and time conventions (both functions):
 from __future__ import annotations
 
 import time
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -34,10 +35,12 @@ import numpy as np
 from ..control import expert as _ex
 from ..control.policy import ExpertPolicy
 from ..dynamics import GRAVITY, action_to_wrench, rotation_to_euler_zyx
-from ..envs import parallel_env, vector_env
+from ..envs import parallel_env
 from ..envs.parallel import warm_up
 from ..scenarios import CONSTRAINT_NAMES, InitialState, make_scenario
 from .metrics import EPS_T, SETTLE_TOL, edge_labels, pair_min_distance, settle_time, wrap_angle
+from .policies import expert_spec
+from .rollout import record
 from .runs import json_float
 
 __all__ = [
@@ -510,32 +513,18 @@ def _infeasible(core, margin: float) -> np.ndarray:
     return bad
 
 
-def _ensure_feasible(venv, obs, mask, margin, max_tries, counts=None):
-    """Redraw (from each swarm's own generator) the swarms in ``mask`` whose state is infeasible."""
-    for _ in range(max_tries):
-        bad = _infeasible(venv.core, margin) & mask
-        if not bad.any():
-            return obs
-        if counts is not None:
-            counts += bad
-        obs, _ = venv.reset(options={"reset_mask": bad})
-    raise RuntimeError(
-        f"no feasible initial state after {max_tries} draws; reduce position_jitter (the funnel's upper wall at "
-        "t = 0 is sqrt(d^2 + U0) and its lower wall sqrt(d^2 - L0))"
-    )
-
-
 def monte_carlo(scenario="paper", runs: int = 200, *, duration: float = 60.0, seed: int = 0,
                 position_jitter: float = 2.0, max_tilt_deg: float = 60.0, phase_range: float = np.pi,
                 feasibility_margin: float = 0.1, max_redraws: int = 1000,
                 on_step: Callable[[float, float], None] | None = None, **env_kwargs) -> MonteCarloResult:
-    """Batched Monte Carlo of the expert: one ``vector_env(num_envs=runs)``, one batched policy.
+    """Batched Monte Carlo of the expert: one :func:`~quadformation_env.harness.rollout.record` of
+    ``runs`` swarms (one batched core, one batched policy), scored at every agent step.
 
     Each swarm starts at the scenario's nominal positions plus a uniform offset in
     ``[-position_jitter, position_jitter]^3`` per vehicle, at rest, with a random upright
     attitude (tilt uniform in ``[0, max_tilt_deg]``, uniform tilt direction and yaw), a random
     disturbance phase in ``[0, phase_range)`` s and its own noise stream; swarm ``b`` is seeded
-    with ``seed + b``.
+    with ``seed + b`` (as ``vector_env(runs).reset(seed=seed)``).
 
     **Initial-state domain (resampling).** The expert is defined only inside the funnel at
     ``t = 0`` (``docs/controller.md`` §4). Draws that put an edge within ``feasibility_margin`` of a
@@ -543,8 +532,7 @@ def monte_carlo(scenario="paper", runs: int = 200, *, duration: float = 60.0, se
     from the same swarm's generator, so the sample is the jitter distribution conditioned on
     the domain; ``MonteCarloResult.resamples`` counts the rejections (with the paper's
     positions, a 2 m jitter occasionally stretches edge 1-2, 16.3 m nominal, past the 20 m
-    upper wall). Swarms that end early are autoreset by the env (NEXT_STEP); they are redrawn
-    the same way so the policy never sees an infeasible start, and their later steps are ignored.
+    upper wall).
 
     Each run stops at its first termination or truncation (the step where the flag is set);
     with ``max_steps = duration / agent_dt`` all surviving runs truncate together.
@@ -560,98 +548,54 @@ def monte_carlo(scenario="paper", runs: int = 200, *, duration: float = 60.0, se
     """
     if not (isinstance(runs, (int, np.integer)) and runs >= 1):
         raise ValueError(f"runs must be a positive integer, got {runs!r}")
-    if env_kwargs.get("action_mode", "wrench") != "wrench":
+    if env_kwargs.pop("action_mode", "wrench") != "wrench":
         raise ValueError("monte_carlo runs the expert through the wrench action; use action_mode='wrench'")
     warm = warm_up()  # first: in a process that finds no cached kernels the env's construction compiles them
     base = make_scenario(scenario)
     ini = InitialState(positions=base.initial.positions, euler=None, position_jitter=float(position_jitter),
                        random_tilt_deg=float(max_tilt_deg))
-    venv = vector_env(num_envs=int(runs), scenario=base, initial=ini, duration=float(duration),
-                      disturbance_phase_range=float(phase_range), **env_kwargs)
-    core = venv.core
-    sc = venv.scenario
-    b = core.num_swarms
-    edges = core.edges
-    ne = len(edges)
-    d_c, cos_lim = sc.constraints.collision_distance, core.cos_tilt_limit
-    leader = sc.leader
-    dt = core.agent_dt
-    t_final = core.max_steps * dt
-
-    t0 = time.perf_counter()
+    b = int(runs)
     resamples = np.zeros(b, dtype=np.int64)
-    obs, _ = venv.reset(seed=int(seed))
-    obs = _ensure_feasible(venv, obs, np.ones(b, dtype=bool), feasibility_margin, max_redraws, resamples)
-    policy = ExpertPolicy(venv)
 
-    pos0 = core.x[..., 0:3].copy()
-    b3z0 = (1.0 - 2.0 * (core.x[..., 7] ** 2 + core.x[..., 8] ** 2)).min(-1)
-    alive = np.ones(b, dtype=bool)
-    min_dist = pair_min_distance(pos0)
-    min_b3z = b3z0.copy()
-    e0 = np.abs(np.linalg.norm(pos0[:, edges[:, 0]] - pos0[:, edges[:, 1]], axis=-1) - core.edge_d)
-    last_bad = np.where(e0.max(-1) >= SETTLE_TOL, 0.0, -np.inf) if ne else np.full(b, -np.inf)
-    e20 = np.full(b, -np.inf)
-    vsteps = {k: np.zeros(b, dtype=np.int64) for k in CONSTRAINT_NAMES}
-    icpt_sum, icpt_cnt = np.zeros(b), np.zeros(b)
-    vt_sum, vt_cnt = np.zeros(b), np.zeros(b)
-    final_e = np.full((b, ne), np.nan)
-    end_time = np.full(b, np.nan)
-    reason = np.full(b, "", dtype=object)
-    window0 = t_final - 10.0 - EPS_T
+    def feasible(core, generators, obs):
+        """Redraw, each from its own generator, the swarms whose initial state is infeasible."""
+        for _ in range(max_redraws):
+            bad = _infeasible(core, feasibility_margin)
+            if not bad.any():
+                return obs
+            resamples[:] += bad
+            obs = core.reset(generators, bad)
+        raise RuntimeError(
+            f"no feasible initial state after {max_redraws} draws; reduce position_jitter (the funnel's upper wall "
+            "at t = 0 is sqrt(d^2 + U0) and its lower wall sqrt(d^2 - L0))"
+        )
 
-    while alive.any():
-        t_pre = core.t.copy()
-        act = policy(obs)
-        # Target-velocity estimate at t_k (the expert's call on the observation of t_k).
-        vt_err = np.linalg.norm(policy.diagnostics[:, leader, _ex.D_VT_HAT : _ex.D_VT_HAT + 3]
-                                - sc.target.velocity(t_pre), axis=-1)
-        win = alive & (t_pre >= window0)
-        vt_sum[win] += vt_err[win]
-        vt_cnt[win] += 1
-        obs, _, term, trunc, info = venv.step(act)
-        t = info["time"]
-        if on_step is not None:
-            on_step(float(t_pre.max()) + dt, t_final)
-        pos = core.x[..., 0:3]  # terminal states stay in place until the next step's autoreset
-        abs_e = (np.abs(np.linalg.norm(pos[:, edges[:, 0]] - pos[:, edges[:, 1]], axis=-1) - core.edge_d)
-                 if ne else np.zeros((b, 0)))
-        emax = abs_e.max(-1) if ne else np.zeros(b)
-        live = alive
-        last_bad = np.where(live & (emax >= SETTLE_TOL), t, last_bad)
-        e20 = np.where(live & (t >= 20.0 - EPS_T), np.maximum(e20, emax), e20)
-        min_dist = np.where(live, np.minimum(min_dist, info["margin_collision"].min(-1) + d_c), min_dist)
-        min_b3z = np.where(live, np.minimum(min_b3z, info["margin_overturn"].min(-1) + cos_lim), min_b3z)
-        for k in CONSTRAINT_NAMES:
-            vsteps[k] += live & (info[f"cost_{k}"] > 0).any(-1)
-        win = live & (t >= window0)
-        icpt_sum[win] += info["interception_error"][win]
-        icpt_cnt[win] += 1
-        done = live & (term | trunc)
-        if done.any():
-            idx = np.flatnonzero(done)
-            final_e[idx] = (np.linalg.norm(pos[idx][:, edges[:, 0]] - pos[idx][:, edges[:, 1]], axis=-1)
-                            - core.edge_d)
-            end_time[idx] = t[idx]
-            reason[idx] = [r if r else "truncated" for r in info["termination_reason"][idx]]
-            alive = alive & ~done
-        # Swarms that ended at the previous step were autoreset by this step: keep them feasible.
-        fresh = ~alive & (core.t == 0.0)
-        if fresh.any() and alive.any():
-            obs = _ensure_feasible(venv, obs, fresh, feasibility_margin, max_redraws)
-    wall = time.perf_counter() - t0
-
-    violated = {k: v > 0 for k, v in vsteps.items()}
+    rec = record(expert_spec(), base, range(int(seed), int(seed) + b), float(duration), metric_dt=None,
+                 prepare=feasible, on_step=on_step, initial=ini, disturbance_phase_range=float(phase_range),
+                 **env_kwargs)
+    sc, edges = rec.scenario, rec.edges
+    t, dt, t_final = rec.t, float(rec.t[1]), rec.t_end
+    emax = np.where(np.isfinite(rec.edge_max), rec.edge_max, -np.inf)  # (T, S), -inf after an episode ended
+    post = np.arange(len(t)) >= 1  # the states after a step (t = 0 is the initial state)
+    last_bad = np.where(emax >= SETTLE_TOL, t[:, None], -np.inf).max(0)
+    late = (post & (t >= 20.0 - EPS_T))[:, None]
+    e20 = np.where(late, emax, -np.inf).max(0)
+    window = t >= t_final - 10.0 - EPS_T
+    with np.errstate(invalid="ignore"), warnings.catch_warnings():  # no sample in the window: NaN
+        warnings.simplefilter("ignore", RuntimeWarning)
+        icpt = np.nanmean(np.where((post & window)[:, None], rec.interception, np.nan), axis=0)
+        vt = np.nanmean(np.where(window[:, None], rec.target_velocity_error, np.nan), axis=0)
     any_violation = np.zeros(b, dtype=bool)
-    for v in violated.values():
+    for v in rec.violated.values():
         any_violation |= v
+    end_time = rec.end_time
     settle = np.where(last_bad < 0, 0.0, last_bad + dt)
     settle = np.where(np.isclose(last_bad, end_time, atol=EPS_T, rtol=0.0), np.nan, settle)
-    final_ok = (np.abs(final_e) < SETTLE_TOL).all(-1) if ne else np.ones(b, dtype=bool)
+    final_e = rec.final_edge_error
+    final_ok = (np.abs(final_e) < SETTLE_TOL).all(-1)
+    reason = rec.termination.astype(str)
     success = (reason == "truncated") & ~any_violation & final_ok
-    with np.errstate(invalid="ignore", divide="ignore"):
-        icpt = np.where(icpt_cnt > 0, icpt_sum / np.maximum(icpt_cnt, 1), np.nan)
-        vt = np.where(vt_cnt > 0, vt_sum / np.maximum(vt_cnt, 1), np.nan)
+    d_c = sc.constraints.collision_distance
     settings = {
         "duration_s": float(duration),
         "seed": int(seed),
@@ -666,22 +610,22 @@ def monte_carlo(scenario="paper", runs: int = 200, *, duration: float = 60.0, se
     return MonteCarloResult(
         scenario=sc.name,
         settings=settings,
-        edges=edges.copy(),
+        edges=edges,
         success=success,
-        violated=violated,
-        violation_steps=vsteps,
-        termination_reason=reason.astype(str),
+        violated=rec.violated,
+        violation_steps=rec.violation_steps,
+        termination_reason=reason,
         end_time=end_time,
         settle_time=settle,
         final_edge_error=final_e,
         max_edge_error_after_20s=np.where(np.isfinite(e20), e20, np.nan),
-        min_distance=min_dist,
-        min_b3z=min_b3z,
-        min_b3z_initial=b3z0,
+        min_distance=rec.min_distance,
+        min_b3z=rec.min_b3z,
+        min_b3z_initial=rec.min_b3z_initial,
         interception_error_last10s=icpt,
         target_velocity_error_last10s=vt,
-        initial_positions=pos0,
+        initial_positions=rec.initial_positions,
         resamples=resamples,
-        wall_time=wall,
+        wall_time=rec.wall_time,
         compile_time=warm,
     )

@@ -40,6 +40,7 @@ from gymnasium.utils import seeding
 
 from .. import obs_layout as ol
 from ..control.classical import GradientFormationPolicy, GradientGains
+from ..control.expert import D_VT_HAT
 from ..control.gains import ExpertGains
 from ..control.policy import ExpertPolicy
 from ..dynamics.vehicle import GRAVITY, wrench_to_action
@@ -177,6 +178,12 @@ class _Wrapped:
 
     def act(self, obs: np.ndarray) -> np.ndarray:
         return self.policy.act(obs)
+
+    def target_velocity_estimate(self) -> np.ndarray | None:
+        """``(B, N, 3)`` m/s, the expert's target-velocity estimate of its last call (``None``: no estimator)."""
+        if not isinstance(self.policy, ExpertPolicy):
+            return None
+        return self.policy.diagnostics[..., D_VT_HAT : D_VT_HAT + 3]
 
 
 class SB3Actor:

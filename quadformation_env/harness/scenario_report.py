@@ -1,8 +1,9 @@
 """The expert across the scenario library: where it holds and where it degrades.
 
 :func:`run_scenario` flies :class:`~quadformation_env.ExpertPolicy` (wrench mode, 500 Hz) on
-``runs`` swarms of one scenario at once (one batched ``vector_env``, swarm ``b`` seeded with
-``seed + b``: its own noise, disturbance phase, plant draw and wind), and
+``runs`` swarms of one scenario at once (one batched
+:func:`~quadformation_env.harness.rollout.record`, swarm ``b`` seeded with ``seed + b``: its own
+noise, disturbance phase, plant draw and wind), and
 :func:`scenario_table` does it for every registered scenario; :func:`format_markdown`
 renders the table that ``baselines/scenario_table.py`` prints and the README shows.
 
@@ -26,15 +27,14 @@ Numpy only; deterministic for given seeds.
 from __future__ import annotations
 
 import math
-import time
 import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..control.policy import ExpertPolicy
-from ..envs import vector_env
 from ..scenarios import CONSTRAINT_NAMES, Scenario, all_scenario_names, make_scenario
+from .policies import expert_spec
+from .rollout import record
 
 __all__ = [
     "DEFAULT_DURATIONS",
@@ -134,13 +134,14 @@ class ScenarioResult:
 
 def run_scenario(scenario: str | Scenario, *, runs: int = 4, seed: int = 0, duration: float | None = None,
                  on_step=None, **env_kwargs) -> ScenarioResult:
-    """Fly the expert on ``runs`` swarms of ``scenario`` (batched) and score every run.
+    """Fly the expert on ``runs`` swarms of ``scenario`` (one :func:`~quadformation_env.harness.rollout.record`
+    at every agent step) and score every run.
 
     Args:
         scenario: Registered name or ``Scenario``. runs: Swarms ``B``. seed: Swarm ``b`` gets
             ``seed + b``. duration: Episode length, s (default: :data:`DEFAULT_DURATIONS` or
             the scenario's). on_step: Called as ``on_step(t, t_end)`` after every agent step (s).
-            **env_kwargs: More ``vector_env`` keywords / scenario overrides.
+            **env_kwargs: More ``FormationSim`` keywords / scenario overrides.
     """
     with warnings.catch_warnings():  # pyramid_ambiguous warns on construction, by design
         warnings.simplefilter("ignore")
@@ -148,66 +149,27 @@ def run_scenario(scenario: str | Scenario, *, runs: int = 4, seed: int = 0, dura
         name = sc.name
         if duration is None:
             duration = DEFAULT_DURATIONS.get(name, sc.duration)
-        venv = vector_env(int(runs), sc, duration=float(duration), **env_kwargs)
-    core = venv.core
-    b = core.num_swarms
-    edges, d = core.edges, core.edge_d
-    tol = SETTLE_FRACTION * float(d.min())
-    leader = sc.leader
-    t_half = 0.5 * core.max_steps * core.agent_dt
-    obs, _ = venv.reset(seed=int(seed))
-    policy = ExpertPolicy(venv)
-    policy(obs)  # compile outside the timing (the call at t = 0 is repeated below)
-    obs, _ = venv.reset(seed=int(seed))
-    policy.reset()
-
-    alive = np.ones(b, dtype=bool)
-    last_bad = np.zeros(b)
-    sq_sum, sq_cnt = np.zeros(b), np.zeros(b)
-    e_max = np.full(b, np.nan)
-    p0 = core.x[..., 0:3]
-    min_dist = (np.linalg.norm(p0[:, :, None] - p0[:, None], axis=-1) + 1e9 * np.eye(sc.n)).min((-1, -2))
-    icpt_sum, icpt_cnt = np.zeros(b), np.zeros(b)
-    viol = {k: np.zeros(b, dtype=bool) for k in CONSTRAINT_NAMES}
-    terminated = np.zeros(b, dtype=bool)
-    reasons = [""] * b
-    end_time = np.full(b, float(duration))
-    t0 = time.perf_counter()
-    t_end = core.max_steps * core.agent_dt
-    for step in range(core.max_steps):
-        obs, _, term, trunc, info = venv.step(policy(obs))
-        t = info["time"]
-        if on_step is not None:
-            on_step((step + 1) * core.agent_dt, t_end)
-        pos = core.x[..., 0:3]
-        err = np.abs(np.linalg.norm(pos[:, edges[:, 0]] - pos[:, edges[:, 1]], axis=-1) - d)  # (B, E)
-        bad = err.max(-1) >= tol
-        last_bad[alive & bad] = t[alive & bad]
-        late = alive & (t > t_half + 1e-9)
-        sq_sum[late] += (err[late] ** 2).mean(-1)
-        sq_cnt[late] += 1
-        e_max[late] = np.fmax(e_max[late], err[late].max(-1))
-        min_dist[alive] = np.minimum(min_dist[alive], info["margin_collision"][alive].min(-1)
-                                     + sc.constraints.collision_distance)
-        icpt = np.linalg.norm(pos[:, leader] - sc.target.position(t), axis=-1)
-        icpt_sum[late] += icpt[late]
-        icpt_cnt[late] += 1
-        for k in CONSTRAINT_NAMES:
-            viol[k] |= alive & (info[f"cost_{k}"] > 0).any(-1)
-        ended = alive & (term | trunc)
-        for i in np.flatnonzero(ended & term):
-            terminated[i] = True
-            reasons[i] = str(info["termination_reason"][i])
-            end_time[i] = t[i]
-        alive &= ~ended
-        if not alive.any():
-            break
-    wall = time.perf_counter() - t0
+        rec = record(expert_spec(), sc, range(int(seed), int(seed) + int(runs)), float(duration), metric_dt=None,
+                     on_step=on_step, **env_kwargs)
+    sc = rec.scenario
+    tol = SETTLE_FRACTION * float(np.min(sc.graph.distances))
+    t, dt = rec.t, float(rec.t[1])
+    post = (np.arange(len(t)) >= 1)[:, None]  # the states after a step
+    late = post & (t > 0.5 * rec.t_end + 1e-9)[:, None]  # the second half
+    with np.errstate(invalid="ignore"), warnings.catch_warnings():  # a run that ended in the first half: NaN
+        warnings.simplefilter("ignore", RuntimeWarning)
+        last_bad = np.where(post & (rec.edge_max >= tol), t[:, None], 0.0).max(0)
+        rms = np.sqrt(np.nanmean(np.where(late, rec.formation_rms**2, np.nan), axis=0))
+        e_max = np.nanmax(np.where(late, rec.edge_max, np.nan), axis=0)
+        icpt_mean = np.nanmean(np.where(late, rec.interception, np.nan), axis=0)
+    terminated = rec.termination != "truncated"
+    reasons = [str(r) if term else "" for r, term in zip(rec.termination, terminated, strict=True)]
+    end_time = np.where(terminated, rec.end_time, float(duration))
     settle = np.where(terminated, np.nan, last_bad)
-    settle[np.isfinite(settle) & (last_bad >= end_time - core.agent_dt - 1e-9)] = np.nan  # still unsettled at the end
-    with np.errstate(invalid="ignore", divide="ignore"):
-        rms = np.sqrt(sq_sum / sq_cnt)
-        icpt_mean = icpt_sum / icpt_cnt
+    settle[np.isfinite(settle) & (last_bad >= end_time - dt - 1e-9)] = np.nan  # still unsettled at the end
+    wall, b = rec.wall_time, rec.formation_rms.shape[1]
+    viol = rec.violated
+    min_dist = rec.min_distance
     return ScenarioResult(name, sc.n, b, float(duration), wall, settle, rms, e_max, icpt_mean, min_dist, viol,
                           terminated, reasons, end_time)
 
