@@ -336,13 +336,13 @@ def test_borrowed_arrays_share_data_and_skip_reference_counts():
     assert _views_and_refcounts(np.zeros(20), False) == (10, 10)
 
 
-def test_trajectories_agree_with_the_implementation_before_the_structure_of_arrays_kernel():
+def test_trajectories_agree_with_the_plain_kernels():
     """The blocked kernels round differently from plain ones: the RK4 kernel on blocks of vehicles
     (multiply-adds fused across what were memory round trips; ``1 / |q|`` taken once), the
     Gaussians' logarithm and the wind's sine and cosine by polynomials
     (``dynamics.elementary``, within 2 ulp of libm's), the attitude noise's rotation
-    coefficients by their series. ``tests/data/pre_soa_rollouts.npz`` holds closed-loop rollouts
-    of a plain implementation (``tests/data/pre_soa_rollouts.py``): up to 15 s with the hosted expert and
+    coefficients by their series. ``tests/data/plain_kernel_rollouts.npz`` holds closed-loop rollouts
+    of a plain implementation (``tests/data/plain_kernel_rollouts.py``): up to 15 s with the hosted expert and
     sensor noise, the actuator/wind kernel, wrench mode with the sinusoidal wind.
 
     The states stay within about 1e-13 of the plain implementation's until, in the 15 s expert run, one
@@ -354,7 +354,7 @@ def test_trajectories_agree_with_the_implementation_before_the_structure_of_arra
     import sys
 
     sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "data"))
-    import pre_soa_rollouts as pre
+    import plain_kernel_rollouts as pre
 
     ref = np.load(pre.FIXTURE)
     cur = pre.rollouts()

@@ -1,12 +1,12 @@
-"""Closed-loop rollouts of the implementation before the structure-of-arrays RK4 (commit ``df9fc97``).
+"""Closed-loop rollouts of the plain kernels: the package's RK4, noise and wind evaluated vehicle by
+vehicle with libm's elementary functions (commit ``df9fc97`` of the repository).
 
-``pre_soa_rollouts.npz`` was recorded by running this file with that commit's package on the
-path (``PYTHONPATH=<checkout of df9fc97> python tests/data/pre_soa_rollouts.py``);
-``tests/envs/test_fused.py`` runs :func:`rollouts` on the current code and compares. The
-rollouts cover the kernels whose rounding the blocked layout changes: the ideal-actuator
-RK4 with the hosted expert and sensor noise (``paper``, 15 s), the actuator/wind kernel
-(``combined_mismatch``, ``gusty_wind``), wrench mode with the sinusoidal wind, and batches of
-swarms that do not fill the kernel's blocks of vehicles.
+``plain_kernel_rollouts.npz`` holds them (``PYTHONPATH=<checkout of df9fc97> python
+tests/data/plain_kernel_rollouts.py`` writes it); ``tests/envs/test_fused.py`` runs :func:`rollouts`
+on the blocked kernels and compares. The rollouts cover what the blocked layout rounds
+differently: the ideal-actuator RK4 with the hosted expert and sensor noise (``paper``, 15 s),
+the actuator/wind kernel (``combined_mismatch``, ``gusty_wind``), wrench mode with the
+sinusoidal wind, and batches of swarms that do not fill the kernel's blocks of vehicles.
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ import os
 
 import numpy as np
 
-FIXTURE = os.path.join(os.path.dirname(os.path.abspath(__file__)), "pre_soa_rollouts.npz")
+FIXTURE = os.path.join(os.path.dirname(os.path.abspath(__file__)), "plain_kernel_rollouts.npz")
 
 # name: (scenario, action mode, swarms, agent steps, snapshot every, random action scale)
 ROLLOUTS = {
