@@ -79,7 +79,7 @@ def parse_dataclass_args(cls, argv: Sequence[str] | None = None, description: st
         default = f.default if f.default is not dataclasses.MISSING else f.default_factory()  # type: ignore[misc]
         text = str(tp)
         optional = "None" in text or "Optional" in text
-        kw: dict[str, Any] = {"default": default, "help": docs.get(f.name, ""), "dest": f.name}
+        kw: dict[str, Any] = {"default": default, "help": docs.get(f.name, "").replace("%", "%%"), "dest": f.name}
         if tp is bool:
             kw["action"] = argparse.BooleanOptionalAction
         elif "tuple" in text or "list" in text:

@@ -1,0 +1,25 @@
+"""The scripts' command lines built from their config dataclasses."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import pytest
+from _scripts import load_script
+
+from quadformation_env.harness.cli import parse_dataclass_args
+
+SCRIPTS = ["agents/evaluate.py", "agents/report_residual.py", "agents/sweep_rllib.py", "agents/train_marl.py",
+           "agents/train_ppo.py", "agents/train_residual_ppo.py", "agents/train_rllib.py"]
+
+
+@pytest.mark.parametrize("script", SCRIPTS)
+def test_every_flag_has_printable_help(script, capsys):
+    """``--help`` prints every field's flag (a help text with a ``%`` in it must not break argparse)."""
+    args = load_script(script, "script_under_test").Args
+    with pytest.raises(SystemExit) as exc:
+        parse_dataclass_args(args, ["--help"])
+    assert exc.value.code == 0
+    out = capsys.readouterr().out
+    for f in dataclasses.fields(args):
+        assert "--" + f.name.replace("_", "-") in out, f.name
