@@ -47,6 +47,7 @@ from dataclasses import dataclass
 
 from quadformation_env.control.hosted import scenario_gains
 from quadformation_env.control.safety import SafetyLayer
+from quadformation_env.envs.modes import RESIDUAL_MODES
 from quadformation_env.harness import rl_eval
 from quadformation_env.harness.cli import parse_dataclass_args
 from quadformation_env.harness.policies import (
@@ -268,6 +269,15 @@ def build_specs(args: Args, notes: list[str]) -> dict:
     return specs
 
 
+def curve_group(config: dict) -> str:
+    """The learning-curve group of a run's ``config.json``: its learner and action mode
+    (``"residual_ppo (residual_velocity)"``, ``"ippo (velocity)"``, ``"mappo (velocity)"``, ...)."""
+    mode = config.get("action_mode", "?")
+    if mode in RESIDUAL_MODES:
+        return f"residual_ppo ({mode})"
+    return f"{config.get('algo', 'ippo')} ({mode})"
+
+
 def main(args: Args) -> rl_eval.EvalResult:
     os.makedirs(args.out, exist_ok=True)
     seeds = rl_eval.held_out_seeds(args.episodes, args.seed_base)
@@ -319,8 +329,7 @@ def main(args: Args) -> rl_eval.EvalResult:
     if args.learning_curves and args.figures:
         groups: dict[str, list[str]] = {}
         for run in args.learning_curves:
-            mode = read_run_config(run).get("action_mode", "?")
-            groups.setdefault("ppo (wrench)" if mode == "wrench" else f"residual_ppo ({mode})", []).append(run)
+            groups.setdefault(curve_group(read_run_config(run)), []).append(run)
         paths["learning_curves"] = rl_eval.plot_learning_curves(groups, os.path.join(args.out, "learning_curves.png"))
     print(result.markdown())
     print("wrote " + ", ".join(sorted(paths.values())))

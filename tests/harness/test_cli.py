@@ -23,3 +23,11 @@ def test_every_flag_has_printable_help(script, capsys):
     out = capsys.readouterr().out
     for f in dataclasses.fields(args):
         assert "--" + f.name.replace("_", "-") in out, f.name
+
+
+def test_learning_curves_are_grouped_by_learner_and_mode():
+    group = load_script("agents/evaluate.py", "evaluate_under_test").curve_group
+    assert group({"algo": "ippo", "action_mode": "residual_velocity"}) == "residual_ppo (residual_velocity)"
+    assert group({"algo": "ippo", "action_mode": "velocity"}) == "ippo (velocity)"
+    assert group({"algo": "mappo", "action_mode": "velocity"}) == "mappo (velocity)"
+    assert group({"algo": "ppo_lagrangian", "action_mode": "ctbr"}) == "ppo_lagrangian (ctbr)"
