@@ -79,7 +79,7 @@ from ..scenarios import CONSTRAINT_NAMES, make_scenario
 from .metrics import EPS_T, settle_time, t_interval, wilson_interval
 from .policies import PolicySpec, expert_spec
 from .rollout import METRIC_DT, record
-from .runs import atomic_write, to_jsonable, write_json
+from .runs import atomic_write, to_jsonable, training_record, write_json
 
 __all__ = [
     "BOOL_METRICS",
@@ -296,6 +296,18 @@ class EvalResult:
     def markdown(self) -> str:
         """A markdown table: means with 95 % intervals, rates with Wilson intervals."""
         text = markdown_table(self.summary(), self.steady_window)
+        trained = {name: training_record(pe.spec["model_dir"]) for name, pe in self.policies.items()
+                   if pe.spec.get("model_dir")}
+        if trained:
+            text += ("\n\nTraining of the learned policies (their run folders' `config.json`, `selection.json` "
+                     "and `timing.json`):\n\n")
+            text += "| policy | learner | trained on | action mode | agent-steps | selected at | wall time (s) |\n"
+            text += "|---|---|---|---|---|---|---|\n"
+            for name, r in trained.items():
+                cells = [r["algo"], r["scenario"], r["action_mode"], _steps(r["agent_steps"]),
+                         _steps(r["selected_at"]), _g(r["wall_s"])]
+                text += f"| {name} | " + " | ".join("-" if c is None else str(c) for c in cells) + " |\n"
+            text = text.rstrip("\n")
         head = (f"Scenario `{self.scenario}`, {len(self.seeds)} seeds ({self.seeds[0]}..{self.seeds[-1]}), "
                 f"{self.duration:g} s episodes, metrics sampled every {self.metric_dt * 1e3:g} ms.\n\n")
         notes = "".join(f"\n- {n}" for n in self.settings.get("notes", ()))
@@ -481,11 +493,16 @@ MAIN_COLUMNS = (
     ("formation_mean_m", "formation, whole episode (m)"),
     ("formation_ss_m", "formation, last 10 s (m)"),
     ("settle_time_s", "settle (s)"),
+    ("control_effort", "control effort (action units²)"),
     ("episode_return", "return"),
 )
 """The columns of the main table (:func:`markdown_table`); every metric is in the CSV and JSON."""
 VIOLATION_COLUMNS = tuple((f"violated_{k}", k) for k in CONSTRAINT_NAMES)
 """The columns of the violations table (episodes with at least one step of each cost)."""
+
+
+def _steps(x) -> str | None:
+    return None if x is None else f"{float(x):.3g}"
 
 
 def _g(x: float) -> str:

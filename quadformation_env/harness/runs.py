@@ -40,6 +40,7 @@ __all__ = [
     "load_model",
     "read_run_config",
     "read_run_json",
+    "training_record",
     "remove_temporaries",
     "to_jsonable",
     "verify_checkpoint",
@@ -359,6 +360,43 @@ class ObsNormalizer:
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         return np.clip((obs - self.mean) / np.sqrt(self.var + self.epsilon), -self.clip_obs,
                        self.clip_obs).astype(np.float32)
+
+
+def _find_up(model_dir: str, name: str) -> str | None:
+    """``name`` in ``model_dir`` or one or two levels up (a run, its ``best/`` or a checkpoint)."""
+    here = os.path.abspath(model_dir)
+    for cand in (here, os.path.dirname(here), os.path.dirname(os.path.dirname(here))):
+        path = os.path.join(cand, name)
+        if os.path.isfile(path):
+            return path
+    return None
+
+
+def training_record(model_dir: str | os.PathLike) -> dict[str, Any]:
+    """What training a model took: ``{"algo", "scenario", "action_mode", "selected_at", "agent_steps",
+    "wall_s"}`` from the folder's ``config.json``, ``selection.json`` (the step the selection
+    picked this policy at) and its run's ``timing.json`` (agent-steps trained and the wall time of
+    the whole run, evaluations included; ``None`` for a resumed run, whose timing covers its last
+    part); ``None`` for what a folder does not record."""
+    model_dir = os.fspath(model_dir)
+    out: dict[str, Any] = {"algo": None, "scenario": None, "action_mode": None, "selected_at": None,
+                           "agent_steps": None, "wall_s": None}
+    paths = {name: _find_up(model_dir, name) for name in (CONFIG_FILE, "selection.json", "timing.json")}
+    docs = {}
+    for name, path in paths.items():
+        if path is not None:
+            with open(path) as fh:
+                docs[name] = json.load(fh)
+    cfg = docs.get(CONFIG_FILE, {})
+    out.update({k: cfg.get(k) for k in ("algo", "scenario", "action_mode")})
+    if cfg and out["algo"] is None:  # a config.json without "algo": shared-parameter PPO, TrainConfig's default
+        out["algo"] = "ippo"
+    out["selected_at"] = docs.get("selection.json", {}).get("timesteps")
+    timing = docs.get("timing.json", {})
+    out["agent_steps"] = timing.get("end_timesteps")
+    if not timing.get("start_timesteps"):  # a resumed run's timing covers its last part only
+        out["wall_s"] = timing.get("wall_s")
+    return out
 
 
 def read_run_config(model_dir: str | os.PathLike) -> dict[str, Any]:
