@@ -57,11 +57,12 @@ def bench_physics(b: int, n: int, min_time: float, scenario=None) -> float:
     wrench = np.zeros((b, sc.n, 4))
     wrench[..., 0] = p["mass"] * qf.dynamics.GRAVITY
     dist = np.zeros((b, 2 * sc.substeps + 1, sc.n, 6))
+    pl = core.parts["plant"]
 
     def call():
         integrate(core.x, wrench, p["mass"], p["inertia"], p["inertia_inv"], dist, core.t, sc.sim_dt, sc.substeps,
-                  core.edges, core.edge_d, core.funnel, core.limits, core._min_pair, core._max_edge, core._funnel_m,
-                  core._min_b3z, core._status, False)
+                  core.edges, core.edge_d, core.funnel, core.limits, pl.min_pair, pl.max_edge, pl.funnel_margin,
+                  pl.min_b3z, pl.status, False)
 
     return rate(call, min_time) * sc.substeps * b * sc.n
 

@@ -70,13 +70,17 @@ def has_gusts(s):
     return s.gust.shape[0] > 0
 
 
-def create(num_swarms: int, n: int, samples: int, scenario, gusts: dict | None) -> DisturbanceState:
+def create(num_swarms: int, n: int, samples: int, scenario, air_velocity: np.ndarray | None = None
+           ) -> DisturbanceState:
     """The disturbance of ``scenario`` for ``num_swarms`` swarms of ``n`` vehicles and agent
     steps of ``samples`` control samples, phases zero (``FormationSim.reset`` draws them).
 
-    ``gusts``: ``None`` (no gusts) or the
-    core's ``gust``, ``wind_mean``, ``air_velocity`` ``(B, N, 3)`` and ``gust_counters`` ``(B,)``
-    arrays (referenced, not copied; :func:`dynamics.wind.advance_gusts` updates them).
+    With a wind that has gusts (``Wind.has_gusts``), the gusts' state: zero gusts, mean wind
+    and counters (``FormationSim.reset`` draws the first two), the exact discretisation of the
+    Ornstein-Uhlenbeck process over ``control_dt`` (``Wind.discretisation``), and
+    ``air_velocity``: the actuators' ``(B, N, 3)`` array (``ActuatorState.air_velocity``,
+    referenced, not copied), which :func:`dynamics.wind.advance_gusts` sets to mean + gust.
+    Otherwise the gust fields are zero-length.
     """
     b, z = num_swarms, np.zeros
     stage_offsets = np.arange(2 * scenario.substeps + 1) * (0.5 * scenario.sim_dt)
@@ -90,11 +94,15 @@ def create(num_swarms: int, n: int, samples: int, scenario, gusts: dict | None) 
         bias, freqs, cos, sin = (np.ascontiguousarray(v, dtype=np.float64) for v in sinusoids)
     values = {"phase": np.zeros(b), "stage_offsets": stage_offsets, "stage_times": z((b, samples, ts)), "table": table,
               "bias": bias, "frequencies": freqs, "cos": cos, "sin": sin}
-    if gusts is None:
+    wind = scenario.wind
+    if wind is None or not wind.has_gusts:
         values.update(gust=z((0, 0, 3)), wind_mean=z((0, 0, 3)), air_velocity=z((0, 0, 3)),
                       gust_counters=z(0, dtype=np.uint64), gust_decay=0.0, gust_spread=z(3), gust_shared=False)
     else:
-        decay, spread = scenario.wind.discretisation(scenario.control_dt)
-        values.update(gusts, gust_decay=float(decay), gust_spread=np.asarray(spread, dtype=np.float64),
-                      gust_shared=not scenario.wind.per_vehicle)
+        if air_velocity is None or air_velocity.shape != (b, n, 3):
+            raise ValueError(f"a wind with gusts needs the actuators' ({b}, {n}, 3) air_velocity array")
+        decay, spread = wind.discretisation(scenario.control_dt)
+        values.update(gust=z((b, n, 3)), wind_mean=z((b, n, 3)), air_velocity=air_velocity,
+                      gust_counters=z(b, dtype=np.uint64), gust_decay=float(decay),
+                      gust_spread=np.asarray(spread, dtype=np.float64), gust_shared=not wind.per_vehicle)
     return LAYOUT.pack(values)

@@ -40,11 +40,11 @@ evaluated on the true state after every physics step.
 
 State: the arrays the compiled step reads and writes live in the subsystem structures of
 :data:`envs.fused.PARTS` (plant, actuators, wind and disturbances, sensing, hosted expert,
-task signals, built once by their modules' ``create``; the action part, which holds the
-mode's gain and the safety layer, packed again when a setter changes them). The core's
-attributes (``x``, ``t``, ``obs``, ``keys``, ``steps``, ``produced_wrench``, ...) are those
-arrays themselves, so writing into them is what the next step sees. A part that is off is its
-empty structure.
+task signals, built once from the scenario by their modules' ``create``; the action part,
+which holds the mode's gain and the safety layer, packed again when a setter changes them),
+read through :attr:`FormationSim.parts`. The core's attributes (``x``, ``t``, ``obs``,
+``keys``, ``steps``, ``produced_wrench``, ...) are arrays of those structures themselves, so
+writing into them is what the next step sees. A part that is off is its empty structure.
 """
 
 from __future__ import annotations
@@ -52,6 +52,7 @@ from __future__ import annotations
 import inspect
 import math
 from dataclasses import dataclass
+from types import MappingProxyType
 
 import numba as nb
 import numpy as np
@@ -75,10 +76,8 @@ from ..dynamics import (
     so3_exp,
     stack_vehicles,
 )
-from ..dynamics.actuators import MODE_ROTOR, MODE_WRENCH
 from ..dynamics.vehicle import GRAVITY
-from ..dynamics.wind import AIR_DENSITY
-from ..scenarios import CONSTRAINT_NAMES, Scenario, Target, make_scenario
+from ..scenarios import CONSTRAINT_NAMES, Scenario, make_scenario
 from . import action_state, sensing_state, signal_state
 from .fused import (
     PARTS,
@@ -141,17 +140,6 @@ _MAX_STEPS = 2**62  # (int64 in the kernels)
 _RESIDUAL_SCALE = Real(0.0, optional=True)
 
 
-def _actuated(scenario: Scenario, action_mode: str) -> bool:
-    """Whether the actuator/air kernel runs: any realism option that acts on the plant is on."""
-    rnd = scenario.randomization
-    return bool(
-        scenario.motors or any(v.lag > 0 for v in scenario.vehicles) or (rnd is not None and rnd.lag is not None)
-        or scenario.actuation.latency_steps > 0 or mode_record(action_mode).actuator != MODE_WRENCH
-        or scenario.wind is not None
-        or any(v.drag_area > 0 for v in scenario.vehicles)
-    )
-
-
 CHUNK_VEHICLES = 192
 """A batch of more than ``max(1, CHUNK_VEHICLES // N)`` swarms steps chunk by chunk of that
 many (one call of the fused kernel each, :func:`envs.fused.pack_chunks`), so that a chunk's
@@ -210,6 +198,9 @@ class FormationSim:
         sample_times, sample_effort, sample_torque_peak: ``(B, M)`` per control sample of the
             last agent step: its start time (s), the mean over agents of ``|applied action|^2``
             and the largest commanded ``|tau_k|`` (N m; wrench and residual modes).
+        parts: The step state's subsystem structures by name (read-only mapping; their
+            fields are the arrays the compiled step reads and writes).
+        chunk_bounds: The ``(b0, b1)`` swarm ranges the step advances one compiled call each.
     """
 
     def __init__(
@@ -306,19 +297,13 @@ class FormationSim:
         self.terminate_on = tuple(c.terminate_on)
         self._nominal_pose()
         self._samples = (np.zeros((b, self.samples_per_step + 1)), np.zeros((b, self.samples_per_step, 2)))
-        sinusoids = scenario.disturbance.sinusoids()
-        self._dist_sinusoids = None if sinusoids is None else tuple(
-            np.ascontiguousarray(v, dtype=np.float64) for v in sinusoids)
-        self._target_compiled = scenario.target.compiled() if isinstance(scenario.target, Target) else None
-        self._thresholds = np.array([c.collision_distance, c.sensing_range, self.cos_tilt_limit])
-        w = scenario.reward
-        horizon = self.max_steps * self.agent_dt
-        self._weights = np.array([w.formation, w.target, w.control, w.cost, w.alive, w.formation_scale,
-                                  w.target_scale, self.agent_dt, w.termination_penalty(horizon)])
-        self._term_cols = np.array([CONSTRAINT_NAMES.index(k) for k in self.terminate_on], dtype=np.int64)
         self.signal_keys = SIGNAL_KEYS + (("safety_intervened", "safety_amount") if mode.safety else ())
-
-        self._setup_realism()
+        self.motors = scenario.motors
+        self.actuated = actuator_state.needed(scenario, mode.actuator)
+        self.wind = scenario.wind
+        self._gusts = scenario.wind is not None and scenario.wind.has_gusts
+        self.sensing = scenario.sensing
+        self._sensing_on = not scenario.sensing.is_off
         self._create_parts()
 
         self.expert = None
@@ -345,33 +330,28 @@ class FormationSim:
 
     def _create_parts(self) -> None:
         """The step state's persistent subsystem structures (:data:`envs.fused.PARTS` but the
-        action and the expert), and the core's attributes bound to their arrays."""
+        action and the expert), each built by its module's ``create`` from the scenario, and
+        the core's public attributes bound to their arrays (``x``, ``t``, ``phase``, ``keys``,
+        ``counters``, ``noise``, ``obs``, ``steps``, ``done``, ``produced_wrench``). With
+        actuators, ``plant`` gains the simulated actuator and air parameters
+        (:func:`dynamics.actuator_state.plant_parameters`) and the core keeps the nominal hover
+        point that :meth:`reset` restores (:func:`dynamics.actuator_state.hover_point`)."""
         sc, b, n, m = self.scenario, self.num_swarms, self.n, self.samples_per_step
         plant = plant_state.create(b, n, sc, self.plant, self.edges, self.edge_d, self.funnel, self.limits)
         self.x, self.t = plant.x, plant.t
-        self._min_pair, self._max_edge, self._funnel_m = plant.min_pair, plant.max_edge, plant.funnel_margin
-        self._min_b3z, self._status = plant.min_b3z, plant.status
         if self.actuated:
-            actuators = actuator_state.create(self._mode, self.motors, {
-                "allocation": self._alloc, "mixer": self.plant["mix"], "channel_min": self._c_lo,
-                "channel_max": self._c_hi, "lag_decay": self._lag_half, "channels": self._c_state,
-                "latency_ring": self._ring, "latency_pos": self._ring_pos, "rate_gains": self._rate_kp,
-                "nominal_inertia": self.params["inertia"], "drag_coeff": self.plant["drag_k"],
-                "air_velocity": self._air, "external_force": self._ext_force, "produced": self.produced_wrench})
+            self.plant.update(actuator_state.plant_parameters(b, sc, self.params))
+            actuators = actuator_state.create(b, n, sc, self.params, self.plant, self.mode.actuator)
+            self._hover_c, self._hover_u = actuator_state.hover_point(sc, self.params, self.mode.actuator)
+            self.produced_wrench = actuators.produced
         else:
             actuators = actuator_state.empty()
-        gusts = None if not self._gusts else {"gust": self._gust, "wind_mean": self._wind_mean,
-                                              "air_velocity": self._air, "gust_counters": self._wind_counters}
-        disturbances = disturbance_state.create(b, n, m, sc, gusts)
-        self.phase, self._tstage, self._times = disturbances.phase, disturbances.stage_offsets, disturbances.stage_times
-        self._dist = disturbances.table
+        disturbances = disturbance_state.create(b, n, m, sc, actuators.air_velocity if self._gusts else None)
+        self.phase = disturbances.phase
         sensing = sensing_state.create(b, n, sc, self.obs_dim, self.slot_nbr, self.slot_d)
         self.keys, self.counters, self.noise, self.obs = sensing.keys, sensing.counters, sensing.noise, sensing.obs
-        if self._sensing_on:
-            self._sense_ring, self._sense_pos = sensing.ring, sensing.ring_pos
-        signals = signal_state.create(b, m, self._target_compiled, self._thresholds, self._weights, self._term_cols,
-                                      self.max_steps)
-        self._tpos, self.steps, self.done = signals.target_positions, signals.steps, signals.done
+        signals = signal_state.create(b, m, sc, self.agent_dt, self.max_steps)
+        self.steps, self.done = signals.steps, signals.done
         self._parts = {"plant": plant, "actuators": actuators, "disturbances": disturbances, "sensing": sensing,
                        "signals": signals}
 
@@ -429,7 +409,7 @@ class FormationSim:
         )
         if scenario.disturbance.sinusoids() is None:  # tabulated at the stage times
             doubles += 6 * n * m * stages
-        if _actuated(scenario, action_mode):
+        if actuator_state.needed(scenario, record.actuator):
             doubles += (62 + 4 * scenario.actuation.latency_steps) * n
         if hosted:  # states, diagnostics, command buffers and a float64 observation copy
             doubles += (140 + ol.obs_dim(k)) * n
@@ -451,6 +431,45 @@ class FormationSim:
     def sample_torque_peak(self) -> np.ndarray:
         """``(B, M)`` largest commanded ``|tau_k|`` (N m) at every control sample of the last step."""
         return self._samples[1][..., 1]
+
+    @property
+    def parts(self) -> MappingProxyType:
+        """The subsystem structures of the compiled step's state, by name in
+        :data:`envs.fused.PARTS` order, as a read-only mapping over the live structures. Their
+        fields read as the arrays (or scalars) they hold; writing into an array is what the next
+        step sees (the fields of each are documented beside its ``create``):
+
+        - ``"action"`` (:class:`envs.action_state.ActionState`): the action map's kind, gain and
+          nominal limits, the safety layer and the step's scratch; packed again when
+          ``residual_scale``, ``safety``, ``chunk`` or ``threads`` change.
+        - ``"plant"`` (:class:`dynamics.plant_state.PlantState`): the states ``x`` and clocks
+          ``t``, the simulated masses and inertias, the formation geometry and the
+          integrator's constraint outputs (``min_pair``, ``max_edge``, ``funnel_margin``,
+          ``min_b3z``, ``status``).
+        - ``"actuators"`` (:class:`dynamics.actuator_state.ActuatorState`): allocation, mixer,
+          channel bounds and states, lag decay, latency ring, rate-loop gains, drag
+          coefficients, air velocity, external wind force and the produced wrench; zero-length
+          arrays unless ``actuated``.
+        - ``"disturbances"`` (:class:`dynamics.disturbance_state.DisturbanceState`): the
+          disturbance clock's ``phase`` and stage times, its table or sinusoids, and the wind
+          gusts (zero-length without gusts).
+        - ``"sensing"`` (:class:`envs.sensing_state.SensingState`): the random keys and
+          counters, the noise, the neighbour slots, the observations ``obs`` and the delay ring
+          (zero-length with ideal sensing).
+        - ``"expert"`` (:class:`control.hosted.ExpertArgs`): the hosted expert's arguments
+          (empty in the modes without one).
+        - ``"signals"`` (:class:`envs.signal_state.SignalState`): target positions over the
+          step, thresholds, reward weights (``envs.signals.W_*``), the terminating
+          constraints, ``steps``, ``max_steps`` and ``done``.
+        """
+        return MappingProxyType(self._parts)
+
+    @property
+    def chunk_bounds(self) -> list[tuple[int, int]]:
+        """The ``(b0, b1)`` swarm ranges of the chunks that :meth:`step` advances, one compiled
+        call each (one range, ``(0, B)``, when the batch fits a chunk; see :attr:`chunk`,
+        :attr:`threads`)."""
+        return [(b0, b1) for b0, b1, _ in self._chunks]
 
     @property
     def residual_scale(self) -> float:
@@ -502,73 +521,14 @@ class FormationSim:
         self._fused_arguments()
 
     # ------------------------------------------------------------------ realism
-    def _setup_realism(self) -> None:
-        """Actuator, wind and sensing state; nothing when every option is off."""
-        sc, b, n = self.scenario, self.num_swarms, self.n
-        vs = sc.vehicles
-        self.motors = sc.motors
-        lag_nom = np.array([v.lag for v in vs], dtype=np.float64)
-        drag = np.array([v.drag_area for v in vs], dtype=np.float64)
-        self.actuated = _actuated(sc, self.action_mode)
-        self.wind = sc.wind
-        self._gusts = sc.wind is not None and sc.wind.has_gusts
-        self.sensing = sc.sensing
-        self._sensing_on = not sc.sensing.is_off
-        if not self.actuated:
-            return
-
-        def bcast(a):
-            a = np.asarray(a, dtype=np.float64)
-            return np.ascontiguousarray(np.broadcast_to(a, (b,) + a.shape)).copy()
-
-        p = self.params
-        if self.motors:
-            alloc = np.stack([v.motor.allocation() for v in vs])
-            mix = np.stack([v.motor.mixer() for v in vs])
-            c_lo = np.stack([np.full(4, v.motor.omega_min**2) for v in vs])
-            c_hi = np.stack([np.full(4, v.motor.omega_max**2) for v in vs])
-        else:
-            alloc = mix = np.broadcast_to(np.eye(4), (n, 4, 4))
-            c_hi = np.concatenate([p["f_max"][0][:, None], p["tau_max"][0]], -1)
-            c_lo = np.concatenate([np.zeros((n, 1)), -p["tau_max"][0]], -1)
-        self._alloc, self._c_lo, self._c_hi = bcast(alloc), bcast(c_lo), bcast(c_hi)
-        self.plant["mix"] = bcast(mix)
-        self.plant["lag"] = bcast(lag_nom)
-        rho = sc.wind.air_density if sc.wind is not None else AIR_DENSITY
-        self.plant["drag_k"] = bcast(0.5 * rho * drag)
-        self._lag_half = np.zeros((b, n))
-        self._update_lag(np.ones(b, dtype=bool))
-        # Nominal hover: the actuators' state and the latency buffer before t = 0.
-        hover_w = np.zeros((n, 4))
-        hover_w[:, 0] = p["mass"][0] * GRAVITY
-        hover_c = np.einsum("nij,nj->ni", alloc, hover_w) if self.motors else hover_w
-        self._hover_c = np.clip(hover_c, c_lo, c_hi)
-        self._hover_u = self._hover_c if self.mode.actuator == MODE_ROTOR else hover_w
-        self._c_state = bcast(self._hover_c)
-        self._ring = np.zeros((b, n, sc.actuation.latency_steps, 4))
-        self._ring[:] = self._hover_u[None, :, None, :]
-        self._ring_pos = np.zeros(b, dtype=np.int64)
-        self._mode = self.mode.actuator
-        rl = sc.actuation.rate_loop
-        self._rate_kp = np.array(rl.kp, dtype=np.float64)
-        self._max_rate = np.array(rl.max_rate, dtype=np.float64)
-        self.produced_wrench = np.zeros((b, n, 4))
-        self._air = np.zeros((b, n, 3))
-        self._ext_force = np.zeros((b, n, 3))
-        if sc.wind is not None:
-            self._wind_mean = np.zeros((b, n, 3))
-            self._gust = np.zeros((b, n, 3))
-            self._wind_counters = np.zeros(b, dtype=np.uint64)
-            self._gust_a, self._gust_s = sc.wind.discretisation(sc.control_dt)  # (the gusts' decay and spread)
-
     def _update_lag(self, mask: np.ndarray) -> None:
-        lag = self.plant["lag"][mask]
-        with np.errstate(divide="ignore", over="ignore"):
-            half = np.where(lag > 0, np.exp(-0.5 * self.scenario.sim_dt / np.where(lag > 0, lag, 1.0)), 0.0)
-        self._lag_half[mask] = half
+        """The actuators' lag decay of the swarms in ``mask`` from their plant's lags."""
+        self._parts["actuators"].lag_decay[mask] = actuator_state.lag_decay(self.plant["lag"][mask],
+                                                                            self.scenario.sim_dt)
 
     def _reset_plant(self, bi: int, rng: np.random.Generator) -> None:
-        """Draw swarm ``bi``'s plant (model mismatch) and wind (after the base draws)."""
+        """Draw swarm ``bi``'s plant (model mismatch) and wind (after the base draws) into the
+        plant parameters and the actuator and disturbance structures."""
         sc = self.scenario
         rnd = sc.randomization
         if rnd is not None:
@@ -580,7 +540,7 @@ class FormationSim:
             self.plant["inertia_inv"][bi] = np.linalg.inv(j)
             if self.actuated:
                 if self.motors:
-                    self.plant["mix"][bi] = np.stack([
+                    self._parts["actuators"].mixer[bi] = np.stack([
                         v.motor.mixer(v.motor.k_f * fk, v.motor.k_m * fm)
                         for v, fk, fm in zip(sc.vehicles, d["k_f"], d["k_m"], strict=True)
                     ])
@@ -588,7 +548,12 @@ class FormationSim:
                     self.plant["lag"][bi] = d["lag"]
         if sc.wind is not None:
             mean, gust, force = sc.wind.draw(rng, self.n)
-            self._wind_mean[bi], self._gust[bi], self._ext_force[bi] = mean, gust, force
+            ac = self._parts["actuators"]
+            ac.external_force[bi] = force
+            ac.air_velocity[bi] = mean + gust
+            if self._gusts:  # what the step's gust update starts from
+                di = self._parts["disturbances"]
+                di.wind_mean[bi], di.gust[bi] = mean, gust
 
     # ------------------------------------------------------------------ reset
     def reset(self, rngs: list[np.random.Generator], mask: np.ndarray | None = None) -> np.ndarray:
@@ -633,15 +598,15 @@ class FormationSim:
                 self._reset_plant(bi, rng)
         if self.actuated:
             self._update_lag(mask)
-            self._c_state[mask] = self._hover_c
-            self._ring[mask] = self._hover_u[None, :, None, :]
-            self._ring_pos[mask] = 0
-            self.produced_wrench[mask] = 0.0
-            if self.wind is not None:
-                self._wind_counters[mask] = 0
-                self._air[mask] = self._wind_mean[mask] + self._gust[mask]
+            ac = self._parts["actuators"]
+            ac.channels[mask] = self._hover_c
+            ac.latency_ring[mask] = self._hover_u[None, :, None, :]
+            ac.latency_pos[mask] = 0
+            ac.produced[mask] = 0.0
+            if self._gusts:
+                self._parts["disturbances"].gust_counters[mask] = 0
         if self._sensing_on:
-            self._sense_pos[mask] = 0
+            self._parts["sensing"].ring_pos[mask] = 0
         self.t[mask] = 0.0
         self.steps[mask] = 0
         self.counters[mask] = 0
@@ -692,13 +657,15 @@ class FormationSim:
         a = self._as_actions(actions)  # clipped (and checked finite) by the kernel before anything changes
         sc, b, n, m = self.scenario, self.num_swarms, self.n, self.samples_per_step
         tk = np.empty((b, m + 1))
-        if self._dist_sinusoids is None or self._target_compiled is None:  # tabulate what the kernel cannot
-            times = self._times
-            clock_table(self.t, self.phase, sc.control_dt, self._tstage, tk, times)
-            if self._dist_sinusoids is None:
-                self._dist[...] = sc.disturbance(times.reshape(b, -1), n).reshape(self._dist.shape)
-            if self._target_compiled is None:
-                self._tpos[...] = sc.target.position(tk[:, 1:])
+        tab_dist, tab_target = self._tabulated
+        if tab_dist or tab_target:  # tabulate what the kernel cannot
+            di = self._parts["disturbances"]
+            times, table = di.stage_times, di.table
+            clock_table(self.t, self.phase, sc.control_dt, di.stage_offsets, tk, times)
+            if tab_dist:
+                table[...] = sc.disturbance(times.reshape(b, -1), n).reshape(table.shape)
+            if tab_target:
+                self._parts["signals"].target_positions[...] = sc.target.position(tk[:, 1:])
         block = np.empty((len(self.signal_keys), b, n))  # info[k] = block[c], contiguous
         sig = block.transpose(1, 2, 0)
         reward = np.empty((b, n))
@@ -709,18 +676,19 @@ class FormationSim:
         if len(self._chunks) == 1:
             bad = advance(self._chunks[0][2], a, tk, sig, reward, icpt, code, effort, terminated, truncated)
         else:  # every action checked first, so that a bad one changes nothing
-            bad = clip_actions(a, self._clipped)
+            clipped = self._parts["action"].clipped
+            bad = clip_actions(a, clipped)
             if bad < 0 and self._chunk_list is not None:  # threads > 1
                 before = nb.get_num_threads()  # the calling thread's setting, restored after
                 nb.set_num_threads(self._threads)
                 try:
-                    advance_chunks(self._chunk_list, self._chunk_bounds, self._clipped, tk, sig, reward, icpt, code,
+                    advance_chunks(self._chunk_list, self._chunk_bounds, clipped, tk, sig, reward, icpt, code,
                                    effort, terminated, truncated)
                 finally:
                     nb.set_num_threads(before)
             elif bad < 0:
                 for b0, b1, args in self._chunks:
-                    c = self._clipped[b0:b1]
+                    c = clipped[b0:b1]
                     advance(args, c, tk[b0:b1], sig[b0:b1], reward[b0:b1], icpt[b0:b1], code[b0:b1], effort[b0:b1],
                             terminated[b0:b1], truncated[b0:b1])
         self._raise_if_not_finite(a, bad)
@@ -737,8 +705,8 @@ class FormationSim:
     def __getstate__(self) -> dict:
         state = self.__dict__.copy()
         # compiled objects over this instance's arrays: packed again from their fields
-        del state["_chunks"], state["_chunk_list"], state["_action_part"]
-        state["_parts"] = {k: v.fields for k, v in self._parts.items() if k != "expert"}
+        del state["_chunks"], state["_chunk_list"]
+        state["_parts"] = {k: v.fields for k, v in self._parts.items() if k not in ("action", "expert")}
         return state
 
     def __setstate__(self, state: dict) -> None:
@@ -760,26 +728,32 @@ class FormationSim:
 
     def _fused_arguments(self) -> None:
         """The action part of the step state (:class:`envs.action_state.ActionState`: the
-        action mode's gain and the safety layer, which the setters change) and the
-        :class:`~envs.fused.StepState` of every chunk of swarms (:func:`envs.fused.pack_chunks`:
-        a chunk holds views of the parts' arrays, which are updated in place and never rebound)."""
+        action mode's gain, the nominal action-map limits and the safety layer, which the
+        setters change), which of the disturbance and the target the step's Python side
+        tabulates, and the :class:`~envs.fused.StepState` of every chunk of swarms
+        (:func:`envs.fused.pack_chunks`: a chunk holds views of the parts' arrays, which are
+        updated in place and never rebound)."""
         sc, b, n = self.scenario, self.num_swarms, self.n
         p, sf = self.params, self.safety
-        act = self.actuated
-        max_rate = self._max_rate if act else np.zeros(3)
-        c_hi_cmd = self._c_hi if act else np.zeros((b, n, 4))
-        self._action_map = (p["f_max"], p["tau_max"], max_rate, c_hi_cmd)
+        if self.actuated:
+            max_rate = np.array(sc.actuation.rate_loop.max_rate, dtype=np.float64)
+            c_hi_cmd = self._parts["actuators"].channel_max
+        else:
+            max_rate, c_hi_cmd = np.zeros(3), np.zeros((b, n, 4))
         safety = None
         if sf is not None and sf.enabled:
             c = sc.constraints
             safety = (sf.h_ref if self.mode.safety == "wrench" else sf.tau, c.collision_distance, c.sensing_range)
-        self._action_part = action_state.create(b, n, self.action_dim, self.mode.kind, self.samples_per_step,
-                                                sc.control_dt, self.residual_scale, self._action_map, safety,
-                                                self._safety_it, self._safety_am)
-        self._clipped = self._action_part.clipped
-        parts = {"action": self._action_part, **self._parts}
+        self._parts["action"] = action_state.create(b, n, self.action_dim, self.mode.kind, self.samples_per_step,
+                                                    sc.control_dt, self.residual_scale,
+                                                    (p["f_max"], p["tau_max"], max_rate, c_hi_cmd), safety,
+                                                    self._safety_it, self._safety_am)
+        if tuple(self._parts) != tuple(PARTS):  # (once, before anyone reads the mapping: PARTS' order)
+            self._parts = {k: self._parts[k] for k in PARTS}
+        # what the step's Python side tabulates: a disturbance or target the kernel does not evaluate
+        self._tabulated = (self._parts["disturbances"].table.shape[1] > 0, self._parts["signals"].target_kind < 0)
         chunk = self._chunk if self._threads == 1 else min(self._chunk, -(-b // self._threads))
-        self._chunks = pack_chunks(parts, b, chunk)  # one chunk, the whole batch, when B <= chunk
+        self._chunks = pack_chunks(self._parts, b, chunk)  # one chunk, the whole batch, when B <= chunk
         self._chunk_list = self._chunk_bounds = None
         if self._threads > 1 and len(self._chunks) > 1:  # advance_chunks' arguments
             self._chunk_list = TypedList([args for _, _, args in self._chunks])
@@ -798,7 +772,8 @@ class FormationSim:
         out = np.empty((self.num_swarms, self.n, 4))
         a = np.zeros(out.shape)
         a[..., : applied.shape[2]] = applied
-        setpoint(self.mode.kind, a, *self._action_map, out)
+        act = self._parts["action"]
+        setpoint(self.mode.kind, a, act.thrust_max, act.torque_max, act.rate_max, act.channel_max, out)
         return out
 
     def hover_action(self) -> np.ndarray:
@@ -814,14 +789,14 @@ class FormationSim:
         if self.mode.hover == "thrust":
             a[..., 0] = 2.0 * p["mass"] * GRAVITY / p["f_max"] - 1.0
         elif self.mode.hover == "rotor":
-            a[:] = 2.0 * self._hover_c / self._c_hi - 1.0
+            a[:] = 2.0 * self._hover_c / self._parts["actuators"].channel_max - 1.0
         return a
 
     def rotor_speeds(self) -> np.ndarray:
         """``(B, N, 4)`` rotor speeds, rad/s (the square roots of the actuator channels); motor models only."""
         if not (self.actuated and self.motors):
             raise ValueError("rotor_speeds() needs a motor model on the vehicles (VehicleParams.motor)")
-        return np.sqrt(np.maximum(self._c_state, 0.0))
+        return np.sqrt(np.maximum(self._parts["actuators"].channels, 0.0))
 
     def _observe(self, mask: np.ndarray | None) -> None:
         tp = self.scenario.target.position(self.t)
@@ -838,8 +813,9 @@ class FormationSim:
         if self._sensing_on:
             rows = np.ones(self.num_swarms, dtype=bool) if mask is None else mask
             fill = np.zeros(self.num_swarms, dtype=bool) if mask is None else mask
-            degrade(self.obs, rows, fill, self._sense_ring, self._sense_pos, self.keys, self.counters,
-                    float(self.sensing.dropout), self.max_degree)
+            se = self._parts["sensing"]
+            degrade(self.obs, rows, fill, se.ring, se.ring_pos, self.keys, self.counters, float(self.sensing.dropout),
+                    self.max_degree)
 
     # ------------------------------------------------------------------ state
     def state(self) -> np.ndarray:

@@ -9,11 +9,14 @@ agent step, ``C`` terminating constraints.
 
 from __future__ import annotations
 
+import math
+
 import numba as nb
 import numpy as np
 from numba.experimental import structref
 
 from .._structs import FieldStructRef, Layout, StateProxy
+from ..scenarios import CONSTRAINT_NAMES, Target
 
 SIGNAL_FIELDS = {
     "target_positions": "(B, M, 3)",  # target position at the end of every sample, m (W)
@@ -49,14 +52,23 @@ def _pack(args):
 LAYOUT = Layout(SIGNAL_FIELDS, read_only=("target_params", "thresholds", "weights", "terminating"), pack=_pack)
 
 
-def create(num_swarms: int, samples: int, target: tuple | None, thresholds: np.ndarray, weights: np.ndarray,
-           terminating: np.ndarray, max_steps: int) -> SignalState:
-    """The signals of ``num_swarms`` swarms and agent steps of ``samples`` control samples.
+def create(num_swarms: int, samples: int, scenario, agent_dt: float, max_steps: int) -> SignalState:
+    """The signals of ``scenario`` for ``num_swarms`` swarms, agent steps of ``agent_dt`` s of
+    ``samples`` control samples and episodes of ``max_steps`` agent steps.
 
-    ``target``: ``scenarios.Target.compiled()`` ``(kind, parameters)``, or None for a target
-    the step's Python side tabulates. The other arrays are referenced, not copied.
+    The target is the kernel's (``scenarios.Target.compiled``) or, for a target of another
+    kind, tabulated by the step's Python side (``target_kind`` -1). The reward weights are the
+    scenario's ``RewardWeights`` with the agent step and the termination penalty for the time
+    limit ``max_steps * agent_dt``; the thresholds and the terminating constraints its
+    ``Constraints``.
     """
+    target = scenario.target.compiled() if isinstance(scenario.target, Target) else None
     kind, params = (-1, np.zeros(9)) if target is None else (int(target[0]), target[1])
+    c, w = scenario.constraints, scenario.reward
+    thresholds = np.array([c.collision_distance, c.sensing_range, math.cos(math.radians(c.tilt_limit_deg))])
+    weights = np.array([w.formation, w.target, w.control, w.cost, w.alive, w.formation_scale, w.target_scale, agent_dt,
+                        w.termination_penalty(max_steps * agent_dt)])
+    terminating = np.array([CONSTRAINT_NAMES.index(k) for k in c.terminate_on], dtype=np.int64)
     return LAYOUT.pack({
         "target_positions": np.zeros((num_swarms, samples, 3)), "target_kind": kind, "target_params": params,
         "thresholds": thresholds, "weights": weights, "terminating": terminating,

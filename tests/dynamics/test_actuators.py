@@ -239,7 +239,7 @@ def test_actuated_kernel_with_every_option_neutral_equals_the_ideal_kernel():
     x0[..., 10:13] = rng.normal(0, 1, (b, n, 3))
     p = core.params
     wrench = core.command(rng.uniform(-0.5, 0.5, (b, n, 4)))
-    times = (core.t + core.phase)[:, None] + core._tstage[None, :]
+    times = (core.t + core.phase)[:, None] + core.parts["disturbances"].stage_offsets[None, :]
     dist = np.ascontiguousarray(sc.disturbance(times, n))
     outs = []
     for kernel in ("ideal", "actuated"):

@@ -99,7 +99,7 @@ def test_wind_without_drag_area_is_refused():
 def test_constant_wind_force_is_drawn_per_episode_within_its_range():
     sc = quiet(wind=Wind(force_range=(2.0, 3.0)))
     core = sim(sc, b=8)
-    f = core._ext_force
+    f = core.parts["actuators"].external_force
     mag = np.linalg.norm(f, axis=-1)
     assert np.all((mag >= 2.0) & (mag <= 3.0)) and np.all(f[..., 2] == 0.0)
     np.testing.assert_array_equal(f[:, 0], f[:, 1])  # shared by the swarm
@@ -112,20 +112,22 @@ def test_constant_wind_force_is_drawn_per_episode_within_its_range():
                                rtol=1e-9)
     # per-vehicle draws differ between vehicles
     core = sim(quiet(wind=Wind(force_range=(2.0, 3.0), per_vehicle=True)), b=2)
-    assert not np.allclose(core._ext_force[:, 0], core._ext_force[:, 1])
+    f = core.parts["actuators"].external_force
+    assert not np.allclose(f[:, 0], f[:, 1])
 
 
 def test_gusty_scenario_wind_speed_and_direction_per_episode():
     venv = qf.vector_env(6, "gusty_wind")
     venv.reset(seed=0)
-    mean = venv.core._wind_mean
+    mean = venv.core.parts["disturbances"].wind_mean
     speed = np.linalg.norm(mean[:, 0], axis=-1)
     assert np.all((speed >= 3.0) & (speed <= 5.0)) and np.all(mean[..., 2] == 0)
     assert len(np.unique(np.round(np.arctan2(mean[:, 0, 1], mean[:, 0, 0]), 6))) == 6
     a = np.zeros((6, 3, 4), np.float32)
-    air0 = venv.core._air.copy()
+    air = venv.core.parts["actuators"].air_velocity
+    air0 = air.copy()
     venv.step(a)
-    assert not np.array_equal(venv.core._air, air0)  # the gusts moved
+    assert not np.array_equal(air, air0)  # the gusts moved
 
 
 def test_push_delivers_its_impulse():

@@ -24,6 +24,7 @@ from quadformation_env.dynamics.rigid_body import integrate_actuated
 from quadformation_env.dynamics.wind import advance_gusts
 from quadformation_env.envs import FormationSim
 from quadformation_env.envs.fused import clip_actions, clock_table
+from quadformation_env.envs.sensors import degrade, observe
 
 
 def _stepwise(core: FormationSim, actions: np.ndarray):
@@ -58,24 +59,30 @@ def _stepwise(core: FormationSim, actions: np.ndarray):
         cmd = core.command(applied)
         if ex is not None:
             ex.applied[...] = cmd
-        times = (core.t + core.phase)[:, None] + core._tstage[None, :]
+        pl, ac, di, se = (core.parts[k] for k in ("plant", "actuators", "disturbances", "sensing"))
+        times = (core.t + core.phase)[:, None] + di.stage_offsets[None, :]
         dist = np.ascontiguousarray(sc.disturbance(times, core.n))
         p = core.plant
-        args = (core.t, sc.sim_dt, sc.substeps, core.edges, core.edge_d, core.funnel, core.limits, core._min_pair,
-                core._max_edge, core._funnel_m, core._min_b3z, core._status, k > 0)
+        args = (core.t, sc.sim_dt, sc.substeps, core.edges, core.edge_d, core.funnel, core.limits, pl.min_pair,
+                pl.max_edge, pl.funnel_margin, pl.min_b3z, pl.status, k > 0)
         if not core.actuated:
             integrate(core.x, cmd, p["mass"], p["inertia"], p["inertia_inv"], dist, *args)
         else:
             nom = core.params
-            integrate_actuated(core.x, cmd, core._mode, p["mass"], p["inertia"], p["inertia_inv"], dist, *args,
-                               core.motors, core._alloc, p["mix"], core._c_lo, core._c_hi, core._lag_half,
-                               core._c_state, core._ring, core._ring_pos, core._rate_kp, nom["inertia"],
-                               nom["tau_max"], p["drag_k"], core._air, core._ext_force, core.produced_wrench)
-        if core._gusts:
-            advance_gusts(core._gust, core._wind_mean, core._air, core.keys, core._wind_counters, core._gust_a,
-                          core._gust_s, not core.wind.per_vehicle)
+            integrate_actuated(core.x, cmd, ac.mode, p["mass"], p["inertia"], p["inertia_inv"], dist, *args,
+                               core.motors, ac.allocation, p["mix"], ac.channel_min, ac.channel_max, ac.lag_decay,
+                               ac.channels, ac.latency_ring, ac.latency_pos, ac.rate_gains, nom["inertia"],
+                               nom["tau_max"], p["drag_k"], ac.air_velocity, ac.external_force, core.produced_wrench)
+        if core.wind is not None and core.wind.has_gusts:
+            advance_gusts(di.gust, di.wind_mean, ac.air_velocity, core.keys, di.gust_counters, di.gust_decay,
+                          di.gust_spread, not core.wind.per_vehicle)
         core.t += sc.control_dt
-        core._observe(None)
+        observe(core.x, sc.target.position(core.t), core.t, core.keys, core.counters, core.noise, core.slot_nbr,
+                core.slot_d, sc.leader, core.funnel, core.obs)
+        if not sc.sensing.is_off:
+            every = np.ones(core.num_swarms, dtype=bool)
+            degrade(core.obs, every, ~every, se.ring, se.ring_pos, core.keys, core.counters, float(sc.sensing.dropout),
+                    core.max_degree)
         if ex is not None:
             ex.command(core.obs)
     core.steps += 1
@@ -137,8 +144,9 @@ def test_compiled_disturbance_and_target_equal_their_tables():
     tabulated = qf.make_scenario("paper", disturbance_phase_range=3.0, target=_TabulatedTarget(),
                                  disturbance=FunctionDisturbance(lambda t: wind(t, 1)))
     cores = [FormationSim(s, 2, action_mode="residual") for s in (sc, tabulated)]
-    assert cores[0]._dist_sinusoids is not None and cores[0]._target_compiled is not None  # the kernel's own
-    assert cores[1]._dist_sinusoids is None and cores[1]._target_compiled is None  # tabulated in Python
+    di, sg = [c.parts["disturbances"] for c in cores], [c.parts["signals"] for c in cores]
+    assert di[0].table.shape[1] == 0 and sg[0].target_kind >= 0  # the kernel's own
+    assert di[1].table.shape[1] == cores[1].samples_per_step and sg[1].target_kind == -1  # tabulated in Python
     for core in cores:
         core.reset([np.random.default_rng(5 + k) for k in range(2)])
     g = np.random.default_rng(3)
@@ -147,9 +155,9 @@ def test_compiled_disturbance_and_target_equal_their_tables():
         r0, r1 = cores[0].step(a), cores[1].step(a)
         np.testing.assert_array_equal(cores[0].x, cores[1].x)
         np.testing.assert_array_equal(r0.obs, r1.obs)
-        np.testing.assert_array_equal(cores[0]._tpos, cores[1]._tpos)
+        np.testing.assert_array_equal(sg[0].target_positions, sg[1].target_positions)
     # the kernel evaluates the sinusoids sample by sample and keeps no table; the other's is filled
-    assert cores[0]._dist.shape[1] == 0 and np.any(cores[1]._dist != 0.0) and np.any(cores[0].phase != 0.0)
+    assert np.any(di[1].table != 0.0) and np.any(cores[0].phase != 0.0)
 
 
 def test_clock_table_is_the_repeated_addition_of_the_step():
@@ -197,9 +205,9 @@ def test_chunk_is_validated():
     from quadformation_env.envs.core import CHUNK_VEHICLES
 
     core = FormationSim(qf.make_scenario("paper"), 2)
-    assert core.chunk == CHUNK_VEHICLES // 3 and len(core._chunks) == 1
+    assert core.chunk == CHUNK_VEHICLES // 3 and core.chunk_bounds == [(0, 2)]
     core.chunk = 1
-    assert [(b0, b1) for b0, b1, _ in core._chunks] == [(0, 1), (1, 2)]
+    assert core.chunk_bounds == [(0, 1), (1, 2)]
     for bad in (0, -1, 1.5, True, "2"):
         with pytest.raises(ValueError, match="chunk"):
             core.chunk = bad
@@ -218,7 +226,7 @@ def test_threads_step_the_chunks_in_parallel_with_the_same_results_bit_for_bit(n
     sc = qf.make_scenario(name)
     par, ser = FormationSim(sc, b, action_mode=mode, threads=2), FormationSim(sc, b, action_mode=mode)
     par.chunk = 2
-    assert [(b0, b1) for b0, b1, _ in par._chunks] == [(0, 2), (2, 4), (4, 5)] and len(ser._chunks) == 1
+    assert par.chunk_bounds == [(0, 2), (2, 4), (4, 5)] and ser.chunk_bounds == [(0, 5)]
     for core in (par, ser):
         core.reset([np.random.default_rng(300 + k) for k in range(b)])
     g = np.random.default_rng(8)
@@ -247,9 +255,9 @@ def test_threads_step_the_chunks_in_parallel_with_the_same_results_bit_for_bit(n
 def test_threads_is_validated_settable_picklable_and_a_bad_action_still_changes_nothing():
     sc = qf.make_scenario("paper")
     core = FormationSim(sc, 4, threads=2)
-    assert core.threads == 2 and [(b0, b1) for b0, b1, _ in core._chunks] == [(0, 2), (2, 4)]
+    assert core.threads == 2 and core.chunk_bounds == [(0, 2), (2, 4)]
     core.threads = 1
-    assert len(core._chunks) == 1 and core._chunk_list is None
+    assert core.chunk_bounds == [(0, 4)]
     core.threads = 2
     for bad in (0, -1, 1.5, True, "2", nb.config.NUMBA_NUM_THREADS + 1):
         with pytest.raises(ValueError, match="threads"):

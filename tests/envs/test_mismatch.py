@@ -47,7 +47,8 @@ def test_full_inertia_matrix_stays_symmetric_positive_definite():
     assert kf.min() >= 0.9 and kf.max() <= 1.1
     km = np.abs(core.plant["mix"][..., 3, 0]) / CRAZYFLIE.motor.k_m
     assert km.min() >= 0.8 and km.max() <= 1.2
-    np.testing.assert_allclose(core._alloc[0, 0], CRAZYFLIE.motor.allocation())  # allocation stays nominal
+    alloc = core.parts["actuators"].allocation
+    np.testing.assert_allclose(alloc[0, 0], CRAZYFLIE.motor.allocation())  # allocation stays nominal
 
 
 def test_draws_are_reproducible_and_batch_independent():

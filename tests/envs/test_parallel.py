@@ -119,7 +119,7 @@ def test_vector_env_next_step_autoreset():
 def test_vector_env_threads_change_nothing_but_the_threads():
     a = qf.vector_env(4, "paper", action_mode="residual_velocity")
     b = qf.vector_env(4, "paper", action_mode="residual_velocity", threads=2)
-    assert b.core.threads == 2 and len(b.core._chunks) == 2
+    assert b.core.threads == 2 and b.core.chunk_bounds == [(0, 2), (2, 4)]
     oa, _ = a.reset(seed=3)
     ob, _ = b.reset(seed=3)
     g = np.random.default_rng(0)

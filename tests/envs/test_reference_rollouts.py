@@ -66,7 +66,7 @@ def test_default_scenarios_take_the_ideal_actuator_kernel():
     for name in ("paper", "tetrahedron", "k5", "octahedron", "swarm9", "aggressive_target", "heterogeneous"):
         core = qf.vector_env(1, name).core
         assert not core.actuated, name
-        assert not core._sensing_on, name
+        assert not core.parts["sensing"].ring.size, name  # no delay or dropout stage
     for name in ("gusty_wind", "mismatch", "combined_mismatch", "crazyflie"):
         assert qf.vector_env(1, name).core.actuated, name
-    assert qf.vector_env(1, "degraded_sensing").core._sensing_on
+    assert qf.vector_env(1, "degraded_sensing").core.parts["sensing"].ring.size

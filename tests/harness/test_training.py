@@ -314,6 +314,7 @@ def test_killed_run_resumes_from_its_last_complete_checkpoint(tmp_path):
 def test_reward_target_changes_only_the_training_reward():
     import quadformation_env as qf
     from quadformation_env.envs import FormationSim
+    from quadformation_env.envs.signals import W_TARGET
 
     base = TrainConfig(scenario="combined_mismatch", action_mode="residual_velocity", out_dir="unused")
     cfg = dataclasses.replace(base, reward_target=1.0)
@@ -325,7 +326,7 @@ def test_reward_target_changes_only_the_training_reward():
     kw = {k: v for k, v in cfg.env_kwargs().items() if k != "action_mode"}
     core = FormationSim(qf.make_scenario("combined_mismatch", **{k: v for k, v in kw.items() if k == "reward"}), 1,
                         action_mode="residual_velocity")
-    assert core._weights[1] == 1.0
+    assert core.parts["signals"].weights[W_TARGET] == 1.0
 
 
 def test_common_metric_dt():
