@@ -507,7 +507,7 @@ def test_a_bad_reset_mask_is_refused_and_changes_nothing(mask):
     with pytest.raises(ValueError, match="reset_mask"):
         venv.reset(options={"reset_mask": mask})
     with pytest.raises(ValueError, match="reset mask"):
-        venv.core.reset(venv._rngs, np.asarray(mask))
+        venv.core.reset(venv.swarm_rngs, np.asarray(mask))
     np.testing.assert_array_equal(venv.state(), state)
     np.testing.assert_array_equal(venv.core.t, t)
     np.testing.assert_array_equal(venv.core.obs, obs)

@@ -57,6 +57,12 @@ class FormationVectorEnv(VectorEnv):
     def agent_dt(self) -> float:
         return self.core.agent_dt
 
+    @property
+    def swarm_rngs(self) -> list[np.random.Generator]:
+        """The swarms' generators, one per swarm (row ``b``'s resets draw from ``swarm_rngs[b]``;
+        ``reset(seed=...)`` replaces them). The list itself, as ``FormationSim.reset`` takes it."""
+        return self._rngs
+
     def reset(self, *, seed: int | list[int] | None = None, options: dict | None = None):
         """Reset every swarm (or those in ``options["reset_mask"]``, a ``(B,)`` bool array).
 

@@ -256,6 +256,14 @@ def _lagrangian_class():
             kwargs["normalize_advantage"] = False
             super().__init__(policy, env, **kwargs)
 
+        @property
+        def cost_buffer(self) -> dict[str, np.ndarray] | None:
+            """The last rollout's cost arrays, ``(n_steps, n_envs)`` float32 each: ``costs`` (with the
+            termination charge and the truncation bootstrap), the cost critic's ``values``, the cost
+            GAE ``adv`` and the cost ``returns`` it regresses on; None before the first rollout (not
+            saved with the model)."""
+            return getattr(self, "_cost_buf", None)
+
         def _excluded_save_params(self) -> list[str]:
             return [*super()._excluded_save_params(), "_cost_buf", "_ep_cost", "_ep_steps", "_ended"]
 

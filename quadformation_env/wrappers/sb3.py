@@ -391,6 +391,12 @@ class SingleAgentView(gym.Env):
         self._running = False
 
     @property
+    def fixed_action(self) -> np.ndarray:
+        """``(N, A)`` the swarm's actions when ``others`` is None (a copy): the zero action, or
+        each vehicle's hover wrench in ``wrench`` mode; row ``agent`` is replaced by the agent's."""
+        return self._fixed[0].copy()
+
+    @property
     def agent_dt(self) -> float:
         return self.core.agent_dt
 

@@ -183,7 +183,7 @@ def test_cost_critic_learns_the_cost_return():
     model = PPOLagrangian("MlpPolicy", env, n_steps=50, batch_size=50, n_epochs=10, learning_rate=3e-3, seed=0,
                           gamma=0.9, gae_lambda=1.0, policy_kwargs={"net_arch": [16]})
     model.learn(total_timesteps=2000)
-    ret = model._cost_buf["returns"][:, 0]
+    ret = model.cost_buffer["returns"][:, 0]
     assert ret.max() == pytest.approx(sum(0.9**k for k in range(5)), rel=1e-4)
     with torch.no_grad():
         v = model.policy.predict_cost_values(torch.zeros((1, 1))).item()

@@ -257,7 +257,7 @@ def test_single_view_is_the_parallel_envs_agent(kwargs):
     obs, _ = env.reset(seed=3)
     robs, _ = ref.reset(seed=3)
     np.testing.assert_array_equal(obs, robs["quad_1"])
-    fixed = env._fixed[0].astype(np.float32)
+    fixed = env.fixed_action.astype(np.float32)
     rng = np.random.default_rng(0)
     for _ in range(20):
         a = rng.uniform(-0.02, 0.02, 4).astype(np.float32)
