@@ -26,7 +26,6 @@ Sampling and time conventions (both functions):
 from __future__ import annotations
 
 import time
-import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -38,7 +37,7 @@ from ..dynamics import GRAVITY, action_to_wrench, rotation_to_euler_zyx
 from ..envs import parallel_env
 from ..envs.parallel import warm_up
 from ..scenarios import CONSTRAINT_NAMES, InitialState, make_scenario
-from .metrics import EPS_T, SETTLE_TOL, edge_labels, pair_min_distance, settle_time, wrap_angle
+from .metrics import EPS_T, SETTLE_TOL, edge_labels, pair_min_distance, per_episode, settle_time, wrap_angle
 from .policies import expert_spec
 from .rollout import record
 from .runs import json_float
@@ -581,10 +580,8 @@ def monte_carlo(scenario="paper", runs: int = 200, *, duration: float = 60.0, se
     late = (post & (t >= 20.0 - EPS_T))[:, None]
     e20 = np.where(late, emax, -np.inf).max(0)
     window = t >= t_final - 10.0 - EPS_T
-    with np.errstate(invalid="ignore"), warnings.catch_warnings():  # no sample in the window: NaN
-        warnings.simplefilter("ignore", RuntimeWarning)
-        icpt = np.nanmean(np.where((post & window)[:, None], rec.interception, np.nan), axis=0)
-        vt = np.nanmean(np.where(window[:, None], rec.target_velocity_error, np.nan), axis=0)
+    icpt = per_episode(rec.interception, rows=post & window)  # NaN: no sample in the window
+    vt = per_episode(rec.target_velocity_error, rows=window)
     any_violation = np.zeros(b, dtype=bool)
     for v in rec.violated.values():
         any_violation |= v

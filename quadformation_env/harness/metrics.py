@@ -9,6 +9,8 @@ below a tolerance (:data:`SETTLE_TOL`, ``docs/controller.md`` §12) at every lat
 from __future__ import annotations
 
 import math
+import warnings
+from collections.abc import Callable
 
 import numpy as np
 from scipy import stats
@@ -19,6 +21,7 @@ __all__ = [
     "edge_errors",
     "edge_labels",
     "pair_min_distance",
+    "per_episode",
     "settle_time",
     "student_t975",
     "t_interval",
@@ -54,6 +57,20 @@ def settle_time(t: np.ndarray, abs_err_max: np.ndarray, tol: float = SETTLE_TOL)
         return float(t[0])
     k = int(bad[-1]) + 1
     return float(t[k]) if k < len(t) else None
+
+
+def per_episode(series: np.ndarray, reduce: Callable[[np.ndarray], float] = np.nanmean,
+                rows: np.ndarray | slice = slice(None)) -> np.ndarray:
+    """``(S,)``: ``reduce`` of each episode's column of a ``(T, S)`` series over the samples ``rows``.
+
+    Column by column on contiguous 1-D rows, so that an episode's number does not depend on the
+    batch it ran in (numpy's summation order along an axis of a 2-D array depends on its
+    shape). An all-NaN column gives NaN without a warning.
+    """
+    with np.errstate(invalid="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return np.array([reduce(np.ascontiguousarray(series[rows, j])) for j in range(series.shape[1])],
+                        dtype=np.float64)
 
 
 def wrap_angle(a: np.ndarray) -> np.ndarray:

@@ -68,7 +68,6 @@ import json
 import math
 import os
 import textwrap
-import warnings
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -76,7 +75,7 @@ from typing import Any
 import numpy as np
 
 from ..scenarios import CONSTRAINT_NAMES, make_scenario
-from .metrics import EPS_T, settle_time, t_interval, wilson_interval
+from .metrics import EPS_T, per_episode, settle_time, t_interval, wilson_interval
 from .policies import PolicySpec, expert_spec
 from .rollout import METRIC_DT, record
 from .runs import atomic_write, to_jsonable, training_record, write_json
@@ -203,13 +202,6 @@ def run_policy(spec: PolicySpec, scenario="paper", seeds: Sequence[int] = SELECT
     truncated = reason == "truncated"
     window = t_grid >= t_end - steady_window - EPS_T
     metrics: dict[str, np.ndarray] = {}
-    # Reductions over time episode by episode on 1-D rows, so a seed's numbers do not depend on the
-    # batch it ran in (numpy's summation order over an axis of a 2-D array depends on its shape).
-    def per_episode(series: np.ndarray, red, cols=slice(None)) -> np.ndarray:
-        with np.errstate(invalid="ignore"), warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN rows give NaN
-            return np.array([red(np.ascontiguousarray(series[cols, j])) for j in range(b)], dtype=np.float64)
-
     metrics["formation_rms_m"] = np.sqrt(per_episode(f_rms**2, np.nanmean))
     metrics["formation_mean_m"] = per_episode(f_rms, np.nanmean)
     metrics["formation_ss_m"] = np.where(truncated, per_episode(f_rms, np.nanmean, window), np.nan)

@@ -33,6 +33,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..scenarios import CONSTRAINT_NAMES, Scenario, all_scenario_names, make_scenario
+from .metrics import per_episode
 from .policies import expert_spec
 from .rollout import record
 
@@ -154,14 +155,13 @@ def run_scenario(scenario: str | Scenario, *, runs: int = 4, seed: int = 0, dura
     sc = rec.scenario
     tol = SETTLE_FRACTION * float(np.min(sc.graph.distances))
     t, dt = rec.t, float(rec.t[1])
-    post = (np.arange(len(t)) >= 1)[:, None]  # the states after a step
-    late = post & (t > 0.5 * rec.t_end + 1e-9)[:, None]  # the second half
-    with np.errstate(invalid="ignore"), warnings.catch_warnings():  # a run that ended in the first half: NaN
-        warnings.simplefilter("ignore", RuntimeWarning)
-        last_bad = np.where(post & (rec.edge_max >= tol), t[:, None], 0.0).max(0)
-        rms = np.sqrt(np.nanmean(np.where(late, rec.formation_rms**2, np.nan), axis=0))
-        e_max = np.nanmax(np.where(late, rec.edge_max, np.nan), axis=0)
-        icpt_mean = np.nanmean(np.where(late, rec.interception, np.nan), axis=0)
+    post = np.arange(len(t)) >= 1  # the states after a step
+    late = post & (t > 0.5 * rec.t_end + 1e-9)  # the second half (a run that ended before it: NaN)
+    with np.errstate(invalid="ignore"):
+        last_bad = np.where(post[:, None] & (rec.edge_max >= tol), t[:, None], 0.0).max(0)
+    rms = np.sqrt(per_episode(rec.formation_rms**2, rows=late))
+    e_max = per_episode(rec.edge_max, np.nanmax, rows=late)
+    icpt_mean = per_episode(rec.interception, rows=late)
     terminated = rec.termination != "truncated"
     reasons = [str(r) if term else "" for r, term in zip(rec.termination, terminated, strict=True)]
     end_time = np.where(terminated, rec.end_time, float(duration))
