@@ -1,4 +1,4 @@
-"""Monte Carlo validation of the expert: many randomised swarms in one batched ``vector_env``.
+"""Monte Carlo validation of the expert: many randomised swarms in one batched core (``harness.rollout.record``).
 
 Random initial positions (uniform jitter around the scenario's), random upright attitudes (tilt
 up to ``--max-tilt`` degrees, random direction and yaw), random disturbance phases and per-swarm
