@@ -149,13 +149,15 @@ class PolicyEval:
     series: dict[str, np.ndarray] = field(default_factory=dict)
     example: dict[str, np.ndarray] | None = None
     wall_time: float = 0.0
+    runs: np.ndarray | None = None  # (S,) int: the training run of each episode (pooled policies)
 
     @property
     def episodes(self) -> int:
         return len(self.seeds)
 
     def summary(self) -> dict[str, Any]:
-        """Aggregates: ``{metric: {mean, std, ci95, median, min, max, n}}``, rates with Wilson intervals."""
+        """Aggregates: ``{metric: {mean, std, ci95, median, min, max, n}}`` (``ci95`` over the episodes, or
+        over the training runs' means of a pooled policy), rates with Wilson intervals over the episodes."""
         out: dict[str, Any] = {"episodes": self.episodes}
         for name in FLOAT_METRICS + tuple(sorted(self.extra)):
             x = np.asarray(self.metrics.get(name, self.extra.get(name)), dtype=np.float64)
@@ -163,7 +165,11 @@ class PolicyEval:
             if len(fin) == 0:
                 out[name] = {"n": 0}
                 continue
-            lo, hi = t_interval(fin)
+            if self.runs is None:
+                lo, hi = t_interval(fin)
+            else:  # over the training runs: the t-interval of their means
+                ok = np.isfinite(x)
+                lo, hi = t_interval([x[ok & (self.runs == r)].mean() for r in np.unique(self.runs[ok])])
             out[name] = {"mean": float(fin.mean()), "std": float(fin.std(ddof=1)) if len(fin) > 1 else 0.0,
                          "ci95": [lo, hi], "median": float(np.median(fin)), "min": float(fin.min()),
                          "max": float(fin.max()), "n": len(fin)}
@@ -263,14 +269,16 @@ class EvalResult:
         return {name: pe.summary() for name, pe in self.policies.items()}
 
     def pooled(self, names: Sequence[str], label: str) -> PolicyEval:
-        """The episodes of several policies (e.g. one per training seed) as one policy."""
+        """The episodes of several policies (e.g. one per training seed) as one policy, whose
+        intervals of means are over the policies' means (the spread between training runs)."""
         parts = [self.policies[n] for n in names]
         cat = {k: np.concatenate([p.metrics[k] for p in parts]) for k in parts[0].metrics}
         extra = {k: np.concatenate([p.extra[k] for p in parts]) for k in parts[0].extra
                  if all(k in p.extra for p in parts)}
+        runs = np.concatenate([np.full(p.episodes, i) for i, p in enumerate(parts)])
         return PolicyEval(label=label, spec={"pooled": list(names)}, seeds=sum((p.seeds for p in parts), ()),
                           metrics=cat, termination=sum((p.termination for p in parts), []), extra=extra,
-                          wall_time=sum(p.wall_time for p in parts))
+                          wall_time=sum(p.wall_time for p in parts), runs=runs)
 
     def to_dict(self, timing: bool = True, episodes: bool = True) -> dict:
         """Settings, per-policy spec and summary (and per-episode rows); JSON-friendly."""
@@ -530,7 +538,8 @@ def markdown_table(summary: Mapping[str, dict], steady_window: float = STEADY_WI
     lines += ["", "Episodes with a violation, by kind:", ""]
     lines += _table(summary, VIOLATION_COLUMNS, with_terminations=True)
     lines.append("")
-    lines.append(f"Means with 95 % t-intervals [lo, hi] over the episodes; the last-{steady_window:g}-s values and the "
+    lines.append(f"Means with 95 % t-intervals [lo, hi] over the episodes (a pooled row: over its training runs' "
+                 f"means); the last-{steady_window:g}-s values and the "
                  "settle time over the episodes that reached the time limit. Counts: episodes / total [95 % Wilson "
                  "interval]. Errors: interception |p_leader - p_T|, formation the RMS over the edges of "
                  "||p_i - p_j| - d_ij|. Return: the episode's reward under the scenario's RewardWeights (per "

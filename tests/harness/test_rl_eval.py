@@ -217,3 +217,16 @@ def test_learning_curves_from_progress_csv(tmp_path):
         runs.append(str(d))
     path = rl_eval.plot_learning_curves({"a": runs[:2], "b": runs[2:]}, str(tmp_path / "lc.png"))
     assert os.path.getsize(path) > 0
+
+
+def test_a_pooled_policys_intervals_are_over_its_runs_means(basic):
+    """Pooling runs (e.g. training seeds): the mean is over every episode, the interval of the mean
+    over the runs' means, the rates' Wilson intervals over the episodes."""
+    pooled = basic.pooled(["expert", "random"], "pooled").summary()
+    for key in ("min_distance_m", "control_effort", "episode_return"):
+        means = [basic[name].summary()[key]["mean"] for name in ("expert", "random")]
+        assert pooled[key]["ci95"] == pytest.approx(list(t_interval(means)), rel=1e-12)
+        allv = np.concatenate([basic[name].metrics[key] for name in ("expert", "random")])
+        assert pooled[key]["mean"] == pytest.approx(float(np.mean(allv)), rel=1e-12)
+    k = int(sum(basic[name].metrics["failed"].sum() for name in ("expert", "random")))
+    assert pooled["failed"]["ci95"] == pytest.approx(list(wilson_interval(k, 2 * len(SEEDS))))
