@@ -1,10 +1,12 @@
-"""The shipped residual checkpoint (agents/checkpoints/residual_velocity_randomized_mismatch).
+"""The shipped checkpoints: the residual (agents/checkpoints/residual_velocity_randomized_mismatch)
+and the from-scratch learners (agents/checkpoints/<algo>_paper).
 
-It must load with the package alone (no training run), fly the nominal paper scenario and
+The residual must load with the package alone (no training run), fly the nominal paper scenario and
 the mismatched plant for the full 60 s without any constraint violation, with the safety
 layer on (its default), with steady-state errors within the do-no-harm bounds against the
 expert on the same seeds; and ``agents/evaluate.py`` must pick it up when ``--model`` is
-not given.
+not given. Each learner must load, be what its config says and fly ``paper`` for 60 s without a
+collision or overturn (they do not fly the task yet: no bound on their errors).
 """
 
 from __future__ import annotations
@@ -80,3 +82,46 @@ def test_evaluate_script_defaults_to_the_shipped_checkpoint(tmp_path):
     assert specs["residual"].model_dir == mod.SHIPPED_RESIDUAL
     assert specs["residual[safety off]"].env_kwargs["safety"].enabled is False
     assert any("shipped checkpoint" in n for n in notes)
+
+
+MARL = {algo: os.path.join(ROOT, "agents", "checkpoints", f"{algo}_paper")
+        for algo in ("ippo", "mappo", "ppo_lagrangian")}
+
+
+@pytest.mark.parametrize("algo", sorted(MARL))
+def test_shipped_learner_checkpoints_are_small_and_what_they_say(algo):
+    folder = MARL[algo]
+    for name in ("model.zip", "vecnormalize.pkl", "config.json", "selection.json", "timing.json"):
+        assert os.path.isfile(os.path.join(folder, name)), (folder, name)
+    total = sum(os.path.getsize(os.path.join(folder, f)) for f in os.listdir(folder))
+    assert total < 1_000_000, f"{folder} is {total} bytes"
+    cfg = read_run_config(folder)
+    assert (cfg["algo"], cfg["scenario"], cfg["action_mode"]) == (algo, "paper", "velocity")
+    assert cfg["observe_time"] is False
+
+
+def test_evaluate_script_flies_the_shipped_learners(tmp_path):
+    mod = load_script(os.path.join("agents", "evaluate.py"), "evaluate_script")
+    notes: list[str] = []
+    args = mod.Args(policies=tuple(sorted(MARL)), episodes=1, out=str(tmp_path))
+    specs = mod.build_specs(args, notes)
+    assert {k: v.model_dir for k, v in specs.items()} == MARL
+
+
+@pytest.mark.slow
+def test_shipped_learners_fly_paper_for_60s():
+    """Each shipped from-scratch learner flies ``paper`` for its 60 s on held-out seeds: every
+    episode reaches the time limit (no collision or overturn) with finite errors."""
+    torch = pytest.importorskip("torch")
+    torch.set_num_threads(1)
+    seeds = tuple(range(100_000, 100_004))
+    res = rl_eval.evaluate({algo: sb3_spec(folder) for algo, folder in MARL.items()}, "paper", seeds,
+                           keep_example=False)
+    for algo in MARL:
+        pe = res[algo]
+        assert pe.episodes == len(seeds)
+        assert np.all(pe.metrics["survived"]), (algo, pe.termination)
+        assert not np.any(pe.metrics["violated_collision"] | pe.metrics["violated_overturn"]), algo
+        assert np.all(pe.metrics["end_time_s"] >= 60.0 - 1e-6), algo
+        for key in ("formation_ss_m", "interception_ss_m"):
+            assert np.all(np.isfinite(pe.metrics[key])), (algo, key)
