@@ -74,6 +74,7 @@ from typing import Any
 
 import numpy as np
 
+from ..envs.modes import RESIDUAL_MODES
 from ..scenarios import CONSTRAINT_NAMES, make_scenario
 from .metrics import EPS_T, per_episode, settle_time, t_interval, wilson_interval
 from .policies import PolicySpec, expert_spec
@@ -304,7 +305,8 @@ class EvalResult:
             text += "| policy | learner | trained on | action mode | agent-steps | selected at | wall time (s) |\n"
             text += "|---|---|---|---|---|---|---|\n"
             for name, r in trained.items():
-                cells = [r["algo"], r["scenario"], r["action_mode"], _steps(r["agent_steps"]),
+                learner = r["algo"] if r["action_mode"] not in RESIDUAL_MODES else f"{r['algo']}, residual on the expert"
+                cells = [learner, r["scenario"], r["action_mode"], _steps(r["agent_steps"]),
                          _steps(r["selected_at"]), _g(r["wall_s"])]
                 text += f"| {name} | " + " | ".join("-" if c is None else str(c) for c in cells) + " |\n"
             text = text.rstrip("\n")
