@@ -43,6 +43,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import warnings
 from dataclasses import dataclass
 
 from quadformation_env.control.hosted import scenario_gains
@@ -74,8 +75,9 @@ SHIPPED_RESIDUAL = os.path.join(os.path.dirname(os.path.abspath(__file__)), "che
 class Args:
     """Evaluate policies on held-out seeds of a scenario."""
 
-    policies: tuple[str, ...] = ALL_POLICIES
-    """policies to compare: expert expert_retuned residual (residual_ppo) ppo hover random gradient"""
+    policies: tuple[str, ...] = ALL_POLICIES + MARL_POLICIES
+    """policies to compare: expert expert_retuned residual (residual_ppo) ppo hover random gradient ippo mappo
+    ppo_lagrangian"""
     episodes: int = 50
     """held-out episodes (seeds) per policy; at least 32 for a reportable result"""
     scenario: str = "paper"
@@ -147,12 +149,27 @@ def model_labels(kind: str, paths: tuple[str, ...]) -> list[str]:
     return labels
 
 
-def _check_mode(path: str, residual: bool) -> None:
+def _check_mode(path: str, residual: bool, scenario=None) -> None:
+    if scenario is not None and (why := misfit(path, scenario)):
+        raise SystemExit(f"{path} cannot fly {scenario.name!r}: {why}")
     mode = read_run_config(path).get("action_mode", "")
     if mode.startswith("residual") != residual:
         flag = "--model" if residual else "--ppo-model"
         raise SystemExit(f"{flag} {path}: that run was trained in action_mode={mode!r}; --model takes residual runs, "
                          "--ppo-model pure PPO (wrench) runs")
+
+
+def misfit(path: str, scenario) -> str | None:
+    """Why the model in ``path`` cannot fly ``scenario`` (``None``: it can): its observation has one
+    neighbour slot per neighbour of the most connected vehicle of the scenario it trained on."""
+    name = read_run_config(path).get("scenario")
+    with warnings.catch_warnings():  # pyramid_ambiguous warns on construction, by design
+        warnings.simplefilter("ignore")
+        trained = make_scenario(name).graph.max_degree
+    if trained != scenario.graph.max_degree:
+        return (f"it observes {trained} neighbour slots ({name!r}) and {scenario.name!r} has "
+                f"{scenario.graph.max_degree}; train one on this scenario")
+    return None
 
 
 class _PolicyBars:
@@ -224,14 +241,17 @@ def build_specs(args: Args, notes: list[str]) -> dict:
         elif name in ("residual", "residual_ppo"):
             models = args.model
             if not models:
-                if os.path.isdir(SHIPPED_RESIDUAL):
+                if os.path.isdir(SHIPPED_RESIDUAL) and (why := misfit(SHIPPED_RESIDUAL, sc)):
+                    notes.append(f"residual: skipped (no --model given, and the shipped checkpoint cannot fly "
+                                 f"{sc.name!r}: {why})")
+                elif os.path.isdir(SHIPPED_RESIDUAL):
                     models = (SHIPPED_RESIDUAL,)
                     notes.append(f"residual: no --model given, flying the shipped checkpoint {SHIPPED_RESIDUAL}")
                 else:
                     notes.append("residual: skipped (no --model folder given and no shipped checkpoint)")
             for variant in ((False, True) if args.safety_off else (False,)):
                 for path, label in zip(models, model_labels(name, models), strict=True):
-                    _check_mode(path, residual=True)
+                    _check_mode(path, residual=True, scenario=sc)
                     kw = {}
                     if variant:
                         label += "[safety off]"
@@ -242,13 +262,16 @@ def build_specs(args: Args, notes: list[str]) -> dict:
             if not args.ppo_model:
                 notes.append("ppo: skipped (no --ppo-model folder given)")
             for path, label in zip(args.ppo_model, model_labels("ppo", args.ppo_model), strict=True):
-                _check_mode(path, residual=False)
+                _check_mode(path, residual=False, scenario=sc)
                 specs[label] = sb3_spec(path, label=label)
         elif name in MARL_POLICIES:
             models = getattr(args, f"{name}_model")
             if not models:
                 shipped = os.path.join(os.path.dirname(SHIPPED_RESIDUAL), f"{name}_paper")
-                if os.path.isdir(shipped):
+                if os.path.isdir(shipped) and (why := misfit(shipped, sc)):
+                    notes.append(f"{name}: skipped (no --{name.replace('_', '-')}-model given, and the shipped "
+                                 f"checkpoint cannot fly {sc.name!r}: {why})")
+                elif os.path.isdir(shipped):
                     models = (shipped,)
                     notes.append(f"{name}: no --{name.replace('_', '-')}-model given, flying the shipped checkpoint "
                                  f"{shipped}")
@@ -256,7 +279,7 @@ def build_specs(args: Args, notes: list[str]) -> dict:
                     notes.append(f"{name}: skipped (no --{name.replace('_', '-')}-model folder given and no shipped "
                                  "checkpoint)")
             for path, label in zip(models, model_labels(name, models), strict=True):
-                _check_mode(path, residual=False)
+                _check_mode(path, residual=False, scenario=sc)
                 specs[label] = sb3_spec(path, label=label)
         elif name == "hover":
             specs["hover"] = hover_spec()

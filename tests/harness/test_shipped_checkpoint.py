@@ -125,3 +125,17 @@ def test_shipped_learners_fly_paper_for_60s():
         assert np.all(pe.metrics["end_time_s"] >= 60.0 - 1e-6), algo
         for key in ("formation_ss_m", "interception_ss_m"):
             assert np.all(np.isfinite(pe.metrics[key])), (algo, key)
+
+
+def test_evaluate_script_skips_a_shipped_checkpoint_that_cannot_fly_the_scenario(tmp_path):
+    """The shipped checkpoints observe the paper formation's two neighbour slots: on the tetrahedron
+    (three) the defaults are skipped with a note, and a model folder given for it is refused."""
+    mod = load_script(os.path.join("agents", "evaluate.py"), "evaluate_script")
+    notes: list[str] = []
+    args = mod.Args(policies=("expert", "residual", *sorted(MARL)), scenario="tetrahedron", episodes=1,
+                    out=str(tmp_path))
+    assert set(mod.build_specs(args, notes)) == {"expert"}
+    assert sum("cannot fly 'tetrahedron'" in n for n in notes) == 1 + len(MARL)
+    with pytest.raises(SystemExit, match="neighbour slots"):
+        mod.build_specs(mod.Args(policies=("ippo",), scenario="tetrahedron", ippo_model=(MARL["ippo"],),
+                                 out=str(tmp_path)), [])
