@@ -11,8 +11,10 @@ Policies (``--policies``): ``expert`` (the paper's expert, wrench mode, 2 ms), `
 (the expert with its interception gain ``k_T`` chosen by a grid search on the *selection* seeds,
 :func:`quadformation_env.harness.rl_eval.retune_interception_gain`; ``--retuned-k-t`` skips the search),
 ``residual`` (alias ``residual_ppo``: every ``--model`` folder), ``ppo`` (every ``--ppo-model``
-folder), ``hover``, ``random``, ``gradient`` (the classical baseline). A pure PPO policy whose
-model folder is not given is skipped with a note; ``residual`` without ``--model`` flies the
+folder), ``hover``, ``random``, ``gradient`` (the classical baseline), ``velocity_law`` (a
+memoryless proportional law in the learners' ``velocity`` mode,
+``control.classical.VelocityFormationPolicy``). A pure PPO policy whose model folder is not
+given is skipped with a note; ``residual`` without ``--model`` flies the
 shipped checkpoint :data:`SHIPPED_RESIDUAL`
 (``agents/checkpoints/residual_velocity_randomized_mismatch``, the ``residual_velocity`` policy
 of the training recipe, trained over randomised mismatch), so the script works right after
@@ -57,12 +59,13 @@ from quadformation_env.harness.policies import (
     hover_spec,
     random_spec,
     sb3_spec,
+    velocity_law_spec,
 )
 from quadformation_env.harness.progress import SimTimeBar, status
 from quadformation_env.harness.runs import read_run_config, write_json
 from quadformation_env.scenarios import make_scenario
 
-ALL_POLICIES = ("expert", "expert_retuned", "residual", "ppo", "hover", "random", "gradient")
+ALL_POLICIES = ("expert", "expert_retuned", "residual", "ppo", "hover", "random", "gradient", "velocity_law")
 MARL_POLICIES = ("ippo", "mappo", "ppo_lagrangian")
 """The from-scratch learners of ``agents/train_marl.py`` (``--policies``; their folders ``--<algo>-model``)."""
 MIN_REPORT_EPISODES = 32
@@ -76,8 +79,8 @@ class Args:
     """Evaluate policies on held-out seeds of a scenario."""
 
     policies: tuple[str, ...] = ALL_POLICIES + MARL_POLICIES
-    """policies to compare: expert expert_retuned residual (residual_ppo) ppo hover random gradient ippo mappo
-    ppo_lagrangian"""
+    """policies to compare: expert expert_retuned residual (residual_ppo) ppo hover random gradient velocity_law
+    ippo mappo ppo_lagrangian"""
     episodes: int = 50
     """held-out episodes (seeds) per policy; at least 32 for a reportable result"""
     scenario: str = "paper"
@@ -287,6 +290,8 @@ def build_specs(args: Args, notes: list[str]) -> dict:
             specs["random"] = random_spec()
         elif name == "gradient":
             specs["gradient"] = gradient_spec()
+        elif name == "velocity_law":
+            specs["velocity_law"] = velocity_law_spec()
         else:
             raise SystemExit(f"unknown policy {name!r}; choose from {ALL_POLICIES + MARL_POLICIES} (or residual_ppo)")
     return specs

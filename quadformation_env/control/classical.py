@@ -143,3 +143,66 @@ class GradientFormationPolicy(SwarmPolicy):
         tau = np.clip(tau, -self.tau_max, self.tau_max)
         wrench = np.concatenate([f[..., None], tau], -1)
         return np.clip(wrench_to_action(wrench, self.f_max, self.tau_max), -1, 1).astype(np.float32)
+
+
+@dataclass(frozen=True)
+class VelocityLawGains:
+    """Gains of :class:`VelocityFormationPolicy` (SI units)."""
+
+    k_T: float = 1.5
+    """Leader interception gain, 1/s."""
+    k_f: float = 2.0
+    """Follower distance gain, 1/s."""
+
+    def __post_init__(self) -> None:
+        check_fields(self, k_T=NON_NEGATIVE, k_f=NON_NEGATIVE)
+
+
+class VelocityFormationPolicy(SwarmPolicy):
+    """A memoryless proportional law in the ``velocity`` action mode: the reference a learner in
+    that mode has to beat, on the same observation and actions.
+
+    Per vehicle ``i``, from its own observation row only (world frame, m/s): the leader commands
+    ``k_T (p_T - p_i)``; a follower the mean over its neighbours ``j`` of
+    ``v_j + k_f (|p_j - p_i| - d_ij) u_ij`` (``u_ij`` the unit vector to ``j``, ``v_j`` its
+    velocity from the slot's relative velocity). The command is divided by the mode's gain
+    (``residual_scale``, 3 m/s by default) and clipped to the action box; the hosted expert's
+    thrust, attitude and tilt-barrier loops track it. No target-velocity estimate: the leader
+    trails a target moving at ``v_T`` by about ``v_T / k_T``.
+
+    Args:
+        env: A ``parallel_env()`` or ``vector_env()`` in ``velocity`` mode.
+        gains: :class:`VelocityLawGains`.
+    """
+
+    def __init__(self, env, gains: VelocityLawGains | None = None) -> None:
+        core = core_of(env)
+        if core.action_mode != "velocity":
+            raise ValueError("VelocityFormationPolicy acts in action_mode='velocity' only")
+        self.core = core
+        self.gains = VelocityLawGains() if gains is None else gains
+        self.agents = [f"quad_{i}" for i in range(core.n)]
+
+    def reset(self) -> None:
+        pass
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        """``(B, N, D)`` observations -> ``(B, N, 3)`` float32 actions."""
+        o = checked_observations(obs, self.core).astype(np.float64)
+        g = self.gains
+        v = o[..., ol.VEL]
+        follow = np.zeros_like(v)
+        count = np.zeros(v.shape[:-1] + (1,))
+        for k in range(self.core.max_degree):
+            base = ol.slot_start(k)
+            mask = o[..., base + ol.SLOT_MASK][..., None]
+            d = o[..., base + ol.SLOT_DIST][..., None]
+            rel = o[..., base + 2 : base + 5]
+            dist = np.linalg.norm(rel, axis=-1, keepdims=True)
+            u = rel / np.maximum(dist, 1e-9)
+            follow += mask * (v + o[..., base + 5 : base + 8] + g.k_f * (dist - d) * u)
+            count += mask
+        follow /= np.maximum(count, 1.0)
+        lead = o[..., ol.LEADER][..., None]
+        cmd = lead * g.k_T * o[..., ol.TARGET] + (1.0 - lead) * follow
+        return np.clip(cmd / self.core.residual_scale, -1.0, 1.0).astype(np.float32)

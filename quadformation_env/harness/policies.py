@@ -14,6 +14,8 @@ kind                action mode      what
                                      :class:`~quadformation_env.ExpertGains`, default the
                                      scenario's); in a residual mode it is the zero residual
 ``gradient``        wrench, 2 ms     :class:`~quadformation_env.control.classical.GradientFormationPolicy`
+``velocity_law``    velocity, 100    :class:`~quadformation_env.control.classical.VelocityFormationPolicy`
+                    ms               (the learners' action interface)
 ``hover``           wrench           each vehicle's nominal hover wrench, zero torque
 ``random``          any              uniform actions in the mode's box, one generator per swarm
                                      seeded by ``(spec.seed, swarm seed)``
@@ -39,7 +41,7 @@ import numpy as np
 from gymnasium.utils import seeding
 
 from .. import obs_layout as ol
-from ..control.classical import GradientFormationPolicy, GradientGains
+from ..control.classical import GradientFormationPolicy, GradientGains, VelocityFormationPolicy, VelocityLawGains
 from ..control.expert import D_VT_HAT
 from ..control.gains import ExpertGains
 from ..control.policy import ExpertPolicy
@@ -56,6 +58,7 @@ __all__ = [
     "hover_spec",
     "random_spec",
     "sb3_spec",
+    "velocity_law_spec",
 ]
 
 @dataclass(frozen=True, eq=False)
@@ -70,7 +73,7 @@ class PolicySpec:
             2 ms in wrench mode, 20 ms in residual modes).
         residual_scale: Residual gain of the residual modes (``None``: the core's default).
         gains: ``ExpertGains`` (``expert``; also the hosted expert's gains in residual modes)
-            or ``GradientGains`` (``gradient``); ``None``: defaults.
+            or ``GradientGains`` (``gradient``) or ``VelocityLawGains`` (``velocity_law``); ``None``: defaults.
         model_dir: Folder with ``model.zip`` and ``vecnormalize.pkl`` (``sb3``).
         model: An in-memory ``(sb3_model, ObsNormalizer | None)`` pair instead of
             ``model_dir`` (the training callback uses this).
@@ -168,7 +171,7 @@ class _Random:
 
 
 class _Wrapped:
-    """``ExpertPolicy`` / ``GradientFormationPolicy`` behind the actor interface."""
+    """``ExpertPolicy`` / ``GradientFormationPolicy`` / ``VelocityFormationPolicy`` behind the actor interface."""
 
     def __init__(self, policy) -> None:
         self.policy = policy
@@ -245,6 +248,13 @@ def _gradient(spec: PolicySpec, core, seeds) -> _Wrapped:
     return _Wrapped(GradientFormationPolicy(CoreView(core), gains=gains))
 
 
+def _velocity_law(spec: PolicySpec, core, seeds) -> _Wrapped:
+    gains = spec.gains
+    if gains is not None and not isinstance(gains, VelocityLawGains):
+        raise TypeError(f"velocity_law gains must be VelocityLawGains, got {type(gains).__name__}")
+    return _Wrapped(VelocityFormationPolicy(CoreView(core), gains=gains))
+
+
 def _hover(spec: PolicySpec, core, seeds) -> _Constant:
     if core.action_mode != "wrench":
         raise ValueError("the hover policy acts in action_mode='wrench'")
@@ -269,6 +279,7 @@ def _sb3(spec: PolicySpec, core, seeds) -> SB3Actor:
 POLICY_KINDS: dict[str, Callable] = {
     "expert": _expert,
     "gradient": _gradient,
+    "velocity_law": _velocity_law,
     "hover": _hover,
     "random": _random,
     "sb3": _sb3,
@@ -287,6 +298,11 @@ def build_actor(spec: PolicySpec, core, seeds) -> Any:
 def expert_spec(gains: ExpertGains | None = None, label: str = "expert", **kw) -> PolicySpec:
     """The expert through the wrench action at the scenario's ``control_dt`` (2 ms in ``paper``)."""
     return PolicySpec("expert", label=label, action_mode="wrench", gains=gains, **kw)
+
+
+def velocity_law_spec(gains: VelocityLawGains | None = None, label: str = "velocity_law", **kw) -> PolicySpec:
+    """The memoryless proportional law in the ``velocity`` mode at the learners' 100 ms agent step."""
+    return PolicySpec("velocity_law", label=label, action_mode="velocity", agent_dt=0.1, gains=gains, **kw)
 
 
 def gradient_spec(gains: GradientGains | None = None, label: str = "gradient", **kw) -> PolicySpec:
