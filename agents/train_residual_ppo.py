@@ -19,8 +19,7 @@ line then.
 from __future__ import annotations
 
 from quadformation_env.harness.cli import config_args, parse_dataclass_args
-from quadformation_env.harness.cli import config_from_args as to_config
-from quadformation_env.harness.training import TrainConfig, TrainResult, resume_config, train
+from quadformation_env.harness.training import TrainConfig, TrainResult, train_from_args
 
 Args = config_args(
     TrainConfig,
@@ -46,25 +45,8 @@ Args = config_args(
 own defaults (and their help) where it differs."""
 
 
-def config_from_args(args) -> TrainConfig:
-    if args.resume:
-        return resume_config(args, args.out)
-    return to_config(args, TrainConfig)
-
-
 def main(args) -> TrainResult:
-    config = config_from_args(args)
-    if not config.residual:
-        raise SystemExit(f"--residual-mode must be a residual mode, got {config.action_mode!r}; "
-                         "pure PPO is agents/train_ppo.py")
-    result = train(config, resume=args.resume)
-    t = result.timing
-    rate = "no new steps"
-    if t["steps_per_s"]:
-        rate = f"{t['steps_per_s']:.0f} steps/s, env share {100 * t['env_share']:.0f}%"
-    print(f"done: {result.num_timesteps:,} timesteps, {t['wall_s']:.0f} s ({rate}); wrote {result.out_dir}/ "
-          f"(model.zip, best/ by the selection seeds, progress.csv, evaluations.json, timing.json)")
-    return result
+    return train_from_args(args, residual=True, mode_flag="--residual-mode")
 
 
 if __name__ == "__main__":

@@ -78,7 +78,7 @@ import numpy as np
 from ..envs import ACTION_MODES, TERMINATION_REASONS
 from ..envs.modes import MODES, RESIDUAL_MODES
 from ..scenarios import CONSTRAINT_NAMES, RewardWeights, make_scenario
-from .cli import given_fields
+from .cli import config_from_args, given_fields
 from .marl import ALGOS, algo_class
 from .policies import PolicySpec
 from .progress import status
@@ -933,3 +933,27 @@ def resume_config(args, out_dir: str) -> TrainConfig:
     given = given_fields(args)
     changes = {k: getattr(args, k) for k in RESUMABLE_FIELDS - {"out_dir"} if k in given and hasattr(args, k)}
     return saved_config(out_dir, **changes)
+
+
+def train_from_args(args, *, residual: bool, mode_flag: str = "--action-mode", **fixed) -> TrainResult:
+    """What a training script does with its parsed ``args`` (made by :func:`~.cli.config_args` from
+    :class:`TrainConfig`, with ``out`` and ``resume``): the saved config on ``--resume``, else the
+    flags' (plus ``fixed`` fields); refuse a mode of the wrong family (``residual``: a residual on
+    the expert, else a mode without one); train; print one line with the steps, wall time, rate
+    and env share and the run folder's files."""
+    config = resume_config(args, args.out) if args.resume else config_from_args(args, TrainConfig, **fixed)
+    if residual and not config.residual:
+        raise SystemExit(f"{mode_flag} must be a residual mode, got {config.action_mode!r}; policies without the "
+                         "expert are agents/train_marl.py and agents/train_ppo.py")
+    if not residual and config.residual:
+        raise SystemExit(f"{mode_flag} {config.action_mode!r} is a residual on the expert; residual policies are "
+                         "agents/train_residual_ppo.py")
+    result = train(config, resume=args.resume)
+    t = result.timing
+    rate = "no new steps"
+    if t["steps_per_s"]:
+        rate = f"{t['steps_per_s']:.0f} steps/s, env share {100 * t['env_share']:.0f}%"
+    print(f"done ({config.algo}{', residual' if config.residual else ''}): {result.num_timesteps:,} timesteps, "
+          f"{t['wall_s']:.0f} s ({rate}); wrote {result.out_dir}/ (model.zip, best/ by the selection seeds, "
+          "progress.csv, evaluations.json, timing.json)")
+    return result

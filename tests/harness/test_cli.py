@@ -31,3 +31,16 @@ def test_learning_curves_are_grouped_by_learner_and_mode():
     assert group({"algo": "ippo", "action_mode": "velocity"}) == "ippo (velocity)"
     assert group({"algo": "mappo", "action_mode": "velocity"}) == "mappo (velocity)"
     assert group({"algo": "ppo_lagrangian", "action_mode": "ctbr"}) == "ppo_lagrangian (ctbr)"
+
+
+@pytest.mark.parametrize(("script", "flags", "match"), [
+    ("agents/train_marl.py", ["--action-mode", "residual_velocity"], "is a residual on the expert"),
+    ("agents/train_ppo.py", ["--action-mode", "residual"], "is a residual on the expert"),
+    ("agents/train_residual_ppo.py", ["--residual-mode", "velocity"], "--residual-mode must be a residual mode"),
+])
+def test_training_scripts_refuse_the_other_family_of_modes_before_training(script, flags, match, tmp_path):
+    mod = load_script(script, "script_under_test")
+    args = parse_dataclass_args(mod.Args, [*flags, "--out", str(tmp_path / "run")])
+    with pytest.raises(SystemExit, match=match):
+        mod.main(args)
+    assert not (tmp_path / "run").exists()
