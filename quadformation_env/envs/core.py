@@ -710,10 +710,7 @@ class FormationSim:
         return state
 
     def __setstate__(self, state: dict) -> None:
-        state.setdefault("_threads", 1)  # pickled before the option existed
         self.__dict__.update(state)
-        if "_quat0" not in state:  # pickled before reset kept the nominal pose
-            self._nominal_pose()
         self._parts = {k: PARTS[k].pack(fields) for k, fields in state["_parts"].items()}
         self._parts["expert"] = self.expert._arguments()[2] if self.expert is not None else empty_expert_args()
         self._fused_arguments()

@@ -316,24 +316,6 @@ def test_env_pickles_and_continues_identically():
         np.testing.assert_array_equal(o1[a], o2[a])
 
 
-def test_core_pickled_without_the_nominal_pose_resets_as_before():
-    """A ``FormationSim`` pickled before it kept the scenario's nominal pose (``_pos0``,
-    ``_quat0``) gets it at unpickling and resets to the same states and observations."""
-    from quadformation_env.envs import FormationSim
-
-    core = FormationSim(qf.make_scenario("paper"), 2)
-    core.reset([np.random.default_rng(k) for k in range(2)])
-    state = core.__getstate__()
-    del state["_pos0"], state["_quat0"]
-    old = FormationSim.__new__(FormationSim)
-    old.__setstate__(state)
-    for c in (core, old):
-        c.reset([np.random.default_rng(7 + k) for k in range(2)], np.array([False, True]))
-    np.testing.assert_array_equal(old.x, core.x)
-    np.testing.assert_array_equal(old.obs, core.obs)
-    assert np.abs(core.x[1, :, 6:10] - core.x[0, :, 6:10]).max() == 0.0  # "paper": no random tilt
-
-
 @pytest.mark.parametrize("mode", ["wrench", "residual_velocity"])
 def test_env_and_expert_policy_pickle_mid_episode_and_fly_on_identically(mode):
     """The compiled argument structures (the core's StepState of subsystem parts, the expert's ExpertArgs) are
