@@ -953,7 +953,7 @@ def train_from_args(args, *, residual: bool, mode_flag: str = "--action-mode", *
     rate = "no new steps"
     if t["steps_per_s"]:
         rate = f"{t['steps_per_s']:.0f} steps/s, env share {100 * t['env_share']:.0f}%"
-    print(f"done ({config.algo}{', residual' if config.residual else ''}): {result.num_timesteps:,} timesteps, "
+    print(f"done ({'residual PPO' if config.residual else config.algo}): {result.num_timesteps:,} timesteps, "
           f"{t['wall_s']:.0f} s ({rate}); wrote {result.out_dir}/ (model.zip, best/ by the selection seeds, "
           "progress.csv, evaluations.json, timing.json)")
     return result
