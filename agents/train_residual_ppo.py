@@ -4,7 +4,7 @@
     python agents/train_residual_ppo.py --out runs/residual_s0 --timesteps 8e5 --resume
 
 The defaults are the recipe the README's results come from: a ``residual_velocity`` policy
-(a velocity-profile residual of at most 0.5 m/s per axis, safety layer on) on
+(a velocity-profile residual of at most 1 m/s per axis, safety layer on) on
 ``randomized_mismatch`` (mass, inertia, lag and wind drawn anew per episode), 60 s
 episodes, a 200 ms agent step, gamma 0.95, without the clock in the observation. The policy
 starts at the expert (zeroed action layer); every agent is a row of one shared policy. The
