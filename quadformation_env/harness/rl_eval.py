@@ -305,9 +305,7 @@ class EvalResult:
             text += "| policy | learner | trained on | action mode | agent-steps | selected at | wall time (s) |\n"
             text += "|---|---|---|---|---|---|---|\n"
             for name, r in trained.items():
-                learner = r["algo"]
-                if r["action_mode"] in RESIDUAL_MODES:
-                    learner = f"{learner}, residual on the expert"
+                learner = "residual PPO" if r["action_mode"] in RESIDUAL_MODES else r["algo"]
                 cells = [learner, r["scenario"], r["action_mode"], _steps(r["agent_steps"]),
                          _steps(r["selected_at"]), _g(r["wall_s"])]
                 text += f"| {name} | " + " | ".join("-" if c is None else str(c) for c in cells) + " |\n"
