@@ -33,7 +33,7 @@ Args = config_args(
         "algo", "scenario", "timesteps", "num_envs", "seed", "action_mode", "residual_scale", "agent_dt", "duration",
         "cost_budget", "lagrangian_lr", "lagrangian_init", "termination_cost", "reward", "out_dir", "n_steps",
         "batch_size", "learning_rate", "gamma", "gae_lambda", "ent_coef", "clip_range", "n_epochs", "net_arch",
-        "log_std_init",
+        "log_std_init", "role_features",
         "eval_every", "eval_seeds", "eval_duration", "checkpoint_every", "observe_time", "torch_threads",
         "env_threads", "progress_bar", "verbose",
     ),

@@ -19,6 +19,18 @@ They differ in what trains that actor:
                     learned by dual ascent on a per-episode cost budget
 ==================  =============================================================================
 
+Role features
+=============
+
+One shared actor flies the leader, which must chase the target, and the followers, which must
+ignore it and hold their distances; a plain MLP has to learn that switch from one of its ~40
+inputs. With ``role_features`` (:class:`~quadformation_env.harness.training.TrainConfig`) the
+network's input is ``[o, g o]``, ``g = 1`` on the leader's rows (its ``LEADER`` column, positive
+after the observation normalisation) and 0 on the followers': the parameters stay shared and
+every agent still acts on its own observation, but the leader's behaviour has weights of its
+own. :class:`RoleFeatures` is that features extractor (``ippo``, ``ppo_lagrangian``);
+:class:`CentralCriticPolicy` applies the same map to its actor's columns.
+
 PPO-Lagrangian
 ==============
 
@@ -72,8 +84,9 @@ from typing import Any
 import numpy as np
 
 __all__ = ["ALGOS", "algo_class", "dual_update"]
-"""The names that import without stable-baselines3; ``CentralCriticPolicy``, ``CostActorCriticPolicy``
-and ``PPOLagrangian`` are module attributes built on first access (they subclass SB3's classes)."""
+"""The names that import without stable-baselines3; ``CentralCriticPolicy``, ``CostActorCriticPolicy``,
+``RoleFeatures`` and ``PPOLagrangian`` are module attributes built on first access (they subclass
+SB3's and torch's classes)."""
 
 ALGOS = ("ippo", "mappo", "ppo_lagrangian")
 """The learners :class:`~quadformation_env.harness.training.TrainConfig` ``algo`` names."""
@@ -100,28 +113,56 @@ def _mlp(in_dim: int, hidden: list[int], activation_fn):
     return nn.Sequential(*layers), last
 
 
+def _role_gate(th, x, leader_column: int):
+    """``[x, g x]`` with ``g = 1`` where ``x[:, leader_column] > 0`` (the leader's rows), else 0."""
+    g = (x[..., leader_column : leader_column + 1] > 0).to(x.dtype)
+    return th.cat([x, g * x], dim=-1)
+
+
 @functools.cache
 def _policy_classes():
     import torch as th
     from stable_baselines3.common.policies import ActorCriticPolicy
+    from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
     from torch import nn
 
-    class _SplitExtractor(nn.Module):
-        """Actor MLP on ``features[:, :actor_dim]``, critic MLP on all ``feature_dim`` columns."""
+    class RoleFeatures(BaseFeaturesExtractor):
+        """Features ``[o, g o]`` of an observation ``o`` (``(M, D)`` -> ``(M, 2 D)``), ``g = 1`` on
+        rows whose column ``leader_column`` is positive (the leader's), else 0."""
 
-        def __init__(self, actor_dim: int, feature_dim: int, net_arch, activation_fn, device) -> None:
+        def __init__(self, observation_space, leader_column: int) -> None:
+            dim = int(observation_space.shape[0])
+            if not 0 <= int(leader_column) < dim:
+                raise ValueError(f"leader_column {leader_column} is not a column of a ({dim},) observation")
+            super().__init__(observation_space, 2 * dim)
+            self.leader_column = int(leader_column)
+
+        def forward(self, observations):
+            return _role_gate(th, observations, self.leader_column)
+
+    class _SplitExtractor(nn.Module):
+        """Actor MLP on ``features[:, :actor_dim]`` (role-gated if ``leader_column`` is given),
+        critic MLP on all ``feature_dim`` columns."""
+
+        def __init__(self, actor_dim: int, feature_dim: int, net_arch, activation_fn, device,
+                     leader_column: int | None = None) -> None:
             super().__init__()
             pi, vf = _split_arch(net_arch)
             self.actor_dim = int(actor_dim)
-            self.policy_net, self.latent_dim_pi = _mlp(self.actor_dim, pi, activation_fn)
+            self.leader_column = leader_column
+            width = self.actor_dim * (1 if leader_column is None else 2)
+            self.policy_net, self.latent_dim_pi = _mlp(width, pi, activation_fn)
             self.value_net, self.latent_dim_vf = _mlp(int(feature_dim), vf, activation_fn)
             self.to(device)
+
+        def actor_input(self, own):
+            return own if self.leader_column is None else _role_gate(th, own, self.leader_column)
 
         def forward(self, features):
             return self.forward_actor(features), self.forward_critic(features)
 
         def forward_actor(self, features):
-            return self.policy_net(features[..., : self.actor_dim])
+            return self.policy_net(self.actor_input(features[..., : self.actor_dim]))
 
         def forward_critic(self, features):
             return self.value_net(features)
@@ -133,21 +174,24 @@ def _policy_classes():
         (``SB3VecEnv(global_state=True)``); the value network reads all of it. Use the default
         flatten features extractor (no learned features), so nothing of the global part can
         reach the actor. :meth:`act_own` runs the actor on own observations alone (the
-        executed, decentralised policy).
+        executed, decentralised policy). With ``leader_column`` the actor reads the role
+        features ``[o, g o]`` of its columns (see the module docstring).
         """
 
-        def __init__(self, *args, actor_obs_dim: int, **kwargs) -> None:
+        def __init__(self, *args, actor_obs_dim: int, leader_column: int | None = None, **kwargs) -> None:
             self.actor_obs_dim = int(actor_obs_dim)
+            self.leader_column = None if leader_column is None else int(leader_column)
             super().__init__(*args, **kwargs)
 
         def _build_mlp_extractor(self) -> None:
             if self.features_dim < self.actor_obs_dim:
                 raise ValueError(f"observation has {self.features_dim} columns < actor_obs_dim {self.actor_obs_dim}")
             self.mlp_extractor = _SplitExtractor(self.actor_obs_dim, self.features_dim, self.net_arch,
-                                                 self.activation_fn, self.device)
+                                                 self.activation_fn, self.device, self.leader_column)
 
         def _get_constructor_parameters(self) -> dict[str, Any]:
-            return {**super()._get_constructor_parameters(), "actor_obs_dim": self.actor_obs_dim}
+            return {**super()._get_constructor_parameters(), "actor_obs_dim": self.actor_obs_dim,
+                    "leader_column": self.leader_column}
 
         def act_own(self, obs: np.ndarray, deterministic: bool = True) -> np.ndarray:
             """Actions ``(M, A)`` in the action box for own (normalised) observations ``(M, actor_obs_dim)``."""
@@ -155,7 +199,8 @@ def _policy_classes():
             if obs.ndim != 2 or obs.shape[1] != self.actor_obs_dim:
                 raise ValueError(f"act_own takes observations (M, {self.actor_obs_dim}), got {obs.shape}")
             with th.no_grad():
-                latent = self.mlp_extractor.policy_net(th.as_tensor(obs, device=self.device))
+                own = self.mlp_extractor.actor_input(th.as_tensor(obs, device=self.device))
+                latent = self.mlp_extractor.policy_net(own)
                 act = self._get_action_dist_from_latent(latent).get_actions(deterministic=deterministic)
             act = act.cpu().numpy()
             return np.clip(act, self.action_space.low, self.action_space.high)
@@ -178,12 +223,15 @@ def _policy_classes():
             features = super(ActorCriticPolicy, self).extract_features(obs, self.vf_features_extractor)
             return self.cost_value_net(features)
 
-    return CentralCriticPolicy, CostActorCriticPolicy
+    return CentralCriticPolicy, CostActorCriticPolicy, RoleFeatures
+
+
+_POLICY_CLASSES = ("CentralCriticPolicy", "CostActorCriticPolicy", "RoleFeatures")
 
 
 def __getattr__(name: str):
-    if name in ("CentralCriticPolicy", "CostActorCriticPolicy"):
-        return _policy_classes()[("CentralCriticPolicy", "CostActorCriticPolicy").index(name)]
+    if name in _POLICY_CLASSES:
+        return _policy_classes()[_POLICY_CLASSES.index(name)]
     if name == "PPOLagrangian":
         return _lagrangian_class()
     raise AttributeError(name)
@@ -197,7 +245,7 @@ def _lagrangian_class():
     from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.utils import obs_as_tensor
 
-    _, cost_policy = _policy_classes()
+    _, cost_policy, _ = _policy_classes()
 
     class _CostRecorder(BaseCallback):
         """The PPOLagrangian's part of a rollout, run by SB3's loop around the training's own

@@ -75,6 +75,7 @@ from typing import Any
 
 import numpy as np
 
+from .. import obs_layout as ol
 from ..envs import ACTION_MODES, TERMINATION_REASONS
 from ..envs.modes import MODES, RESIDUAL_MODES
 from ..scenarios import CONSTRAINT_NAMES, RewardWeights, make_scenario
@@ -187,6 +188,10 @@ class TrainConfig:
     """Let the policy see the clock (the time since reset). Off: the adapter removes it, so a
     policy cannot key on the clock of its training horizon and flies any longer episode
     from the observations it was trained on."""
+    role_features: bool = False
+    """Give the shared network the role features ``[o, g o]`` (``g`` 1 on the leader's rows, 0 on the
+    followers'; :mod:`quadformation_env.harness.marl`), so the leader's behaviour has weights of its
+    own while every agent still acts on its own observation."""
     n_steps: int = 300
     """PPO rollout length per row (a rollout is ``n_steps * num_envs * N`` samples). The training
     swarms start together and, when nothing ends them early, truncate together: a rollout
@@ -437,12 +442,20 @@ def make_model(config: TrainConfig, venv):
     policy: Any = "MlpPolicy"
     policy_kwargs: dict[str, Any] = {"net_arch": {"pi": arch, "vf": arch}, "log_std_init": config.log_std_init}
     extra: dict[str, Any] = {}
+    leader_column = ol.LEADER - (0 if config.observe_time else 1)  # (the clock column precedes it)
     if config.algo == "mappo":
         from .marl import CentralCriticPolicy
 
         policy = CentralCriticPolicy
         policy_kwargs["actor_obs_dim"] = int(venv.get_attr("own_obs_dim")[0])
-    elif config.algo == "ppo_lagrangian":
+        if config.role_features:
+            policy_kwargs["leader_column"] = leader_column
+    elif config.role_features:
+        from .marl import RoleFeatures
+
+        policy_kwargs["features_extractor_class"] = RoleFeatures
+        policy_kwargs["features_extractor_kwargs"] = {"leader_column": leader_column}
+    if config.algo == "ppo_lagrangian":
         extra = {"cost_budget": config.cost_budget, "lagrangian_lr": config.lagrangian_lr,
                  "lagrangian_init": config.lagrangian_init, "termination_cost": config.termination_cost,
                  "episode_steps": int(venv.get_attr("max_steps")[0])}

@@ -18,6 +18,7 @@ pytest.importorskip("stable_baselines3")
 
 import torch  # noqa: E402
 
+from quadformation_env import obs_layout as ol
 from quadformation_env.harness import rl_eval  # noqa: E402
 from quadformation_env.harness.marl import ALGOS, PPOLagrangian, dual_update  # noqa: E402
 from quadformation_env.harness.policies import sb3_spec  # noqa: E402
@@ -73,9 +74,10 @@ def test_adapter_appends_the_global_state_after_the_own_observation():
 # ---------------------------------------------------------------------------------------------
 # MAPPO: the actor never sees more than the agent's own observation
 # ---------------------------------------------------------------------------------------------
-def test_mappo_actor_ignores_the_other_agents_state():
+@pytest.mark.parametrize("role_features", [False, True])
+def test_mappo_actor_ignores_the_other_agents_state(role_features):
     cfg = TrainConfig(algo="mappo", scenario="paper", action_mode="velocity", agent_dt=0.1, num_envs=1, n_steps=8,
-                      batch_size=8, seed=0, log_std_init=-0.5)
+                      batch_size=8, seed=0, log_std_init=-0.5, role_features=role_features)
     env = SB3VecEnv(1, "paper", seed=5, action_mode="velocity", agent_dt=0.1, observe_time=False, global_state=True)
     model = make_model(cfg, env)
     policy = model.policy
@@ -102,6 +104,30 @@ def test_mappo_actor_ignores_the_other_agents_state():
     mean = policy.get_distribution(x).distribution.mean
     mean.sum().backward()
     assert torch.count_nonzero(x.grad[:, d:]) == 0 and torch.count_nonzero(x.grad[:, :d]) > 0
+
+
+@pytest.mark.parametrize("algo", ALGOS)
+def test_role_features_give_the_leader_weights_of_its_own(algo):
+    """With role_features the leader's action depends on weights the followers' never use, and
+    the followers' on none of those weights: changing them moves the leader's action only."""
+    cfg = TrainConfig(algo=algo, scenario="paper", action_mode="velocity", agent_dt=0.1, num_envs=1, n_steps=8,
+                      batch_size=8, seed=0, role_features=True)
+    env = SB3VecEnv(1, "paper", seed=5, action_mode="velocity", agent_dt=0.1, observe_time=False,
+                    global_state=algo == "mappo")
+    model = make_model(cfg, env)
+    rows = env.reset()
+    leader = env.scenario.leader
+    col = ol.LEADER - 1  # the clock column is removed
+    assert rows[leader, col] == 1.0 and (np.delete(rows[:, col], leader) == 0).all()
+    own = env.own_obs_dim if algo == "mappo" else rows.shape[1]
+    first = next(m for m in model.policy.mlp_extractor.policy_net.modules() if isinstance(m, torch.nn.Linear))
+    assert first.in_features == 2 * own
+    a0, _ = model.predict(rows, deterministic=True)
+    with torch.no_grad():
+        first.weight[:, own:] += 0.5  # the leader's own weights
+    a1, _ = model.predict(rows, deterministic=True)
+    moved = np.any(a0 != a1, axis=1)
+    assert moved[leader] and not np.delete(moved, leader).any()
 
 
 # ---------------------------------------------------------------------------------------------
