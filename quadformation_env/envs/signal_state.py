@@ -23,7 +23,7 @@ SIGNAL_FIELDS = {
     "target_kind": "scalar",  # int: scenarios.targets code evaluated by the kernel; -1: tabulated
     "target_params": "(9,)",  # its parameters (scenarios.Target.compiled)
     "thresholds": "(3,)",  # collision distance (m), sensing range (m), cosine of the tilt limit
-    "weights": "(9,)",  # reward weights, indexed by envs.signals.W_*
+    "weights": "(10,)",  # reward weights, indexed by envs.signals.W_*
     "terminating": "(C,)",  # int64 columns of the constraints that end an episode
     "steps": "(B,)",  # int64 agent steps of the episode
     "max_steps": "scalar",  # truncation length, agent steps
@@ -67,7 +67,7 @@ def create(num_swarms: int, samples: int, scenario, agent_dt: float, max_steps: 
     c, w = scenario.constraints, scenario.reward
     thresholds = np.array([c.collision_distance, c.sensing_range, math.cos(math.radians(c.tilt_limit_deg))])
     weights = np.array([w.formation, w.target, w.control, w.cost, w.alive, w.formation_scale, w.target_scale, agent_dt,
-                        w.termination_penalty(max_steps * agent_dt)])
+                        w.termination_penalty(max_steps * agent_dt), w.target_share])
     terminating = np.array([CONSTRAINT_NAMES.index(k) for k in c.terminate_on], dtype=np.int64)
     return LAYOUT.pack({
         "target_positions": np.zeros((num_swarms, samples, 3)), "target_kind": kind, "target_params": params,

@@ -21,7 +21,8 @@ R_FORMATION, R_TARGET, R_CONTROL, R_COST, R_ALIVE, R_TERMINATION = (
 FORMATION_ERROR = len(REWARD_TERMS)
 N_TERMS = len(REWARD_TERMS) + 1
 # Entries of ``weights`` (``FormationSim`` builds it from ``scenarios.RewardWeights``).
-W_FORMATION, W_TARGET, W_CONTROL, W_COST, W_ALIVE, W_FORMATION_SCALE, W_TARGET_SCALE, W_DT, W_PENALTY = range(9)
+W_FORMATION, W_TARGET, W_CONTROL, W_COST, W_ALIVE, W_FORMATION_SCALE, W_TARGET_SCALE, W_DT, W_PENALTY, W_TARGET_SHARE = (
+    range(10))
 # Columns of the step's signal block (``FormationSim.signal_keys``, ``StepResult.signals``):
 # the total cost, the 4 costs, the 4 margins, the N_TERMS terms, then (residual modes) the
 # safety layer's intervention flag and amount.
@@ -53,8 +54,9 @@ def step_signals(x, min_pair, max_edge, funnel_m, min_b3z, status, edges, edge_d
         thresholds: ``(3,)`` ``(collision distance m, sensing range m, cos tilt limit)``.
         leader: Leader index. target_pos: ``(B, 3)`` target position after the step, m.
         actions: ``(B, N, A)`` the agents' (clipped) actions (``A`` = 4, or 3 in ``residual_velocity``).
-        weights: ``(9,)`` indexed by ``W_*``: the rate weights (1/s), the two error scales (m),
-            the agent step ``dt`` (s) and the termination penalty ``P``.
+        weights: ``(10,)`` indexed by ``W_*``: the rate weights (1/s), the two error scales (m),
+            the agent step ``dt`` (s), the termination penalty ``P`` and the followers' share of
+            the target term.
         cost: ``(B, N, 4)`` out, 0/1 per constraint (0 for a swarm with a numerical failure).
         margin: ``(B, N, 4)`` out, signed margins (positive = satisfied): m, m, m, unitless.
         terms: ``(B, N, N_TERMS)`` out: the reward's terms ``R_*`` (each already times ``dt``,
@@ -127,7 +129,7 @@ def step_signals(x, min_pair, max_edge, funnel_m, min_b3z, status, edges, edge_d
                 a2 += actions[b, i, k] * actions[b, i, k]
             terms[b, i, R_FORMATION] = -dt * weights[W_FORMATION] * _saturate(
                 terms[b, i, FORMATION_ERROR] / weights[W_FORMATION_SCALE])
-            terms[b, i, R_TARGET] = -dt * target_rate
+            terms[b, i, R_TARGET] = -dt * target_rate * (1.0 if i == leader else weights[W_TARGET_SHARE])
             terms[b, i, R_CONTROL] = -dt * weights[W_CONTROL] * a2 / n_act
             terms[b, i, R_COST] = -dt * weights[W_COST] * min(cost_total[b, i], 1.0)
             terms[b, i, R_ALIVE] = dt * weights[W_ALIVE]

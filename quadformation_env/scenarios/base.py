@@ -218,14 +218,15 @@ class RewardWeights:
 
     At every agent step of length ``dt`` (s), agent ``i`` receives
 
-    ``r_i = dt * (alive - formation * phi(e_i / formation_scale) - target * phi(|p_L - p_T| / target_scale)
+    ``r_i = dt * (alive - formation * phi(e_i / formation_scale) - s_i * target * phi(|p_L - p_T| / target_scale)
     - control * |a_i|^2 / A - cost * min(cost_i, 1)) - P * [the episode terminated in this step]``
 
     with ``phi(x) = min(log(1 + x) / log(1001), 1)``: 0 for no error, 1 at 1000 times the
     scale and beyond, logarithmic between, so halving an error is worth about the same
     whether it is the start's metres or the steady state's millimetres. ``e_i`` is the mean over the
     agent's edges of ``|e_ij| = ||p_i - p_j| - d_ij|`` (m), the target term shared by the team
-    (``p_L`` the leader's position), ``a_i`` the agent's action in action units (``A`` its
+    (``p_L`` the leader's position; ``s_i`` is 1 for the leader and ``target_share`` for a
+    follower, 1 by default), ``a_i`` the agent's action in action units (``A`` its
     dimension) and ``cost_i`` its total constraint cost of the step. Every rate lies in
     ``[alive - (formation + target + control + cost), alive]`` (``[0, 1]`` with the defaults),
     and multiplying by ``dt`` makes a return an integral over time: the same flight has the
@@ -251,6 +252,10 @@ class RewardWeights:
     """Interception error scale (m): full penalty at 100 m."""
     termination: float = 1.0
     """Termination penalty as a multiple of the largest loss a full episode can accumulate."""
+    target_share: float = 1.0
+    """The followers' share of the target term, in ``[0, 1]``: 1, the team shares it; 0, the
+    leader's reward alone carries it (a follower does not steer the leader, and the shared term
+    is noise in its own reward)."""
 
     @property
     def penalty_rate(self) -> float:
@@ -262,9 +267,11 @@ class RewardWeights:
         return self.termination * horizon * self.penalty_rate
 
     def __post_init__(self) -> None:
-        """Weights are finite numbers in ``[0, 1e6]``, the error scales lengths in ``(0, 1e6]`` (m)."""
+        """Weights are finite numbers in ``[0, 1e6]``, the error scales lengths in ``(0, 1e6]`` (m),
+        ``target_share`` a fraction in ``[0, 1]``."""
         check_fields(self, **{f.name: POSITIVE if f.name.endswith("_scale") else NON_NEGATIVE
-                              for f in fields(self)})
+                              for f in fields(self) if f.name != "target_share"},
+                     target_share=Real(0.0, 1.0))
 
 
 @dataclass(frozen=True)

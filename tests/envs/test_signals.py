@@ -39,10 +39,13 @@ def _rollout(env, steps, policy):
             return
 
 
-@pytest.mark.parametrize("mode", ["wrench", "residual", "residual_velocity", "ctbr", "velocity"])
-def test_reward_is_its_documented_formula(mode):
-    env = qf.parallel_env("paper", action_mode=mode)
+@pytest.mark.parametrize("mode, share", [("wrench", 1.0), ("residual", 1.0), ("residual_velocity", 1.0),
+                                         ("ctbr", 1.0), ("velocity", 1.0), ("velocity", 0.0), ("wrench", 0.5)])
+def test_reward_is_its_documented_formula(mode, share):
+    """Share 1 is the default (the team shares the target term); 0, the leader's reward alone has it."""
+    env = qf.parallel_env(qf.make_scenario("paper", reward=RewardWeights(target_share=share)), action_mode=mode)
     w, dt = env.core.scenario.reward, env.core.agent_dt
+    leader = env.possible_agents[env.core.scenario.leader]
     horizon = env.core.max_steps * dt
     rng = np.random.default_rng(0)
     dim = env.core.action_dim
@@ -57,7 +60,8 @@ def test_reward_is_its_documented_formula(mode):
             info = infos[a]
             want = {
                 "reward_formation": -dt * w.formation * _saturate(info["formation_error"] / w.formation_scale),
-                "reward_target": -dt * w.target * _saturate(info["interception_error"] / w.target_scale),
+                "reward_target": -dt * (1.0 if a == leader else share) * w.target
+                * _saturate(info["interception_error"] / w.target_scale),
                 "reward_control": -dt * w.control * float(np.sum(np.square(act[a]))) / dim,
                 "reward_cost": -dt * w.cost * min(info["cost"], 1.0),
                 "reward_alive": dt * w.alive,
@@ -74,7 +78,8 @@ def test_reward_is_its_documented_formula(mode):
 
 def test_reward_weights_are_validated():
     for bad in ({"control": math.nan}, {"formation": math.inf}, {"target": -1.0}, {"alive": -0.5},
-                {"formation_scale": 0.0}, {"target_scale": math.inf}, {"termination": -1.0}):
+                {"formation_scale": 0.0}, {"target_scale": math.inf}, {"termination": -1.0},
+                {"target_share": 1.5}, {"target_share": -0.1}):
         with pytest.raises(ValueError, match=f"RewardWeights.{next(iter(bad))}"):
             RewardWeights(**bad)
 
