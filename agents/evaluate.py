@@ -299,11 +299,15 @@ def build_specs(args: Args, notes: list[str]) -> dict:
 
 def curve_group(config: dict) -> str:
     """The learning-curve group of a run's ``config.json``: its learner and action mode
-    (``"residual_ppo (residual_velocity)"``, ``"ippo (velocity)"``, ``"mappo (velocity)"``, ...)."""
+    (``"residual_ppo (residual_velocity)"``, ``"ippo (velocity)"``, ``"mappo (velocity)"``, ...),
+    then role features and the training reward's changes where the run has them
+    (``"ippo (velocity, role features, target=1.2 target_share=0)"``)."""
     mode = config.get("action_mode", "?")
     if mode in RESIDUAL_MODES:
         return f"residual_ppo ({mode})"
-    return f"{config.get('algo', 'ippo')} ({mode})"
+    extra = (["role features"] if config.get("role_features") else []) + (
+        [" ".join(config["reward"])] if config.get("reward") else [])
+    return f"{config.get('algo', 'ippo')} ({', '.join([mode, *extra])})"
 
 
 def main(args: Args) -> rl_eval.EvalResult:

@@ -21,8 +21,8 @@ R_FORMATION, R_TARGET, R_CONTROL, R_COST, R_ALIVE, R_TERMINATION = (
 FORMATION_ERROR = len(REWARD_TERMS)
 N_TERMS = len(REWARD_TERMS) + 1
 # Entries of ``weights`` (``FormationSim`` builds it from ``scenarios.RewardWeights``).
-W_FORMATION, W_TARGET, W_CONTROL, W_COST, W_ALIVE, W_FORMATION_SCALE, W_TARGET_SCALE, W_DT, W_PENALTY, W_TARGET_SHARE = (
-    range(10))
+(W_FORMATION, W_TARGET, W_CONTROL, W_COST, W_ALIVE, W_FORMATION_SCALE, W_TARGET_SCALE, W_DT, W_PENALTY,
+ W_TARGET_SHARE) = range(10)
 # Columns of the step's signal block (``FormationSim.signal_keys``, ``StepResult.signals``):
 # the total cost, the 4 costs, the 4 margins, the N_TERMS terms, then (residual modes) the
 # safety layer's intervention flag and amount.

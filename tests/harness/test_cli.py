@@ -31,6 +31,10 @@ def test_learning_curves_are_grouped_by_learner_and_mode():
     assert group({"algo": "ippo", "action_mode": "velocity"}) == "ippo (velocity)"
     assert group({"algo": "mappo", "action_mode": "velocity"}) == "mappo (velocity)"
     assert group({"algo": "ppo_lagrangian", "action_mode": "ctbr"}) == "ppo_lagrangian (ctbr)"
+    assert group({"algo": "ippo", "action_mode": "velocity", "role_features": True,
+                  "reward": ["target=1.2", "target_share=0"]}) == (
+        "ippo (velocity, role features, target=1.2 target_share=0)")
+    assert group({"algo": "ippo", "action_mode": "velocity", "role_features": False, "reward": []}) == "ippo (velocity)"
 
 
 @pytest.mark.parametrize(("script", "flags", "match"), [
