@@ -175,6 +175,20 @@ def misfit(path: str, scenario) -> str | None:
     return None
 
 
+def shipped_models(name: str, flag: str, shipped: str, scenario, notes: list[str]) -> tuple[str, ...]:
+    """The model folders of policy ``name`` when ``flag`` gave none: the shipped checkpoint ``shipped``
+    if it exists and can fly ``scenario``, else none; a note says which."""
+    if not os.path.isdir(shipped):
+        notes.append(f"{name}: skipped (no {flag} folder given and no shipped checkpoint)")
+        return ()
+    if why := misfit(shipped, scenario):
+        notes.append(f"{name}: skipped (no {flag} given, and the shipped checkpoint cannot fly {scenario.name!r}: "
+                     f"{why})")
+        return ()
+    notes.append(f"{name}: no {flag} given, flying the shipped checkpoint {shipped}")
+    return (shipped,)
+
+
 class _PolicyBars:
     """``on_step(name, t, t_end)`` of :func:`rl_eval.evaluate`: one simulated-time bar per policy."""
 
@@ -242,16 +256,7 @@ def build_specs(args: Args, notes: list[str]) -> dict:
                              f"selection seeds {rl_eval.SELECTION_SEEDS[0]}..{rl_eval.SELECTION_SEEDS[-1]} ({grid})")
             specs["expert_retuned"] = expert_spec(dataclasses.replace(base, k_T=k), label="expert_retuned")
         elif name in ("residual", "residual_ppo"):
-            models = args.model
-            if not models:
-                if os.path.isdir(SHIPPED_RESIDUAL) and (why := misfit(SHIPPED_RESIDUAL, sc)):
-                    notes.append(f"residual: skipped (no --model given, and the shipped checkpoint cannot fly "
-                                 f"{sc.name!r}: {why})")
-                elif os.path.isdir(SHIPPED_RESIDUAL):
-                    models = (SHIPPED_RESIDUAL,)
-                    notes.append(f"residual: no --model given, flying the shipped checkpoint {SHIPPED_RESIDUAL}")
-                else:
-                    notes.append("residual: skipped (no --model folder given and no shipped checkpoint)")
+            models = args.model or shipped_models("residual", "--model", SHIPPED_RESIDUAL, sc, notes)
             for variant in ((False, True) if args.safety_off else (False,)):
                 for path, label in zip(models, model_labels(name, models), strict=True):
                     _check_mode(path, residual=True, scenario=sc)
@@ -268,19 +273,9 @@ def build_specs(args: Args, notes: list[str]) -> dict:
                 _check_mode(path, residual=False, scenario=sc)
                 specs[label] = sb3_spec(path, label=label)
         elif name in MARL_POLICIES:
-            models = getattr(args, f"{name}_model")
-            if not models:
-                shipped = os.path.join(os.path.dirname(SHIPPED_RESIDUAL), f"{name}_paper")
-                if os.path.isdir(shipped) and (why := misfit(shipped, sc)):
-                    notes.append(f"{name}: skipped (no --{name.replace('_', '-')}-model given, and the shipped "
-                                 f"checkpoint cannot fly {sc.name!r}: {why})")
-                elif os.path.isdir(shipped):
-                    models = (shipped,)
-                    notes.append(f"{name}: no --{name.replace('_', '-')}-model given, flying the shipped checkpoint "
-                                 f"{shipped}")
-                else:
-                    notes.append(f"{name}: skipped (no --{name.replace('_', '-')}-model folder given and no shipped "
-                                 "checkpoint)")
+            models = getattr(args, f"{name}_model") or shipped_models(
+                name, f"--{name.replace('_', '-')}-model", os.path.join(os.path.dirname(SHIPPED_RESIDUAL),
+                                                                        f"{name}_paper"), sc, notes)
             for path, label in zip(models, model_labels(name, models), strict=True):
                 _check_mode(path, residual=False, scenario=sc)
                 specs[label] = sb3_spec(path, label=label)

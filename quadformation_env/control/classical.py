@@ -58,6 +58,16 @@ class GradientGains:
                      k_T=NON_NEGATIVE, theta_max_deg=Real(0.0, 90.0, lo_open=True, hi_open=True))
 
 
+def neighbour_slots(o: np.ndarray, max_degree: int):
+    """The neighbour slots of observations ``o`` ``(..., D)`` (``obs_layout``): for each slot, its
+    mask and desired distance ``d_ij`` (``(..., 1)``, m) and ``p_j - p_i``, ``v_j - v_i``
+    (``(..., 3)``, world frame, m and m/s)."""
+    for k in range(max_degree):
+        slot = o[..., ol.slot_start(k) : ol.slot_start(k) + ol.SLOT_SIZE]
+        yield slot[..., ol.SLOT_MASK, None], slot[..., ol.SLOT_DIST, None], slot[..., ol.SLOT_RELPOS], \
+            slot[..., ol.SLOT_RELVEL]
+
+
 class GradientFormationPolicy(SwarmPolicy):
     """The classical baseline as a policy (same interface as ``ExpertPolicy``).
 
@@ -109,11 +119,8 @@ class GradientFormationPolicy(SwarmPolicy):
         self.prev_s = s.copy()
         # Rigidity gradient from the neighbour slots (p_tilde = p_i - p_j = -relpos).
         grad = np.zeros_like(v)
-        for k in range(self.core.max_degree):
-            base = ol.slot_start(k)
-            mask = o[..., base + ol.SLOT_MASK][..., None]
-            d = o[..., base + ol.SLOT_DIST][..., None]
-            pt = -o[..., base + 2 : base + 5]
+        for mask, d, rel, _ in neighbour_slots(o, self.core.max_degree):
+            pt = -rel
             ell = (pt * pt).sum(-1, keepdims=True) - d * d
             grad += mask * ell * pt
         vd = -g.k_f * grad
@@ -193,14 +200,10 @@ class VelocityFormationPolicy(SwarmPolicy):
         v = o[..., ol.VEL]
         follow = np.zeros_like(v)
         count = np.zeros(v.shape[:-1] + (1,))
-        for k in range(self.core.max_degree):
-            base = ol.slot_start(k)
-            mask = o[..., base + ol.SLOT_MASK][..., None]
-            d = o[..., base + ol.SLOT_DIST][..., None]
-            rel = o[..., base + 2 : base + 5]
+        for mask, d, rel, rel_v in neighbour_slots(o, self.core.max_degree):
             dist = np.linalg.norm(rel, axis=-1, keepdims=True)
             u = rel / np.maximum(dist, 1e-9)
-            follow += mask * (v + o[..., base + 5 : base + 8] + g.k_f * (dist - d) * u)
+            follow += mask * (v + rel_v + g.k_f * (dist - d) * u)
             count += mask
         follow /= np.maximum(count, 1.0)
         lead = o[..., ol.LEADER][..., None]

@@ -234,25 +234,16 @@ class SB3Actor:
         return np.asarray(act, dtype=np.float32).reshape(b, n, -1)
 
 
-def _expert(spec: PolicySpec, core, seeds) -> _Wrapped:
-    gains = spec.gains
-    if gains is not None and not isinstance(gains, ExpertGains):
-        raise TypeError(f"expert gains must be ExpertGains, got {type(gains).__name__}")
-    return _Wrapped(ExpertPolicy(CoreView(core), gains=gains))
+def _law(kind: str, policy_cls, gains_cls) -> Callable:
+    """The actor builder of a policy class that takes ``(env, gains=)``, checking the gains' type."""
 
+    def build(spec: PolicySpec, core, seeds) -> _Wrapped:
+        gains = spec.gains
+        if gains is not None and not isinstance(gains, gains_cls):
+            raise TypeError(f"{kind} gains must be {gains_cls.__name__}, got {type(gains).__name__}")
+        return _Wrapped(policy_cls(CoreView(core), gains=gains))
 
-def _gradient(spec: PolicySpec, core, seeds) -> _Wrapped:
-    gains = spec.gains
-    if gains is not None and not isinstance(gains, GradientGains):
-        raise TypeError(f"gradient gains must be GradientGains, got {type(gains).__name__}")
-    return _Wrapped(GradientFormationPolicy(CoreView(core), gains=gains))
-
-
-def _velocity_law(spec: PolicySpec, core, seeds) -> _Wrapped:
-    gains = spec.gains
-    if gains is not None and not isinstance(gains, VelocityLawGains):
-        raise TypeError(f"velocity_law gains must be VelocityLawGains, got {type(gains).__name__}")
-    return _Wrapped(VelocityFormationPolicy(CoreView(core), gains=gains))
+    return build
 
 
 def _hover(spec: PolicySpec, core, seeds) -> _Constant:
@@ -277,9 +268,9 @@ def _sb3(spec: PolicySpec, core, seeds) -> SB3Actor:
 
 
 POLICY_KINDS: dict[str, Callable] = {
-    "expert": _expert,
-    "gradient": _gradient,
-    "velocity_law": _velocity_law,
+    "expert": _law("expert", ExpertPolicy, ExpertGains),
+    "gradient": _law("gradient", GradientFormationPolicy, GradientGains),
+    "velocity_law": _law("velocity_law", VelocityFormationPolicy, VelocityLawGains),
     "hover": _hover,
     "random": _random,
     "sb3": _sb3,

@@ -45,7 +45,10 @@ flies the expert's trajectory bitwise, and so the metrics are bitwise the expert
   over every physics step (the env's margins, worst over each agent step) and the initial state.
 * ``violated_<kind>`` for collision, connectivity, funnel, overturn: the episode flagged that
   constraint at least once; ``violated_any``; ``survived``: the episode reached the time
-  limit; ``failed``: a violation or a termination before it.
+  limit; ``failed``: a violation or a termination before it; ``flies_task``: the episode
+  reached the time limit without a collision or an overturn, with last-10-s formation and
+  interception errors under :data:`TASK_FORMATION_M` and :data:`TASK_INTERCEPTION_M` (the bar a
+  from-scratch learner is held to on ``paper``; funnel and connectivity violations allowed).
 * ``episode_return``: the sum of the swarm-mean reward over the policy's own agent steps,
   under the scenario's :class:`~quadformation_env.scenarios.RewardWeights` (a per-second
   reward, so comparable across agent steps; the control term charges each policy's own
@@ -118,8 +121,13 @@ FLOAT_METRICS = (
     "episode_return", "end_time_s",
 )
 """Per-episode real-valued metrics (module docstring)."""
-BOOL_METRICS = tuple(f"violated_{k}" for k in CONSTRAINT_NAMES) + ("violated_any", "failed", "survived", "settled")
+BOOL_METRICS = tuple(f"violated_{k}" for k in CONSTRAINT_NAMES) + (
+    "violated_any", "failed", "survived", "settled", "flies_task")
 """Per-episode boolean metrics; summarised as rates with Wilson intervals."""
+TASK_FORMATION_M = 0.15
+"""``flies_task``: the largest last-10-s formation error, m (the expert's is about 0.003 m on ``paper``)."""
+TASK_INTERCEPTION_M = 1.0
+"""``flies_task``: the largest last-10-s interception error, m (the expert's is about 0.08 m on ``paper``)."""
 
 
 def held_out_seeds(n: int, base: int = HELD_OUT_BASE) -> tuple[int, ...]:
@@ -235,6 +243,10 @@ def run_policy(spec: PolicySpec, scenario="paper", seeds: Sequence[int] = SELECT
     metrics["failed"] = any_v | ~truncated
     metrics["survived"] = truncated.copy()
     metrics["settled"] = np.isfinite(settle)
+    with np.errstate(invalid="ignore"):  # NaN steady state (an early end) compares False
+        metrics["flies_task"] = (truncated & ~r.violated["collision"] & ~r.violated["overturn"]
+                                 & (metrics["formation_ss_m"] < TASK_FORMATION_M)
+                                 & (metrics["interception_ss_m"] < TASK_INTERCEPTION_M))
     extra = {}
     for key, (nz, tot, cnt) in sorted(r.safety.items()):
         with np.errstate(invalid="ignore", divide="ignore"):
@@ -598,6 +610,7 @@ METRIC_TITLES: dict[str, tuple[str, str]] = {
     "violated_any": ("episodes with any constraint violation", "fraction of episodes"),
     "failed": ("failed episodes (violation or early end)", "fraction of episodes"),
     "settled": ("settled episodes", "fraction of episodes"),
+    "flies_task": ("episodes that fly the task (from-scratch bar)", "fraction of episodes"),
     **{f"violated_{k}": (f"episodes with a {k} violation", "fraction of episodes") for k in CONSTRAINT_NAMES},
 }
 """Figure title and y-axis label of each metric key; :func:`metric_title` also reads other keys."""

@@ -21,6 +21,7 @@ from quadformation_env.harness.policies import (
     gradient_spec,
     hover_spec,
     random_spec,
+    velocity_law_spec,
 )
 from quadformation_env.harness.runs import ObsNormalizer
 
@@ -230,3 +231,11 @@ def test_a_pooled_policys_intervals_are_over_its_runs_means(basic):
         assert pooled[key]["mean"] == pytest.approx(float(np.mean(allv)), rel=1e-12)
     k = int(sum(basic[name].metrics["failed"].sum() for name in ("expert", "random")))
     assert pooled["failed"]["ci95"] == pytest.approx(list(wilson_interval(k, 2 * len(SEEDS))))
+
+
+def test_flies_task_is_the_from_scratch_bar(basic):
+    """``flies_task``: the velocity law holds ``paper``'s formation (0.096 m) and the target (0.41 m)
+    over the last 10 s of 60 s; the expert after 2 s has not formed yet; hover overturns."""
+    law = rl_eval.evaluate({"law": velocity_law_spec()}, "paper", SEEDS)["law"].metrics
+    assert np.all(law["flies_task"]) and np.all(law["formation_ss_m"] < rl_eval.TASK_FORMATION_M)
+    assert not np.any(basic["expert"].metrics["flies_task"]) and not np.any(basic["hover"].metrics["flies_task"])
