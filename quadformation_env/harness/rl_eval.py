@@ -101,6 +101,7 @@ __all__ = [
     "plot_trajectories",
     "retune_interception_gain",
     "selection_key",
+    "stored_selection_key",
     "trajectories_figure",
 ]
 
@@ -441,14 +442,29 @@ def evaluate(policies: Mapping[str, PolicySpec] | Sequence[PolicySpec], scenario
                       steady_window=float(steady_window), policies=out, settings=settings)
 
 
-def selection_key(pe: PolicyEval) -> tuple[float, int, float]:
+def selection_key(pe: PolicyEval) -> tuple[float, int, int, float]:
     """Checkpoint selection, lexicographic (smaller is better): minus the mean survival time
-    (``end_time_s``), then the number of failed episodes (any violation or an early
-    termination), then minus the mean ``episode_return`` under the scenario's reward. Failing
-    policies are ranked by how long they fly, so a run in which every checkpoint fails still
-    keeps its best one."""
-    return (-float(np.mean(pe.metrics["end_time_s"])), int(np.sum(pe.metrics["failed"])),
-            -float(np.mean(pe.metrics["episode_return"])))
+    (``end_time_s``), then minus the number of episodes that fly the task (``flies_task``), then
+    the number of failed episodes (any violation or an early termination), then minus the mean
+    ``episode_return`` under the scenario's reward. Failing policies are ranked by how long they
+    fly, so a run in which every checkpoint fails still keeps its best one. Flying the task comes
+    before the violation count because the return alone does not resolve the formation error a
+    from-scratch learner is judged on: between two evaluations along one run it swings by an order
+    of magnitude at nearly the same return. A policy built on the expert (the residual) flies the
+    task at every sensible checkpoint, so for it the ranking is the violation count, then return."""
+    return (-float(np.mean(pe.metrics["end_time_s"])), -int(np.sum(pe.metrics["flies_task"])),
+            int(np.sum(pe.metrics["failed"])), -float(np.mean(pe.metrics["episode_return"])))
+
+
+SELECTION_KEY_LEN = 4
+"""Length of :func:`selection_key`'s tuple."""
+
+
+def stored_selection_key(key) -> tuple | None:
+    """A selection key read back from a run folder, or None when there is none or it was written
+    under a key of another length (an older ranking, not comparable): the next evaluation of a
+    resumed run then replaces ``best/``."""
+    return tuple(key) if key is not None and len(key) == SELECTION_KEY_LEN else None
 
 
 @dataclass

@@ -68,7 +68,7 @@ from typing import Any
 import numpy as np
 
 from ..scenarios import make_scenario
-from .rl_eval import common_metric_dt, run_policy, selection_key
+from .rl_eval import common_metric_dt, run_policy, selection_key, stored_selection_key
 from .runs import (
     CONFIG_FILE,
     MODEL_FILE,
@@ -290,10 +290,11 @@ def latest_rllib_checkpoint(out_dir: str) -> str | None:
     return dirs[-1][1] if dirs else None
 
 
+EVAL_FIELDS = ("survival_s", "task_episodes", "failed_episodes", "violation_rate", *SELECTION_METRICS)
+"""The selection evaluation's values written to ``progress.csv`` (as ``eval/<name>``)."""
 PROGRESS_FIELDS = ("timesteps", "iteration", "time_s", "agent_steps_per_s", "sample_s", "learn_s",
                    "episode_return_mean", "agent_episode_return_mean", "vf_loss", "policy_loss", "entropy",
-                   "eval/survival_s", "eval/failed_episodes", "eval/violation_rate",
-                   *(f"eval/{m}" for m in SELECTION_METRICS))
+                   *(f"eval/{m}" for m in EVAL_FIELDS))
 
 
 class _ProgressCSV:
@@ -389,7 +390,7 @@ def train_rllib(config: TrainConfig, num_env_runners: int = 1, *, resume: bool =
     if resume:
         algo.restore_from_path(os.path.abspath(os.path.join(ckpt, "algorithm")))
         steps, iteration = int(state["timesteps"]), int(state["iteration"])
-        best_key = tuple(state["best_key"]) if state.get("best_key") is not None else None
+        best_key = stored_selection_key(state.get("best_key"))
         ev_path = os.path.join(c.out_dir, "evaluations.json")
         evaluations = [e for e in read_run_json(ev_path, list) if e["timesteps"] <= steps] if os.path.isfile(
             ev_path) else []
@@ -414,8 +415,8 @@ def train_rllib(config: TrainConfig, num_env_runners: int = 1, *, resume: bool =
         key = selection_key(pe)
         s = pe.summary()
         row = {"timesteps": steps, "iteration": iteration, "selection_key": list(key), "episodes": pe.episodes,
-               "survival_s": s["end_time_s"]["mean"], "failed_episodes": s["failed"]["count"],
-               **{m: s[m].get("mean", math.nan) for m in SELECTION_METRICS},
+               "survival_s": s["end_time_s"]["mean"], "task_episodes": s["flies_task"]["count"],
+               "failed_episodes": s["failed"]["count"], **{m: s[m].get("mean", math.nan) for m in SELECTION_METRICS},
                "violation_rate": s["violated_any"]["rate"]}
         evaluations.append(row)
         improved = best_key is None or key < best_key
@@ -432,7 +433,8 @@ def train_rllib(config: TrainConfig, num_env_runners: int = 1, *, resume: bool =
         dt = time.perf_counter() - t
         eval_time += dt
         log(f"selection at {steps:,} agent-steps (iteration {iteration}): survival {row['survival_s']:.1f} s, "
-            f"failed {row['failed_episodes']}/{pe.episodes}, interception {row['interception_mean_m']:.3g} m "
+            f"flies the task {row['task_episodes']}/{pe.episodes}, failed {row['failed_episodes']}/{pe.episodes}, "
+            f"interception {row['interception_mean_m']:.3g} m "
             f"(whole) / {row['interception_ss_m']:.3g} m (last 10 s), formation {row['formation_ss_m']:.3g} m "
             f"(last 10 s){' - best so far, saved to best/' if improved else ''} [{dt:.1f} s]")
         return row
@@ -465,8 +467,7 @@ def train_rllib(config: TrainConfig, num_env_runners: int = 1, *, resume: bool =
     eval_row = evaluate() if not resume else None
     if eval_row is not None:
         progress.write({"timesteps": steps, "iteration": iteration, "time_s": 0.0,
-                        **{f"eval/{k}": eval_row[k] for k in ("survival_s", "failed_episodes", "violation_rate",
-                                                             *SELECTION_METRICS)}})
+                        **{f"eval/{k}": eval_row[k] for k in EVAL_FIELDS}})
     next_eval, next_ckpt = next_multiple(c.eval_every), next_multiple(c.checkpoint_every)
     remaining = max(0, c.timesteps - steps)
     end_steps = steps + -(-remaining // rollout) * rollout
@@ -501,8 +502,7 @@ def train_rllib(config: TrainConfig, num_env_runners: int = 1, *, resume: bool =
             f"episode return {row['episode_return_mean']}")
         if steps >= next_eval or steps >= c.timesteps:
             ev = evaluate()
-            row.update({f"eval/{k}": ev[k] for k in ("survival_s", "failed_episodes", "violation_rate",
-                                                     *SELECTION_METRICS)})
+            row.update({f"eval/{k}": ev[k] for k in EVAL_FIELDS})
             next_eval = next_multiple(c.eval_every)
         progress.write(row)
         if steps >= next_ckpt:

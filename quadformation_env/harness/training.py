@@ -83,7 +83,7 @@ from .cli import config_from_args, given_fields
 from .marl import ALGOS, algo_class
 from .policies import PolicySpec
 from .progress import status
-from .rl_eval import SELECTION_SEEDS, common_metric_dt, run_policy, selection_key
+from .rl_eval import SELECTION_SEEDS, common_metric_dt, run_policy, selection_key, stored_selection_key
 from .runs import (
     CHECKPOINT_FILES,
     CHECKPOINT_FORMAT,
@@ -700,14 +700,15 @@ class _Trainer:
         key = selection_key(pe)
         s = pe.summary()
         row = {"timesteps": steps, "selection_key": list(key), "episodes": pe.episodes,
-               "survival_s": s["end_time_s"]["mean"], "failed_episodes": s["failed"]["count"]}
+               "survival_s": s["end_time_s"]["mean"], "task_episodes": s["flies_task"]["count"],
+               "failed_episodes": s["failed"]["count"]}
         for name in SELECTION_METRICS:
             row[name] = s[name].get("mean", math.nan)
         row["violation_rate"] = s["violated_any"]["rate"]
         self.evaluations.append(row)
         lg = model.logger
         lg.record("eval/timesteps", steps)  # dumped with the next rollout's row: the step it was taken at
-        for name in ("survival_s", "failed_episodes", "violation_rate", *SELECTION_METRICS):
+        for name in ("survival_s", "task_episodes", "failed_episodes", "violation_rate", *SELECTION_METRICS):
             lg.record(f"eval/{name}", row[name])
         improved = self.best_key is None or key < self.best_key
         if improved:
@@ -722,7 +723,8 @@ class _Trainer:
         if c.eval_every and not final:  # the evaluations still to come, at the last one's duration
             self.progress.pending = dt * (1 + max(0, self.progress.total - steps - 1) // c.eval_every)
         self.progress.message(
-            f"  survival {row['survival_s']:.1f} s, failed {row['failed_episodes']}/{pe.episodes}, "
+            f"  survival {row['survival_s']:.1f} s, flies the task {row['task_episodes']}/{pe.episodes}, "
+            f"failed {row['failed_episodes']}/{pe.episodes}, "
             f"return {row['episode_return']:.2f}, interception {row['interception_mean_m']:.3g} m (whole) / "
             f"{row['interception_ss_m']:.3g} m (last 10 s), formation {row['formation_ss_m']:.3g} m (last 10 s)"
             f"{' - best so far, saved to best/' if improved else ''} [{dt:.1f} s]")
@@ -850,11 +852,11 @@ def train(config: TrainConfig, resume: bool = False) -> TrainResult:
         vn.training, vn.norm_reward = True, c.norm_reward
         model.set_random_seed(seed)
         model._last_obs = None  # saved with the model; force a reset of the freshly built env
-        best_key = state.get("best_key")
+        best_key = stored_selection_key(state.get("best_key"))
         sel_path = os.path.join(c.out_dir, "best", "selection.json")
         if os.path.isfile(sel_path):
-            bk = read_run_json(sel_path, dict).get("selection_key")
-            if bk is not None and (best_key is None or tuple(bk) < tuple(best_key)):
+            bk = stored_selection_key(read_run_json(sel_path, dict).get("selection_key"))
+            if bk is not None and (best_key is None or bk < best_key):
                 best_key = bk
         evaluations = []
         ev_path = os.path.join(c.out_dir, "evaluations.json")

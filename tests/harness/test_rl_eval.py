@@ -170,18 +170,29 @@ def test_intervals():
     assert (lo, hi) == pytest.approx((2.0 - 4.303 / math.sqrt(3), 2.0 + 4.303 / math.sqrt(3)), abs=5e-4)
 
 
-def _pe(end, failed, ret):
-    m = {"end_time_s": np.array(end, float), "failed": np.array(failed), "episode_return": np.array(ret, float)}
+def _pe(end, failed, ret, task=None):
+    m = {"end_time_s": np.array(end, float), "failed": np.array(failed), "episode_return": np.array(ret, float),
+         "flies_task": np.array(task if task is not None else [False] * len(end))}
     return rl_eval.PolicyEval("x", {}, tuple(range(len(end))), m, [])
 
 
-def test_selection_key_ranks_survival_then_failures_then_return():
+def test_selection_key_ranks_survival_then_task_then_failures_then_return():
     key = rl_eval.selection_key
     # all failing: the longest-surviving ranks first, whatever its return
     assert key(_pe([3.0, 4.0], [True, True], [-59, -58])) < key(_pe([0.1, 0.2], [True, True], [-50, -50]))
-    # the same survival: fewer failed episodes first, then the higher return
+    # the same survival: more episodes flying the task first, even with more violations and a lower return
+    assert key(_pe([60, 60], [True, True], [40, 40], [True, True])) < key(
+        _pe([60, 60], [False, False], [50, 50], [True, False]))
+    # the same survival and task count: fewer failed episodes first, then the higher return
     assert key(_pe([60, 60], [False, False], [40, 40])) < key(_pe([60, 60], [True, False], [50, 50]))
     assert key(_pe([60, 60], [False, False], [45, 45])) < key(_pe([60, 60], [False, False], [40, 40]))
+    assert len(key(_pe([60], [False], [1.0]))) == rl_eval.SELECTION_KEY_LEN
+
+
+def test_stored_selection_key_drops_another_ranking():
+    assert rl_eval.stored_selection_key([-60.0, -2, 1, -40.0]) == (-60.0, -2, 1, -40.0)
+    assert rl_eval.stored_selection_key([-60.0, 1, -40.0]) is None  # written under the 3-term ranking
+    assert rl_eval.stored_selection_key(None) is None
 
 
 def test_selection_with_all_failing_checkpoints_picks_the_longest_surviving():
