@@ -770,7 +770,7 @@ def _read_evaluations(run_dir: str) -> dict[str, np.ndarray] | None:
     return cols
 
 
-LEARNING_KEYS = ("rollout/ep_rew_mean", "eval/interception_ss_m", "eval/failed_episodes")
+LEARNING_KEYS = ("rollout/ep_rew_mean", "eval/interception_ss_m", "eval/formation_ss_m", "eval/failed_episodes")
 _LEARNING_TITLES = {"rollout/ep_rew_mean": ("training episode return (SB3 rollout mean)", "return [-]"),
                     "eval/failed_episodes": ("selection seeds: failed episodes", "failed episodes")}
 
@@ -789,7 +789,8 @@ def plot_learning_curves(run_dirs: Mapping[str, Sequence[str]] | Sequence[str], 
     """Learning curves of several training runs: mean +- std over the runs of each group
     (``{label: [run_dir, ...]}``; a list is one group), on a common ``time/total_timesteps`` grid
     (linear interpolation, within the range all runs cover). Keys from ``progress.csv``; the
-    ``eval/`` keys from ``evaluations.json`` when the runs have one (exact evaluation steps)."""
+    ``eval/`` keys from ``evaluations.json`` when the runs have one (exact evaluation steps);
+    errors (keys in metres) on a log axis."""
     if isinstance(run_dirs, Mapping):
         groups = {k: list(v) for k, v in run_dirs.items()}
     else:
@@ -825,6 +826,9 @@ def plot_learning_curves(run_dirs: Mapping[str, Sequence[str]] | Sequence[str], 
         ax.set(xlabel="timesteps (agent steps)", ylabel=ylabel)
         ax.set_title(textwrap.fill(title, 40), fontsize=10)
         ax.ticklabel_format(axis="x", style="sci", scilimits=(0, 0))
-    if axes and axes[0].get_legend_handles_labels()[0]:
-        axes[0].legend(fontsize=7)  # the same runs in every panel
+        if key.endswith("_m") and ax.lines:
+            ax.set_yscale("log")  # errors span metres to centimetres along a run
+    handles, labels = axes[0].get_legend_handles_labels() if axes else ([], [])
+    if handles:  # the same runs in every panel: one legend under them
+        fig.legend(handles, labels, loc="outside lower center", ncols=min(len(handles), 2), fontsize=8)
     return _save(fig, path, dpi)
