@@ -112,7 +112,7 @@ def test_evaluate_script_flies_the_shipped_learners(tmp_path):
 def test_shipped_learners_fly_paper_for_60s():
     """Each shipped from-scratch learner flies ``paper`` for its 60 s on held-out seeds: every
     episode reaches the time limit (no collision or overturn) with finite errors; IPPO's within
-    1 m of the target and 0.25 m of the formation over the last 10 s, with no violation."""
+    1 m of the target and 0.15 m of the formation over the last 10 s (the task), with no violation."""
     torch = pytest.importorskip("torch")
     torch.set_num_threads(1)
     seeds = tuple(range(100_000, 100_004))
@@ -126,10 +126,12 @@ def test_shipped_learners_fly_paper_for_60s():
         assert np.all(pe.metrics["end_time_s"] >= 60.0 - 1e-6), algo
         for key in ("formation_ss_m", "interception_ss_m"):
             assert np.all(np.isfinite(pe.metrics[key])), (algo, key)
-    # IPPO (role features, the leader's target term; 50 held-out seeds: last 10 s 0.63 m and 0.18 m,
-    # no violation of any kind) holds the leader on the target and the formation together
+    # IPPO (role features, the leader's target term; 50 held-out seeds: last 10 s 0.146 m and
+    # 0.029 m, no violation of any kind) flies the task: the from-scratch bar in every episode
     ippo = res["ippo"].metrics
-    assert np.all(ippo["interception_ss_m"] < 1.0) and np.all(ippo["formation_ss_m"] < 0.25)
+    assert np.all(ippo["flies_task"])
+    assert np.all(ippo["interception_ss_m"] < rl_eval.TASK_INTERCEPTION_M)
+    assert np.all(ippo["formation_ss_m"] < rl_eval.TASK_FORMATION_M)
     assert not np.any(ippo["violated_any"])
 
 
