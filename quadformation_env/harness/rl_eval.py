@@ -450,8 +450,8 @@ def selection_key(pe: PolicyEval) -> tuple[float, int, int, float]:
     fly, so a run in which every checkpoint fails still keeps its best one. Flying the task comes
     before the violation count because the return alone does not resolve the formation error a
     from-scratch learner is judged on: between two evaluations along one run it swings by an order
-    of magnitude at nearly the same return. A policy built on the expert (the residual) flies the
-    task at every sensible checkpoint, so for it the ranking is the violation count, then return."""
+    of magnitude at nearly the same return. A policy built on the expert (the residual) stays far
+    inside the task's thresholds, so for it the ranking is the violation count, then return."""
     return (-float(np.mean(pe.metrics["end_time_s"])), -int(np.sum(pe.metrics["flies_task"])),
             int(np.sum(pe.metrics["failed"])), -float(np.mean(pe.metrics["episode_return"])))
 
