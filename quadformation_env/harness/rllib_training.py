@@ -79,7 +79,7 @@ from .runs import (
     replace_dir,
     write_json,
 )
-from .training import SELECTION_METRICS, TrainConfig, open_run
+from .training import EVAL_FIELDS, TrainConfig, open_run, selection_row
 
 __all__ = ["RLLIB_FILE", "RLlibResult", "TorchActor", "build_ppo_config", "current_policy", "export_policy",
            "init_ray", "latest_rllib_checkpoint", "train_rllib"]
@@ -290,8 +290,6 @@ def latest_rllib_checkpoint(out_dir: str) -> str | None:
     return dirs[-1][1] if dirs else None
 
 
-EVAL_FIELDS = ("survival_s", "task_episodes", "failed_episodes", "violation_rate", *SELECTION_METRICS)
-"""The selection evaluation's values written to ``progress.csv`` (as ``eval/<name>``)."""
 PROGRESS_FIELDS = ("timesteps", "iteration", "time_s", "agent_steps_per_s", "sample_s", "learn_s",
                    "episode_return_mean", "agent_episode_return_mean", "vf_loss", "policy_loss", "entropy",
                    *(f"eval/{m}" for m in EVAL_FIELDS))
@@ -413,11 +411,7 @@ def train_rllib(config: TrainConfig, num_env_runners: int = 1, *, resume: bool =
         spec = c.policy_spec(model=(actor, norm), label="selection")
         pe = run_policy(spec, c.scenario, c.eval_seeds, duration, metric_dt=common_metric_dt([spec]))
         key = selection_key(pe)
-        s = pe.summary()
-        row = {"timesteps": steps, "iteration": iteration, "selection_key": list(key), "episodes": pe.episodes,
-               "survival_s": s["end_time_s"]["mean"], "task_episodes": s["flies_task"]["count"],
-               "failed_episodes": s["failed"]["count"], **{m: s[m].get("mean", math.nan) for m in SELECTION_METRICS},
-               "violation_rate": s["violated_any"]["rate"]}
+        row = {"timesteps": steps, "iteration": iteration, "selection_key": list(key), **selection_row(pe)}
         evaluations.append(row)
         improved = best_key is None or key < best_key
         if improved:

@@ -117,6 +117,17 @@ __all__ = [
 SELECTION_METRICS = ("episode_return", "interception_mean_m", "interception_ss_m", "formation_mean_m",
                      "formation_ss_m", "min_distance_m")
 """Means recorded at every selection evaluation (``evaluations.json``, ``eval/`` in the logs)."""
+EVAL_FIELDS = ("survival_s", "task_episodes", "failed_episodes", "violation_rate", *SELECTION_METRICS)
+"""Every value of a selection evaluation that goes to the logs (as ``eval/<name>``)."""
+
+
+def selection_row(pe) -> dict:
+    """One selection evaluation's record (a :class:`~quadformation_env.harness.rl_eval.PolicyEval`
+    on the selection seeds): ``episodes`` and :data:`EVAL_FIELDS` (counts and means over them)."""
+    s = pe.summary()
+    return {"episodes": pe.episodes, "survival_s": s["end_time_s"]["mean"], "task_episodes": s["flies_task"]["count"],
+            "failed_episodes": s["failed"]["count"], "violation_rate": s["violated_any"]["rate"],
+            **{m: s[m].get("mean", math.nan) for m in SELECTION_METRICS}}
 
 
 def residual_modes() -> tuple[str, ...]:
@@ -698,17 +709,11 @@ class _Trainer:
                               f"{len(c.eval_seeds)} episodes x {core_duration:g} s ...")
         pe = run_policy(spec, c.scenario, c.eval_seeds, duration, metric_dt=common_metric_dt([spec]))
         key = selection_key(pe)
-        s = pe.summary()
-        row = {"timesteps": steps, "selection_key": list(key), "episodes": pe.episodes,
-               "survival_s": s["end_time_s"]["mean"], "task_episodes": s["flies_task"]["count"],
-               "failed_episodes": s["failed"]["count"]}
-        for name in SELECTION_METRICS:
-            row[name] = s[name].get("mean", math.nan)
-        row["violation_rate"] = s["violated_any"]["rate"]
+        row = {"timesteps": steps, "selection_key": list(key), **selection_row(pe)}
         self.evaluations.append(row)
         lg = model.logger
         lg.record("eval/timesteps", steps)  # dumped with the next rollout's row: the step it was taken at
-        for name in ("survival_s", "task_episodes", "failed_episodes", "violation_rate", *SELECTION_METRICS):
+        for name in EVAL_FIELDS:
             lg.record(f"eval/{name}", row[name])
         improved = self.best_key is None or key < self.best_key
         if improved:
