@@ -462,7 +462,7 @@ SELECTION_KEY_LEN = 4
 
 def stored_selection_key(key) -> tuple | None:
     """A selection key read back from a run folder, or None when there is none or it was written
-    under a key of another length (an older ranking, not comparable): the next evaluation of a
+    under a key of another length (another ranking, not comparable): the next evaluation of a
     resumed run then replaces ``best/``."""
     return tuple(key) if key is not None and len(key) == SELECTION_KEY_LEN else None
 
