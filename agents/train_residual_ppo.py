@@ -6,7 +6,9 @@
 The defaults are the recipe the README's results come from: a ``residual_velocity`` policy
 (a velocity-profile residual of at most 1 m/s per axis, safety layer on) on
 ``randomized_mismatch`` (mass, inertia, lag and wind drawn anew per episode), 60 s
-episodes, a 200 ms agent step, gamma 0.95, without the clock in the observation. The policy
+episodes, a 200 ms agent step, gamma 0.95, without the clock in the observation, and a training
+reward whose formation term is sharper in the millimetre range (``--reward formation_scale=0.002``:
+the scenario's reward with a 2 mm formation scale instead of 10 mm). The policy
 starts at the expert (zeroed action layer); every agent is a row of one shared policy. The
 logic is :func:`quadformation_env.harness.training.train`; the run folder's contents are listed there.
 ``--resume`` continues the run in ``--out`` from its newest checkpoint with the saved
@@ -32,11 +34,14 @@ Args = config_args(
         "env_threads", "progress_bar", "verbose",
     ),
     rename={"out_dir": "out", "action_mode": "residual_mode"},
+    defaults={"reward": ("formation_scale=0.002",)},
     help={
         "residual_mode": "the core's residual action mode: residual_velocity (velocity-profile residual) or "
                          "residual (wrench residual)",
         "residual_scale": 'residual bound (None: 1.0 m/s in residual_velocity, 0.05 action units in residual)',
         "agent_dt": 'agent step in s (None: 20 ms)',
+        "reward": "changes of the training reward, field=value of RewardWeights (default: the formation "
+                  "scale at 2 mm; --reward formation_scale=0.01 trains on the scenario's own reward)",
         "out": 'run folder (model, normaliser statistics, config, logs, best/, checkpoints/)',
     },
     extra={"resume": (bool, False, 'continue the run in --out from its newest checkpoint')},

@@ -48,3 +48,21 @@ def test_training_scripts_refuse_the_other_family_of_modes_before_training(scrip
     with pytest.raises(SystemExit, match=match):
         mod.main(args)
     assert not (tmp_path / "run").exists()
+
+
+def test_residual_script_trains_on_the_2mm_formation_scale_and_reward_flags_replace_it():
+    """The recipe's training reward: the scenario's with ``formation_scale`` 2 mm; a ``--reward``
+    list replaces the default, and the selection/evaluation reward is never touched."""
+    from quadformation_env.harness.cli import config_from_args
+    from quadformation_env.harness.training import TrainConfig
+    from quadformation_env.scenarios import make_scenario
+
+    mod = load_script("agents/train_residual_ppo.py", "script_under_test")
+    config = config_from_args(parse_dataclass_args(mod.Args, []), TrainConfig)
+    assert config.reward == ("formation_scale=0.002",)
+    reward = config.env_kwargs()["reward"]
+    scenario_reward = make_scenario(config.scenario).reward
+    assert reward.formation_scale == 0.002 and scenario_reward.formation_scale == 0.01
+    assert dataclasses.replace(reward, formation_scale=0.01) == scenario_reward  # nothing else changed
+    config = config_from_args(parse_dataclass_args(mod.Args, ["--reward", "control=0.1"]), TrainConfig)
+    assert config.env_kwargs()["reward"] == dataclasses.replace(scenario_reward, control=0.1)
