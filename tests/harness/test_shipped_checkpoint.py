@@ -39,6 +39,8 @@ def test_shipped_checkpoint_files_are_small():
     assert cfg["action_mode"] == "residual_velocity"
     assert cfg["scenario"] == "randomized_mismatch"
     assert cfg["observe_time"] is False  # the policy cannot key on the clock
+    assert cfg["reward"] == ["formation_scale=0.002"]  # the recipe's training reward
+    assert cfg["timesteps"] == 4_000_000 and cfg["duration"] is None  # the full 60 s horizon
 
 
 def test_shipped_checkpoint_flies_paper_without_violation():
