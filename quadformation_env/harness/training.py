@@ -883,11 +883,13 @@ def train(config: TrainConfig, resume: bool = False) -> TrainResult:
     remaining = max(0, c.timesteps - start_steps)
     end_steps = start_steps + -(-remaining // rollout) * rollout
     progress = _Progress(c.progress_bar, start_steps, end_steps)
+    changes = " ".join(f"{k}={v:g}" for k, v in c.reward_changes())
+    reward_note = f"training reward changes {changes} (selection uses the scenario's reward); " if changes else ""
     progress.message(
         f"{c.scenario}, action_mode={c.action_mode}, agent_dt={venv.get_attr('agent_dt')[0]:g} s, {c.num_envs} swarms "
         f"= {vn.num_envs} agent rows; PPO learns in whole rollouts of {rollout:,} agent-steps, so "
         f"{c.timesteps:,} requested -> {end_steps:,} ({-(-remaining // rollout)} rollouts"
-        f"{f' after {start_steps:,}' if start_steps else ''}); run folder {c.out_dir}")
+        f"{f' after {start_steps:,}' if start_steps else ''}); {reward_note}run folder {c.out_dir}")
     trainer = _Trainer(c, vn, timer, start_steps, best_key, evaluations, progress)
     callback = _callback_class()(trainer)
     env_time0, env_cpu0 = timer.env_time, timer.env_cpu
