@@ -467,7 +467,7 @@ def train_rllib(config: TrainConfig, num_env_runners: int = 1, *, resume: bool =
     end_steps = steps + -(-remaining // rollout) * rollout
     log(f"{c.scenario}, action_mode={c.action_mode}, agent_dt={c.agent_dt} s, {c.num_envs} swarms x {n} agents "
         f"over {max(1, num_env_runners)} env runner(s); {rollout:,} agent-steps per iteration, "
-        f"{steps:,} -> {end_steps:,}; run folder {c.out_dir}")
+        f"{steps:,} -> {end_steps:,}; {c.reward_note()}run folder {c.out_dir}")
     train_wall, new_steps = 0.0, 0
     prev_lifetime = None
     while steps < c.timesteps:

@@ -336,6 +336,11 @@ class TrainConfig:
             out.append(("target", float(self.reward_target)))
         return out
 
+    def reward_note(self) -> str:
+        """The training-reward changes for a run's first progress line (``""`` when there are none)."""
+        changes = " ".join(f"{k}={v:g}" for k, v in self.reward_changes())
+        return f"training reward changes {changes} (selection uses the scenario's reward); " if changes else ""
+
     def policy_spec(self, model=None, model_dir: str | None = None, label: str = "policy") -> PolicySpec:
         """The evaluation spec of a model trained with this config."""
         return PolicySpec("sb3", label=label, action_mode=self.action_mode, agent_dt=self.agent_dt,
@@ -883,13 +888,11 @@ def train(config: TrainConfig, resume: bool = False) -> TrainResult:
     remaining = max(0, c.timesteps - start_steps)
     end_steps = start_steps + -(-remaining // rollout) * rollout
     progress = _Progress(c.progress_bar, start_steps, end_steps)
-    changes = " ".join(f"{k}={v:g}" for k, v in c.reward_changes())
-    reward_note = f"training reward changes {changes} (selection uses the scenario's reward); " if changes else ""
     progress.message(
         f"{c.scenario}, action_mode={c.action_mode}, agent_dt={venv.get_attr('agent_dt')[0]:g} s, {c.num_envs} swarms "
         f"= {vn.num_envs} agent rows; PPO learns in whole rollouts of {rollout:,} agent-steps, so "
         f"{c.timesteps:,} requested -> {end_steps:,} ({-(-remaining // rollout)} rollouts"
-        f"{f' after {start_steps:,}' if start_steps else ''}); {reward_note}run folder {c.out_dir}")
+        f"{f' after {start_steps:,}' if start_steps else ''}); {c.reward_note()}run folder {c.out_dir}")
     trainer = _Trainer(c, vn, timer, start_steps, best_key, evaluations, progress)
     callback = _callback_class()(trainer)
     env_time0, env_cpu0 = timer.env_time, timer.env_cpu

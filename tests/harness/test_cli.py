@@ -64,5 +64,6 @@ def test_residual_script_trains_on_the_2mm_formation_scale_and_reward_flags_repl
     scenario_reward = make_scenario(config.scenario).reward
     assert reward.formation_scale == 0.002 and scenario_reward.formation_scale == 0.01
     assert dataclasses.replace(reward, formation_scale=0.01) == scenario_reward  # nothing else changed
+    assert "formation_scale=0.002" in config.reward_note() and TrainConfig().reward_note() == ""
     config = config_from_args(parse_dataclass_args(mod.Args, ["--reward", "control=0.1"]), TrainConfig)
     assert config.env_kwargs()["reward"] == dataclasses.replace(scenario_reward, control=0.1)

@@ -131,9 +131,7 @@ def test_shipped_learners_fly_paper_for_60s():
     # IPPO (role features, the leader's target term; 50 held-out seeds: last 10 s 0.146 m and
     # 0.029 m, no violation of any kind) flies the task: the from-scratch bar in every episode
     ippo = res["ippo"].metrics
-    assert np.all(ippo["flies_task"])
-    assert np.all(ippo["interception_ss_m"] < rl_eval.TASK_INTERCEPTION_M)
-    assert np.all(ippo["formation_ss_m"] < rl_eval.TASK_FORMATION_M)
+    assert np.all(ippo["flies_task"]), (ippo["interception_ss_m"], ippo["formation_ss_m"])
     assert not np.any(ippo["violated_any"])
 
 
