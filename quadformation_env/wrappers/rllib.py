@@ -24,6 +24,17 @@ infos                          per agent: ``cost``, ``cost_<constraint>`` and th
                                swarm's ``termination_reason``
 =============================  ==============================================================
 
+Actions: ``step`` takes a mapping with one action for every live agent (exactly the ids in
+``env.agents``) and nothing else, and checks all of it before anything changes, as the
+PettingZoo views do (:func:`~quadformation_env.envs.parallel.agent_action`). It raises
+``ValueError`` naming the agent for: an ``action_dict`` that is not a mapping; a key that is not
+a live agent id (not a string, not an id of this env such as ``"s0_quad_3"`` with 3 agents per
+swarm, ``"s0_quad_-1"`` or ``"s00_quad_1"``, or an agent whose swarm already ended); a live
+agent without an action; an action that is not real numbers of shape exactly ``(A,)``
+(a scalar, a ``(1, A)`` array, complex, strings) or not finite. A refused step leaves the env
+exactly as it was: the next valid step gives bit for bit what it would have without the bad
+call. Finite values outside ``[-1, 1]`` are clipped by the core.
+
 Episodes: one RLlib episode is one episode of every swarm, all reset together. A swarm that
 terminates early (a constraint, a failure) has its agents ``terminated`` and leaves the
 episode; the core keeps stepping it at the zero action, ignored, until the other swarms are
@@ -52,6 +63,7 @@ the env runners after every iteration; :func:`obs_normalizer` turns its state in
 
 from __future__ import annotations
 
+import re
 from collections.abc import Iterable, Mapping
 from typing import Any
 
@@ -70,7 +82,8 @@ except ImportError as exc:  # pragma: no cover - exercised only without the extr
     ) from exc
 
 from .. import obs_layout as ol
-from ..envs.parallel import checked_seed
+from .._arrays import real_array, short_repr
+from ..envs.parallel import agent_action, checked_seed
 from ..harness.runs import ObsNormalizer
 from .sb3 import build_core
 
@@ -95,10 +108,31 @@ def agent_id(swarm: int, agent: int) -> str:
     return f"s{swarm}_quad_{agent}"
 
 
+_AGENT_ID = re.compile(r"s(0|[1-9][0-9]*)_quad_(0|[1-9][0-9]*)")
+"""``"s<b>_quad_<i>"`` with ``b`` and ``i`` canonical non-negative integers (no sign, no leading zero)."""
+
+
 def agent_row(aid: str, n_agents: int) -> int:
-    """The SB3 adapter's row ``b * N + i`` of agent id ``"s<b>_quad_<i>"``."""
-    swarm, _, agent = aid[1:].partition("_quad_")
-    return int(swarm) * n_agents + int(agent)
+    """The SB3 adapter's row ``b * N + i`` of agent id ``"s<b>_quad_<i>"`` (``N = n_agents``).
+
+    Raises:
+        ValueError: ``aid`` is not of that form with canonical non-negative integers (a
+            string as :func:`agent_id` writes it: not ``"s0_quad_-1"``, ``"s00_quad_1"``), or
+            ``i >= n_agents``.
+    """
+    m = _AGENT_ID.fullmatch(aid) if isinstance(aid, str) else None
+    if m is None:
+        raise ValueError(f"agent id must be 's<b>_quad_<i>' with integers b, i >= 0, got {aid!r}")
+    swarm, agent = int(m[1]), int(m[2])
+    if agent >= n_agents:
+        raise ValueError(f"agent id {aid!r} names agent {agent} of a swarm of {n_agents} (i < {n_agents})")
+    return swarm * n_agents + agent
+
+
+def _few(names: list, k: int = 3) -> str:
+    """The first ``k`` of ``names`` (reprs), ``...`` when there are more."""
+    text = ", ".join(short_repr(a) for a in names[:k])
+    return f"[{text}{', ...' if len(names) > k else ''}]"
 
 
 def env_config(config, num_swarms: int | None = None, info_keys: Iterable[str] = DEFAULT_INFO_KEYS) -> dict:
@@ -133,6 +167,7 @@ class SwarmMultiAgentEnv(MultiAgentEnv):
         n = self.n_agents
         self.ids = [[agent_id(s, i) for i in range(n)] for s in range(b)]
         self.possible_agents = [a for row in self.ids for a in row]
+        self._rows = {aid: (s, i) for s in range(b) for i, aid in enumerate(self.ids[s])}
         self.agents = list(self.possible_agents)
         dim = self.core.obs_dim - (0 if self.observe_time else 1)
         obs_space = spaces.Box(-np.inf, np.inf, (dim,), np.float32)
@@ -172,14 +207,68 @@ class SwarmMultiAgentEnv(MultiAgentEnv):
         swarms = np.arange(self.num_swarms)
         return self._obs_dict(obs, swarms), {aid: {} for aid in self.agents}
 
+    def _checked_slowly(self, action_dict: Mapping) -> np.ndarray:
+        """:meth:`_checked_actions` one key and one agent at a time, naming what is wrong."""
+        agents = self.agents
+        live = set(agents)
+        bad = [k for k in action_dict if not (isinstance(k, str) and k in live)]
+        if bad:
+            ended = [k for k in bad if isinstance(k, str) and k in self._rows]
+            unknown = [k for k in bad if not (isinstance(k, str) and k in self._rows)]
+            where = f"live agents are {_few(agents)} ({len(agents)} of {len(self._rows)})"
+            if unknown:
+                raise ValueError(f"action_dict has unknown agent id(s) {_few(unknown)}: ids are 's<b>_quad_<i>' "
+                                 f"with b < {self.num_swarms}, i < {self.n_agents}; {where}")
+            raise ValueError(f"action_dict has agent(s) {_few(ended)} whose swarm already ended; {where}")
+        missing = [a for a in agents if a not in action_dict]
+        if missing:
+            raise ValueError(f"action_dict has no action for live agent(s) {_few(missing)} "
+                             f"({len(missing)} of {len(agents)} live missing)")
+        dim = self.core.action_dim
+        return np.array([agent_action(aid, action_dict[aid], dim) for aid in agents]).reshape(len(agents), dim)
+
+    def _checked_actions(self, action_dict: Mapping[str, Any]) -> np.ndarray:
+        """The live agents' actions, float64 ``(len(agents), A)`` in ``agents`` order; nothing changes.
+
+        Raises:
+            ValueError: Not a mapping, a key that is not a live agent, a live agent missing,
+                or an action refused by :func:`~quadformation_env.envs.parallel.agent_action`.
+        """
+        if not isinstance(action_dict, Mapping):
+            raise ValueError(f"action_dict must be a mapping agent id -> action, got {type(action_dict).__name__}")
+        agents = self.agents
+        # fast path: as many keys as live agents and every live agent present (so no other key),
+        # one real array of the right shape, finite; anything else is checked one by one. (get,
+        # not [], so that a defaultdict does not make up the action of a missing agent.)
+        if agents and len(action_dict) == len(agents):
+            try:
+                out = real_array([action_dict.get(aid) for aid in agents], "actions")
+            except (TypeError, ValueError):
+                out = None
+            if out is not None and out.shape == (len(agents), self.core.action_dim) and np.isfinite(out).all():
+                return out
+        return self._checked_slowly(action_dict)
+
     def step(self, action_dict: Mapping[str, Any]):
-        """Step every swarm once; agents of swarms that ended earlier are absent from the dicts."""
+        """Step every swarm once; agents of swarms that ended earlier are absent from the dicts.
+
+        ``action_dict`` maps every live agent (``env.agents``) to its action, ``(A,)`` real
+        and finite; swarms that ended are stepped at the zero action (ignored).
+
+        Raises:
+            ValueError: ``action_dict`` is not a mapping; a key is not a live agent id (not a
+                string, not an id of this env, or an agent whose swarm ended); a live agent has
+                no action; an action is not real, not of shape ``(A,)`` or not finite. The
+                message names the agent; everything is checked first, so a refused step
+                leaves the env as it was.
+        """
+        acts = self._checked_actions(action_dict)
         a = self._actions
         a[...] = 0.0
+        if len(acts):
+            rows = [self._rows[aid] for aid in self.agents]
+            a[tuple(np.array(rows).T)] = acts
         n = self.n_agents
-        for aid, act in action_dict.items():
-            r = agent_row(aid, n)
-            a[r // n, r % n] = act
         res = self.core.step(a)
         live = np.flatnonzero(self._live)
         obs = self._policy_obs(res.obs)
