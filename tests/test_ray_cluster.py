@@ -64,7 +64,7 @@ def test_cluster_monte_carlo_survives_a_killed_worker_and_rllib_trains_one_itera
                     out_dir=str(tmp_path / "rllib"))
     res = train_rllib(c, num_env_runners=1, address="auto", log=lambda s: None)
     assert (res.iteration, res.num_timesteps) == (1, 30)
-    assert os.path.isfile(tmp_path / "rllib" / "final" / "model.zip")
+    assert os.path.isfile(tmp_path / "rllib" / "final" / "manifest.json")
     assert np.isfinite(res.evaluations[-1]["interception_mean_m"])
 
 

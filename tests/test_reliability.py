@@ -562,19 +562,21 @@ def _fake_checkpoint(root, files):
 
     ckpt = root / "checkpoints" / "step_5"
     ckpt.mkdir(parents=True)
-    for name in ("model.zip", "vecnormalize.pkl"):
+    for name in ("policy.pt", "normalizer.npz", "config.json", "state.json"):
         (ckpt / name).write_bytes(b"x" * 10)
-    (ckpt / "state.json").write_text(json.dumps({"num_timesteps": 5, "files": files}))
+    (ckpt / "manifest.json").write_text(json.dumps({"format": "quadformation_env-model-2", "num_timesteps": 5,
+                                                    "files": files}))
     return str(ckpt)
 
 
-def test_malformed_state_and_config_files_raise_checkpoint_errors(tmp_path):
+def test_malformed_manifest_and_config_files_raise_checkpoint_errors(tmp_path):
     pytest.importorskip("stable_baselines3")
     from quadformation_env.harness.runs import CheckpointError, verify_checkpoint
     from quadformation_env.harness.training import TrainConfig, saved_config, train
 
-    for k, files in enumerate(([], {"model.zip": {"size": 10}, "vecnormalize.pkl": {"size": 10}},
-                               {"model.zip": "x", "vecnormalize.pkl": "y"})):
+    names = ("policy.pt", "normalizer.npz", "config.json")
+    for k, files in enumerate(([], {n: {"size": 10} for n in names}, dict.fromkeys(names, "x"),
+                               {n: {"size": 10, "sha256": "0"} for n in names[:2]})):
         with pytest.raises(CheckpointError, match="corrupt"):
             verify_checkpoint(_fake_checkpoint(tmp_path / str(k), files))
     out = tmp_path / "run"
@@ -659,7 +661,7 @@ def test_remove_temporaries_deletes_what_a_killed_run_left(tmp_path):
     out = tmp_path / "run"
     (out / "checkpoints" / "step_5").mkdir(parents=True)
     (out / "checkpoints" / ".tmp_step_10_abc").mkdir()
-    (out / "checkpoints" / ".tmp_step_10_abc" / "model.zip").write_bytes(b"x")
+    (out / "checkpoints" / ".tmp_step_10_abc" / "policy.pt").write_bytes(b"x")
     (out / ".tmp_best_xyz").mkdir()
     (out / ".old_q").mkdir()
     (out / ".tmp_k.json").write_text("{")

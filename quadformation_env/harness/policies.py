@@ -47,7 +47,7 @@ from ..control.gains import ExpertGains
 from ..control.policy import ExpertPolicy
 from ..dynamics.vehicle import GRAVITY, wrench_to_action
 from ..envs.modes import MODES
-from .runs import ObsNormalizer, load_model, read_run_config
+from .runs import ObsNormalizer, legacy_model, load_model, read_run_config, verify_model_folder
 
 __all__ = [
     "POLICY_KINDS",
@@ -74,7 +74,8 @@ class PolicySpec:
         residual_scale: Residual gain of the residual modes (``None``: the core's default).
         gains: ``ExpertGains`` (``expert``; also the hosted expert's gains in residual modes)
             or ``GradientGains`` (``gradient``) or ``VelocityLawGains`` (``velocity_law``); ``None``: defaults.
-        model_dir: Folder with ``model.zip`` and ``vecnormalize.pkl`` (``sb3``).
+        model_dir: A model folder (``sb3``; :mod:`quadformation_env.harness.runs`: ``policy.pt``,
+            ``normalizer.npz``, ``config.json``, ``manifest.json``).
         model: An in-memory ``(sb3_model, ObsNormalizer | None)`` pair instead of
             ``model_dir`` (the training callback uses this).
         seed: Seed of the ``random`` kind (combined with each swarm's seed).
@@ -82,6 +83,8 @@ class PolicySpec:
             (``False`` for models trained with it removed, ``TrainConfig.observe_time``).
         env_kwargs: More ``FormationSim`` keywords or scenario overrides for this policy's env
             (e.g. a safety-layer switch once the core has one).
+        trust_pickle: Also load a ``model_dir`` of the earlier pickle format (``model.zip``,
+            ``vecnormalize.pkl``). Unsafe: unpickling runs any code the files hold.
     """
 
     kind: str
@@ -95,6 +98,7 @@ class PolicySpec:
     seed: int = 0
     observe_time: bool = True
     env_kwargs: Mapping[str, Any] = field(default_factory=dict)
+    trust_pickle: bool = False
 
     def __post_init__(self) -> None:
         if self.kind not in POLICY_KINDS:
@@ -263,7 +267,7 @@ def _sb3(spec: PolicySpec, core, seeds) -> SB3Actor:
     if spec.model is not None:
         model, normalizer = spec.model
     else:
-        model, normalizer, _ = load_model(spec.model_dir)
+        model, normalizer, _ = load_model(spec.model_dir, trust_pickle=spec.trust_pickle)
     return SB3Actor(model, normalizer, core.obs_dim, spec.observe_time)
 
 
@@ -318,8 +322,14 @@ def sb3_spec(model_dir: str | os.PathLike, label: str | None = None, **kw) -> Po
     from the run's ``config.json``, so the model flies the interface it was trained on. The
     default label is ``residual`` in a residual mode, else the run's ``algo`` (``ippo``,
     ``mappo``, ``ppo_lagrangian``; ``ppo`` for a run without one).
+
+    The folder is verified here (:func:`~quadformation_env.harness.runs.verify_model_folder`), so a
+    missing, altered or earlier-format model is refused before anything flies; ``trust_pickle=True``
+    (a keyword of ``kw``) admits the earlier pickle format.
     """
     model_dir = os.fspath(model_dir)
+    if not (kw.get("trust_pickle") and legacy_model(model_dir)):
+        verify_model_folder(model_dir)
     cfg = read_run_config(model_dir)
     mode = cfg.get("action_mode", "residual")
     scaled = MODES[mode].scale is not None

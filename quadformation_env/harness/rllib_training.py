@@ -71,18 +71,21 @@ from ..scenarios import make_scenario
 from .rl_eval import common_metric_dt, run_policy, selection_key, stored_selection_key
 from .runs import (
     CONFIG_FILE,
-    MODEL_FILE,
-    VECNORM_FILE,
+    CheckpointError,
     ObsNormalizer,
+    RunLock,
     mkdtemp,
     read_run_json,
     replace_dir,
+    save_model_folder,
+    tree_records,
+    verify_tree,
     write_json,
 )
-from .training import EVAL_FIELDS, TrainConfig, open_run, selection_row
+from .training import EVAL_FIELDS, TrainConfig, check_settings, open_run, selection_row
 
 __all__ = ["RLLIB_FILE", "RLlibResult", "TorchActor", "build_ppo_config", "current_policy", "export_policy",
-           "init_ray", "latest_rllib_checkpoint", "train_rllib"]
+           "init_ray", "latest_rllib_checkpoint", "train_rllib", "verify_rllib_checkpoint"]
 
 RLLIB_FILE = "rllib.json"
 STATE_FILE = "state.json"
@@ -232,26 +235,21 @@ def current_policy(algo) -> tuple[TorchActor, ObsNormalizer]:
 
 
 def export_policy(algo, config: TrainConfig, folder: str, extra: dict | None = None) -> str:
-    """Write the current policy into ``folder`` in the SB3 path's form: ``model.zip`` (an SB3 PPO
-    ``MlpPolicy`` with the RLlib weights), ``vecnormalize.pkl`` (the observation statistics as
-    ``VecNormalize``'s, ``epsilon = 0``), ``config.json`` and (``extra``) ``selection.json``.
-    Needs stable-baselines3 (the ``rl`` extra). Returns ``folder``."""
+    """Write the current policy into ``folder`` as a model folder of the SB3 path
+    (:mod:`quadformation_env.harness.runs`): an SB3 PPO ``MlpPolicy`` with the RLlib weights, the
+    observation statistics as ``VecNormalize``'s (``epsilon = 0``), ``config.json``, (``extra``)
+    ``selection.json`` and the manifest. Needs stable-baselines3 (the ``rl`` extra). Returns ``folder``."""
     import torch
     from stable_baselines3 import PPO
-    from stable_baselines3.common.vec_env import VecNormalize
 
     from ..wrappers.sb3 import SB3VecEnv
 
     actor, value = _actor_and_value(algo)
     norm = _normalizer(algo)
     venv = SB3VecEnv(1, config.scenario, observe_time=config.observe_time, **config.env_kwargs())
-    vn = VecNormalize(venv, norm_obs=True, norm_reward=False, clip_obs=norm.clip_obs, gamma=config.gamma,
-                      epsilon=norm.epsilon)
-    vn.obs_rms.mean = norm.mean.copy()
-    vn.obs_rms.var = norm.var.copy()
     arch = list(config.net_arch)
-    model = PPO("MlpPolicy", vn, policy_kwargs={"net_arch": {"pi": arch, "vf": arch},
-                                                "log_std_init": config.log_std_init}, seed=config.seed, device="cpu")
+    model = PPO("MlpPolicy", venv, policy_kwargs={"net_arch": {"pi": arch, "vf": arch},
+                                                  "log_std_init": config.log_std_init}, seed=config.seed, device="cpu")
     pol = model.policy
     pi_lin = [m for m in pol.mlp_extractor.policy_net if isinstance(m, torch.nn.Linear)]
     vf_lin = [m for m in pol.mlp_extractor.value_net if isinstance(m, torch.nn.Linear)]
@@ -263,12 +261,14 @@ def export_policy(algo, config: TrainConfig, folder: str, extra: dict | None = N
             lin.weight.copy_(torch.as_tensor(w))
             lin.bias.copy_(torch.as_tensor(b))
         pol.log_std.copy_(torch.as_tensor(actor.log_std))
+    arrays = {"obs_mean": norm.mean.copy(), "obs_var": norm.var.copy(), "obs_count": np.float64(1.0),
+              "ret_mean": np.float64(0.0), "ret_var": np.float64(1.0), "ret_count": np.float64(1.0),
+              "clip_obs": np.float64(norm.clip_obs), "clip_reward": np.float64(10.0),
+              "gamma": np.float64(config.gamma), "epsilon": np.float64(norm.epsilon), "norm_obs": np.bool_(True),
+              "norm_reward": np.bool_(False)}
     os.makedirs(folder, exist_ok=True)
-    model.save(os.path.join(folder, MODEL_FILE))
-    vn.save(os.path.join(folder, VECNORM_FILE))
-    write_json(config.to_dict(), os.path.join(folder, CONFIG_FILE))
-    if extra is not None:
-        write_json(extra, os.path.join(folder, "selection.json"))
+    save_model_folder(model, arrays, config.to_dict(), folder,
+                      extra={"selection.json": extra} if extra is not None else None)
     venv.close()
     return folder
 
@@ -358,33 +358,59 @@ def train_rllib(config: TrainConfig, num_env_runners: int = 1, *, resume: bool =
         log: Called with each progress line.
 
     Raises:
-        FileExistsError: ``resume=False`` and the folder already holds a run.
-        FileNotFoundError: ``resume=True`` and there is no checkpoint.
+        ValueError, KeyError: A setting the env or the runner split refuses, checked before the run
+            folder is touched (as is the Ray ``address``).
+        RunInUseError: Another process is writing the run folder.
+        FileExistsError: ``resume=False`` and the folder already holds a run with a checkpoint.
+        FileNotFoundError: ``resume=True`` and the folder holds no run.
+        CheckpointError: The newest checkpoint's files differ from what it recorded.
         ValueError: ``resume=True`` with a configuration that differs in more than
             ``training.RESUMABLE_FIELDS``.
     """
+    t_start = time.perf_counter()
+    _swarms_per_runner(config, num_env_runners)  # the settings first: a refused start leaves no trace
+    check_settings(config)
+    init_ray(address, num_cpus)
+    with RunLock(config.out_dir):
+        return _train_rllib(config, num_env_runners, resume, log, t_start)
+
+
+def verify_rllib_checkpoint(path: str) -> dict[str, Any]:
+    """``state.json`` of an RLlib checkpoint after checking that its ``algorithm/`` tree holds exactly
+    the files it recorded, each with its size and SHA-256.
+
+    Raises:
+        CheckpointError: A garbled ``state.json``, a missing, added, truncated or altered file.
+    """
+    state = read_run_json(os.path.join(path, STATE_FILE), dict)
+    verify_tree(os.path.join(path, "algorithm"), state.get("files"), "checkpoint")
+    for key in ("timesteps", "iteration"):
+        if isinstance(state.get(key), bool) or not isinstance(state.get(key), int):
+            raise CheckpointError(f"checkpoint {path!r}: {STATE_FILE} is corrupt (no {key}); refusing to load it")
+    return state
+
+
+def _train_rllib(c: TrainConfig, num_env_runners: int, resume: bool, log, t_start: float) -> RLlibResult:
     import ray
 
-    c = config
     cfg_path = os.path.join(c.out_dir, CONFIG_FILE)
-    t_start = time.perf_counter()
-    ckpt = open_run(c, resume, latest_rllib_checkpoint, "checkpoints/iter_<k>")
-    if resume:
-        state = read_run_json(os.path.join(ckpt, STATE_FILE), dict)
+    ckpt = open_run(c, resume, latest_rllib_checkpoint, "checkpoints/iter_<k>", log=log)
+    if ckpt is not None:
+        state = verify_rllib_checkpoint(ckpt)  # before anything is restored
         saved = read_run_json(os.path.join(c.out_dir, RLLIB_FILE), dict)
-        if int(saved["num_env_runners"]) != int(num_env_runners):
-            log(f"note: the run was started with {saved['num_env_runners']} env runners, continuing with "
+        if saved.get("num_env_runners") != int(num_env_runners):
+            log(f"note: the run was started with {saved.get('num_env_runners')} env runners, continuing with "
                 f"{num_env_runners}")
     write_json(c.to_dict(), cfg_path)
     write_json({"num_env_runners": int(num_env_runners), "ray": ray.__version__,
                 "swarms_per_runner": _swarms_per_runner(c, num_env_runners)}, os.path.join(c.out_dir, RLLIB_FILE))
 
-    init_ray(address, num_cpus)
     if c.torch_threads is not None:
         import torch
 
         torch.set_num_threads(int(c.torch_threads))
     algo = build_ppo_config(c, num_env_runners).build_algo()
+    resume = ckpt is not None
     if resume:
         algo.restore_from_path(os.path.abspath(os.path.join(ckpt, "algorithm")))
         steps, iteration = int(state["timesteps"]), int(state["iteration"])
@@ -445,7 +471,8 @@ def train_rllib(config: TrainConfig, num_env_runners: int = 1, *, resume: bool =
             algo.save_to_path(os.path.abspath(os.path.join(tmp, "algorithm")))
             write_json({"iteration": iteration, "timesteps": steps, "rllib_iteration": int(algo.iteration),
                         "best_key": list(best_key) if best_key is not None else None,
-                        "evaluations": len(evaluations), "written_at": time.time()}, os.path.join(tmp, STATE_FILE))
+                        "evaluations": len(evaluations), "written_at": time.time(),
+                        "files": tree_records(os.path.join(tmp, "algorithm"))}, os.path.join(tmp, STATE_FILE))
             replace_dir(tmp, os.path.join(root, f"iter_{iteration}"))
         except BaseException:
             shutil.rmtree(tmp, ignore_errors=True)

@@ -85,11 +85,14 @@ from .policies import PolicySpec
 from .progress import status
 from .rl_eval import SELECTION_SEEDS, common_metric_dt, run_policy, selection_key, stored_selection_key
 from .runs import (
-    CHECKPOINT_FILES,
-    CHECKPOINT_FORMAT,
     CONFIG_FILE,
+    LEGACY_FILES,
+    MANIFEST_FILE,
+    NORMALIZER_FILE,
+    POLICY_FILE,
     STATE_FILE,
     ObsNormalizer,
+    RunLock,
     checkpoint_dirs,
     latest_checkpoint,
     load_checkpoint,
@@ -98,7 +101,7 @@ from .runs import (
     remove_temporaries,
     replace_dir,
     require_sb3,
-    save_model_files,
+    save_model_folder,
     verify_checkpoint,
     write_json,
 )
@@ -744,9 +747,7 @@ class _Trainer:
         out = self.config.out_dir
         tmp = mkdtemp(".tmp_best_", out)
         try:
-            files = save_model_files(model, self.vn, tmp)
-            write_json(self.config.to_dict(), os.path.join(tmp, CONFIG_FILE))
-            write_json({**row, "files": files}, os.path.join(tmp, "selection.json"))
+            save_model_folder(model, self.vn, self.config.to_dict(), tmp, extra={"selection.json": row})
             replace_dir(tmp, os.path.join(out, "best"))
         except BaseException:
             shutil.rmtree(tmp, ignore_errors=True)
@@ -763,12 +764,9 @@ class _Trainer:
         os.makedirs(root, exist_ok=True)
         tmp = mkdtemp(f".tmp_step_{steps}_", root)
         try:
-            files = save_model_files(model, self.vn, tmp)
-            state = {"format": CHECKPOINT_FORMAT, "num_timesteps": steps, "files": files,
-                     "best_key": list(self.best_key) if self.best_key is not None else None,
-                     "evaluations": len(self.evaluations), "config": self.config.to_dict(),
-                     "written_at": time.time()}
-            write_json(state, os.path.join(tmp, STATE_FILE))
+            state = {"num_timesteps": steps, "best_key": list(self.best_key) if self.best_key is not None else None,
+                     "evaluations": len(self.evaluations), "written_at": time.time()}
+            save_model_folder(model, self.vn, self.config.to_dict(), tmp, extra={STATE_FILE: state})
             replace_dir(tmp, final)
         except BaseException:
             shutil.rmtree(tmp, ignore_errors=True)
@@ -797,30 +795,67 @@ def _check_resume_config(saved: dict, config: TrainConfig) -> None:
                          f"{sorted(RESUMABLE_FIELDS)} may change")
 
 
-def open_run(config: TrainConfig, resume: bool, latest: Callable[[str], str | None], pattern: str) -> str | None:
-    """Check ``config.out_dir`` for a new run or a resume; the checkpoint to resume from, or None.
+RUN_FILES = (CONFIG_FILE, "rllib.json", "progress.csv", "evaluations.json", "timing.json", POLICY_FILE,
+             NORMALIZER_FILE, MANIFEST_FILE, *LEGACY_FILES)
+"""The files of a run folder's top level that a run writes (and a start afresh removes)."""
+RUN_FOLDERS = ("best", "final", "checkpoints")
+"""The folders a run writes."""
 
-    A new run needs a folder without a run (``FileExistsError`` otherwise). A resume needs the
-    run's ``config.json`` (its configuration may differ only in :data:`RESUMABLE_FIELDS`,
-    ``ValueError`` otherwise) and a checkpoint, the newest by ``latest(out_dir)``
-    (``FileNotFoundError`` naming ``pattern`` when there is none); unfinished temporaries are
-    removed first. Shared by the SB3 and the RLlib training loops.
+
+def clear_run(out_dir: str) -> None:
+    """Remove what a run wrote into ``out_dir`` (:data:`RUN_FILES`, :data:`RUN_FOLDERS`, TensorBoard
+    event files); anything else in the folder stays."""
+    for name in os.listdir(out_dir):
+        path = os.path.join(out_dir, name)
+        if name in RUN_FOLDERS and os.path.isdir(path) and not os.path.islink(path):
+            shutil.rmtree(path)
+        elif name in RUN_FILES or name.startswith("events.out.tfevents."):
+            os.remove(path)
+
+
+def open_run(config: TrainConfig, resume: bool, latest: Callable[[str], str | None], pattern: str,
+             log: Callable[[str], None] = print) -> str | None:
+    """Prepare ``config.out_dir`` for a run (the caller holds its :class:`~.runs.RunLock`); return
+    the checkpoint to resume from, or ``None`` for a start from scratch.
+
+    Unfinished temporaries of a killed run are removed first. A run that stopped before its
+    first checkpoint (its ``config.json`` is there, no ``pattern`` folder) has nothing to lose:
+    a new start and ``resume=True`` both start it afresh, say so through ``log`` and clear the
+    files it wrote (:func:`clear_run`). Otherwise a new start needs a folder without a run
+    (``FileExistsError``), and a resume needs the run's ``config.json`` (its configuration may
+    differ only in :data:`RESUMABLE_FIELDS`, ``ValueError`` otherwise) and resumes from the newest
+    checkpoint by ``latest(out_dir)``. Shared by the SB3 and the RLlib training loops.
     """
-    os.makedirs(config.out_dir, exist_ok=True)
-    cfg_path = os.path.join(config.out_dir, CONFIG_FILE)
+    out = config.out_dir
+    cfg_path = os.path.join(out, CONFIG_FILE)
+    remove_temporaries(out)
+    ckpt = latest(out)
     if not resume:
-        if os.path.exists(cfg_path) or latest(config.out_dir) is not None:
-            raise FileExistsError(f"{config.out_dir!r} already holds a run; pass resume=True (--resume) to continue "
-                                  "it or choose another out_dir")
+        if ckpt is not None:
+            raise FileExistsError(f"{out!r} already holds a run (newest checkpoint {os.path.basename(ckpt)}); "
+                                  "continue it with --resume (resume=True), choose another --out, or delete the "
+                                  "folder to start over")
+        if os.path.exists(cfg_path):
+            log(f"note: {out} holds a run that stopped before its first checkpoint; starting it afresh")
+            clear_run(out)
         return None
     if not os.path.isfile(cfg_path):
-        raise FileNotFoundError(f"nothing to resume in {config.out_dir!r}: no {CONFIG_FILE}")
+        raise FileNotFoundError(f"nothing to resume in {out!r}: no {CONFIG_FILE}; start the run without --resume")
     _check_resume_config(read_run_json(cfg_path, dict), config)
-    remove_temporaries(config.out_dir)
-    ckpt = latest(config.out_dir)
     if ckpt is None:
-        raise FileNotFoundError(f"nothing to resume in {config.out_dir!r}: no {pattern}")
+        log(f"note: {out} has no {pattern}: the run stopped before its first checkpoint; starting it afresh")
+        clear_run(out)
     return ckpt
+
+
+def check_settings(config: TrainConfig) -> None:
+    """Refuse what the training env would refuse (an unknown scenario, an agent step that is no
+    multiple of the control step, a negative duration, an infeasible funnel, ...) by building a
+    one-swarm env of ``config``, before a run folder is touched."""
+    from ..wrappers.sb3 import SB3VecEnv
+
+    SB3VecEnv(1, config.scenario, observe_time=config.observe_time, global_state=config.algo == "mappo",
+              **config.env_kwargs()).close()
 
 
 def _resume_seed(seed: int, steps: int) -> int:
@@ -838,30 +873,41 @@ def _set_threads(config: TrainConfig) -> None:
 def train(config: TrainConfig, resume: bool = False) -> TrainResult:
     """Train (or, ``resume=True``, continue training) a PPO policy; see the module docstring.
 
+    The settings are checked (:func:`check_settings`) before the run folder is touched, and the
+    folder is held by a :class:`~quadformation_env.harness.runs.RunLock` while the run writes it.
+    A run that stopped before its first checkpoint is started afresh (:func:`open_run`).
+
     Raises:
-        FileExistsError: ``resume=False`` and ``config.out_dir`` already holds a run.
-        FileNotFoundError: ``resume=True`` and the run has no checkpoint.
+        ValueError, KeyError: A setting the env refuses (nothing is written).
+        RunInUseError: Another process is writing ``config.out_dir``.
+        FileExistsError: ``resume=False`` and ``config.out_dir`` already holds a run with a checkpoint.
+        FileNotFoundError: ``resume=True`` and the folder holds no run.
         CheckpointError: The newest checkpoint is truncated or corrupt (nothing is loaded).
         ValueError: ``resume=True`` with a configuration that differs in more than
             :data:`RESUMABLE_FIELDS`.
     """
     require_sb3()
+    t_start = time.perf_counter()
+    check_settings(config)  # a refused setting leaves no trace in the folder
+    with RunLock(config.out_dir):
+        return _train(config, resume, t_start)
+
+
+def _train(c: TrainConfig, resume: bool, t_start: float) -> TrainResult:
     import torch
 
-    c = config
     cfg_path = os.path.join(c.out_dir, CONFIG_FILE)
-    t_start = time.perf_counter()
-    ckpt = open_run(c, resume, latest_checkpoint, "checkpoints/step_<n>")
-    if resume:
+    log = status if c.progress_bar else (lambda text: None)
+    ckpt = open_run(c, resume, latest_checkpoint, "checkpoints/step_<n>", log=lambda text: log(f"[train] {text}"))
+    if ckpt is not None:
         start_steps = verify_checkpoint(ckpt)["num_timesteps"]  # before building or writing anything
         write_json(c.to_dict(), cfg_path)  # the resumable fields as now run (e.g. a longer timesteps)
         seed = _resume_seed(c.seed, start_steps)
         _set_threads(c)
         venv, timer = _make_env(c, seed)
-        model, vn, state = load_checkpoint(ckpt, venv, c.device)
+        model, vn, state = load_checkpoint(ckpt, venv, c, c.device)
         vn.training, vn.norm_reward = True, c.norm_reward
         model.set_random_seed(seed)
-        model._last_obs = None  # saved with the model; force a reset of the freshly built env
         best_key = stored_selection_key(state.get("best_key"))
         sel_path = os.path.join(c.out_dir, "best", "selection.json")
         if os.path.isfile(sel_path):
@@ -912,11 +958,12 @@ def train(config: TrainConfig, resume: bool = False) -> TrainResult:
     finally:
         progress.close()
 
-    # Final model at the top of the run folder (atomic replace of each file).
+    # Final model at the top of the run folder (atomic replace of each file, the manifest last;
+    # its config.json is the run's own, written the same way).
     tmp = mkdtemp(".tmp_final_", c.out_dir)
     try:
-        save_model_files(model, vn, tmp)
-        for name in CHECKPOINT_FILES:
+        save_model_folder(model, vn, c.to_dict(), tmp)
+        for name in (POLICY_FILE, NORMALIZER_FILE, MANIFEST_FILE):
             os.replace(os.path.join(tmp, name), os.path.join(c.out_dir, name))
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
@@ -979,6 +1026,6 @@ def train_from_args(args, *, residual: bool, mode_flag: str = "--action-mode", *
     if t["steps_per_s"]:
         rate = f"{t['steps_per_s']:.0f} steps/s, env share {100 * t['env_share']:.0f}%"
     print(f"done ({'residual PPO' if config.residual else config.algo}): {result.num_timesteps:,} timesteps, "
-          f"{t['wall_s']:.0f} s ({rate}); wrote {result.out_dir}/ (model.zip, best/ by the selection seeds, "
+          f"{t['wall_s']:.0f} s ({rate}); wrote {result.out_dir}/ (the final model, best/ by the selection seeds, "
           "progress.csv, evaluations.json, timing.json)")
     return result

@@ -234,8 +234,8 @@ def test_learner_smoke_run_writes_reloads_flies_and_resumes(algo, tmp_path):
     out = str(tmp_path / algo)
     res = train(_quick(algo, out))
     assert res.num_timesteps == 768
-    for name in ("config.json", "model.zip", "vecnormalize.pkl", "progress.csv", "evaluations.json", "timing.json",
-                 "best/model.zip", "best/config.json"):
+    for name in ("config.json", "policy.pt", "normalizer.npz", "manifest.json", "progress.csv", "evaluations.json",
+                 "timing.json", "best/policy.pt", "best/config.json"):
         assert os.path.getsize(os.path.join(out, name)) > 0, name
     assert saved_config(out).algo == algo
     model, normalizer, cfg = load_model(out)

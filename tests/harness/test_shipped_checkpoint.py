@@ -30,7 +30,7 @@ SEEDS = (100_000, 100_001, 100_002)
 
 
 def test_shipped_checkpoint_files_are_small():
-    for name in ("model.zip", "vecnormalize.pkl", "config.json"):
+    for name in ("policy.pt", "normalizer.npz", "config.json", "manifest.json"):
         path = os.path.join(SHIPPED, name)
         assert os.path.isfile(path), path
     total = sum(os.path.getsize(os.path.join(SHIPPED, f)) for f in os.listdir(SHIPPED))
@@ -93,7 +93,7 @@ MARL = {algo: os.path.join(ROOT, "agents", "checkpoints", f"{algo}_paper")
 @pytest.mark.parametrize("algo", sorted(MARL))
 def test_shipped_learner_checkpoints_are_small_and_what_they_say(algo):
     folder = MARL[algo]
-    for name in ("model.zip", "vecnormalize.pkl", "config.json", "selection.json", "timing.json"):
+    for name in ("policy.pt", "normalizer.npz", "config.json", "manifest.json", "selection.json", "timing.json"):
         assert os.path.isfile(os.path.join(folder, name)), (folder, name)
     total = sum(os.path.getsize(os.path.join(folder, f)) for f in os.listdir(folder))
     assert total < 1_000_000, f"{folder} is {total} bytes"

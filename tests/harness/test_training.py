@@ -59,8 +59,9 @@ def residual_run(tmp_path_factory):
 
 def test_residual_script_writes_and_reloads_its_outputs(residual_run):
     out = residual_run
-    for name in ("config.json", "model.zip", "vecnormalize.pkl", "progress.csv", "evaluations.json", "timing.json",
-                 "best/model.zip", "best/vecnormalize.pkl", "best/config.json", "best/selection.json"):
+    for name in ("config.json", "policy.pt", "normalizer.npz", "manifest.json", "progress.csv", "evaluations.json",
+                 "timing.json", "best/policy.pt", "best/normalizer.npz", "best/config.json", "best/selection.json",
+                 "best/manifest.json"):
         assert os.path.getsize(os.path.join(out, name)) > 0, name
     cfg = saved_config(out)
     assert cfg.action_mode == "residual" and cfg.residual_scale == 0.05 and cfg.timesteps == 3000
@@ -154,12 +155,12 @@ def test_corrupt_checkpoint_is_refused(residual_run, tmp_path):
     shutil.copytree(residual_run, out)
     ckpt = latest_checkpoint(out)
     cfg = saved_config(out, timesteps=6000, verbose=0)
-    model_zip = os.path.join(ckpt, "model.zip")
+    model_zip = os.path.join(ckpt, "policy.pt")
     with open(model_zip, "rb") as fh:
         data = fh.read()
     with open(model_zip, "wb") as fh:  # truncated
         fh.write(data[: len(data) // 2])
-    with pytest.raises(CheckpointError, match="truncated"):
+    with pytest.raises(CheckpointError, match="policy.pt.*truncated"):
         verify_checkpoint(ckpt)
     with pytest.raises(CheckpointError, match="refusing"):
         train(cfg, resume=True)
@@ -175,7 +176,10 @@ def test_corrupt_checkpoint_is_refused(residual_run, tmp_path):
     with pytest.raises(CheckpointError, match="corrupt"):
         train(cfg, resume=True)
     os.remove(os.path.join(ckpt, "state.json"))
-    with pytest.raises(CheckpointError, match="incomplete"):
+    with pytest.raises(CheckpointError, match="lacks state.json"):
+        verify_checkpoint(ckpt)
+    os.remove(os.path.join(ckpt, "manifest.json"))
+    with pytest.raises(CheckpointError, match="not a model folder"):
         verify_checkpoint(ckpt)
     assert progress_steps(out) == [1536, 3072] and saved_config(out).timesteps == 3000  # nothing was touched
 
@@ -266,7 +270,6 @@ def test_evaluate_refuses_two_model_folders_with_one_label():
 def test_killed_run_resumes_from_its_last_complete_checkpoint(tmp_path):
     """SIGKILL a training run mid-flight; --resume continues from the newest complete checkpoint
     with its step count and normaliser statistics, whatever the kill interrupted."""
-    import pickle
     import signal
     import time
 
@@ -292,8 +295,8 @@ def test_killed_run_resumes_from_its_last_complete_checkpoint(tmp_path):
             proc.kill()
     ck = latest_checkpoint(out)
     state = verify_checkpoint(ck)  # the newest complete checkpoint is intact
-    with open(os.path.join(ck, "vecnormalize.pkl"), "rb") as fh:
-        saved = pickle.load(fh).obs_rms
+    with np.load(os.path.join(ck, "normalizer.npz")) as z:
+        saved_count = float(z["obs_count"])
     left = os.path.join(out, "checkpoints", ".tmp_step_999999_killed")  # as a kill inside a checkpoint write leaves
     os.makedirs(left, exist_ok=True)
     run_script("train_residual_ppo.py", "--out", out, "--timesteps", str(state["num_timesteps"] + 1536),
@@ -306,9 +309,9 @@ def test_killed_run_resumes_from_its_last_complete_checkpoint(tmp_path):
                    for name in os.listdir(d))  # the resume removed what the kill left
     # The resumed normaliser continued from the checkpoint's statistics, not from scratch: its
     # sample count is the checkpoint's plus the 1536 new rows (and one reset's 6 rows at most).
-    with open(os.path.join(latest_checkpoint(out), "vecnormalize.pkl"), "rb") as fh:
-        after = pickle.load(fh).obs_rms
-    assert saved.count + 1536 <= after.count <= saved.count + 1536 + 12
+    with np.load(os.path.join(latest_checkpoint(out), "normalizer.npz")) as z:
+        after_count = float(z["obs_count"])
+    assert saved_count + 1536 <= after_count <= saved_count + 1536 + 12
 
 
 def test_reward_target_changes_only_the_training_reward():
