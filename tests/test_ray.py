@@ -223,6 +223,42 @@ def test_rllib_resume_continues_the_iteration_count_and_exports_the_sb3_form(loc
     np.testing.assert_allclose(act, ref, rtol=0, atol=1e-5)
 
 
+def test_rllib_resume_refuses_an_altered_checkpoint_and_a_bad_start_leaves_nothing(local_ray, tmp_path):
+    pytest.importorskip("stable_baselines3")
+    import shutil
+
+    from quadformation_env.harness.rllib_training import latest_rllib_checkpoint, train_rllib
+    from quadformation_env.harness.runs import CheckpointError
+    from quadformation_env.harness.training import TrainConfig
+
+    out = str(tmp_path / "run")
+    base = dict(num_envs=2, n_steps=5, batch_size=30, n_epochs=1, eval_every=30, checkpoint_every=30,
+                eval_seeds=(1000,), eval_duration=1.0, duration=1.0, out_dir=out, progress_bar=False)
+    with pytest.raises(ValueError, match="do not split evenly"):  # refused before the folder is touched
+        train_rllib(TrainConfig(timesteps=30, **{**base, "num_envs": 3}), num_env_runners=2, log=lambda s: None)
+    assert not os.path.exists(out)
+    train_rllib(TrainConfig(timesteps=30, **base), num_env_runners=0, log=lambda s: None)
+    ckpt = latest_rllib_checkpoint(out)
+    files = json.load(open(os.path.join(ckpt, "state.json")))["files"]
+    rel = max(files, key=lambda k: files[k]["size"])  # the largest file: the weights
+    path = os.path.join(ckpt, "algorithm", *rel.split("/"))
+    data = open(path, "rb").read()
+    backup = str(tmp_path / "backup")
+    shutil.copytree(out, backup)
+    with open(path, "wb") as fh:  # one flipped byte
+        fh.write(data[:-20] + bytes([data[-20] ^ 0xFF]) + data[-19:])
+    resume = TrainConfig(timesteps=60, **base)
+    with pytest.raises(CheckpointError, match="SHA-256"):
+        train_rllib(resume, num_env_runners=0, resume=True, log=lambda s: None)
+    with open(path, "wb") as fh:  # truncated
+        fh.write(data[: len(data) // 2])
+    with pytest.raises(CheckpointError, match="truncated"):
+        train_rllib(resume, num_env_runners=0, resume=True, log=lambda s: None)
+    shutil.rmtree(out)
+    shutil.copytree(backup, out)
+    assert train_rllib(resume, num_env_runners=0, resume=True, log=lambda s: None).num_timesteps == 60
+
+
 def test_scripts_ray_address_flags_give_the_local_results(local_ray, tmp_path, capsys):
     ev = load_script("agents/evaluate.py", "evaluate_script")
     kw = dict(policies=("expert", "hover"), episodes=2, duration=1.0, figures=False)
