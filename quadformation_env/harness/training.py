@@ -69,6 +69,7 @@ import os
 import shutil
 import sys
 import time
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -263,8 +264,9 @@ class TrainConfig:
     progress_bar: bool = True
     """Progress on stderr: a tqdm bar on a terminal, plain lines otherwise (steps, rate, ETA, the
     latest selection result)."""
-    verbose: int = 1
-    """1: SB3's table on stdout after each rollout; 0: quiet (CSV only)."""
+    verbose: int = 0
+    """0: the progress bar (or lines) alone; 1: also SB3's table of the logged values on stdout after
+    every rollout (the same values always go to ``progress.csv``)."""
 
     def __post_init__(self) -> None:
         if self.algo not in ALGOS:
@@ -478,12 +480,14 @@ def make_model(config: TrainConfig, venv):
         extra = {"cost_budget": config.cost_budget, "lagrangian_lr": config.lagrangian_lr,
                  "lagrangian_init": config.lagrangian_init, "termination_cost": config.termination_cost,
                  "episode_steps": int(venv.get_attr("max_steps")[0])}
-    model = algo_class(config.algo)(
-        policy, venv, learning_rate=config.learning_rate, n_steps=config.n_steps, batch_size=config.batch_size,
-        n_epochs=config.n_epochs, gamma=config.gamma, gae_lambda=config.gae_lambda, clip_range=config.clip_range,
-        ent_coef=config.ent_coef, vf_coef=config.vf_coef, max_grad_norm=config.max_grad_norm,
-        policy_kwargs=policy_kwargs, seed=config.seed, device=config.device, verbose=0, **extra,
-    )
+    with warnings.catch_warnings():  # a last, shorter minibatch is the recipe's: see minibatch_note
+        warnings.filterwarnings("ignore", message="You have specified a mini-batch size", category=UserWarning)
+        model = algo_class(config.algo)(
+            policy, venv, learning_rate=config.learning_rate, n_steps=config.n_steps, batch_size=config.batch_size,
+            n_epochs=config.n_epochs, gamma=config.gamma, gae_lambda=config.gae_lambda, clip_range=config.clip_range,
+            ent_coef=config.ent_coef, vf_coef=config.vf_coef, max_grad_norm=config.max_grad_norm,
+            policy_kwargs=policy_kwargs, seed=config.seed, device=config.device, verbose=0, **extra,
+        )
     if config.zero_init:
         zero_action_net(model)
     return model
@@ -780,6 +784,21 @@ class _Trainer:
         self.ckpt_cpu += time.thread_time() - tc
         return final
 
+def minibatch_note(rollout: int, batch_size: int) -> str:
+    """How PPO splits a rollout of ``rollout`` samples into minibatches of ``batch_size`` per epoch
+    (SB3 keeps a last, shorter one when the size does not divide the rollout)."""
+    full, last = divmod(rollout, batch_size)
+    if not last:
+        return f"{full} minibatches of {batch_size:,} per epoch"
+    return (f"{full} minibatches of {batch_size:,} and a last one of {last:,} per epoch (--batch-size "
+            f"{_near_divisor(rollout, batch_size)} would divide the rollout)")
+
+
+def _near_divisor(n: int, k: int) -> int:
+    divisors = [d for d in range(1, n + 1) if n % d == 0]
+    return min(divisors, key=lambda d: (abs(d - k), d))
+
+
 def _next_multiple(steps: int, every: int) -> int:
     return (steps // every + 1) * every
 
@@ -938,7 +957,8 @@ def _train(c: TrainConfig, resume: bool, t_start: float) -> TrainResult:
         f"{c.scenario}, action_mode={c.action_mode}, agent_dt={venv.get_attr('agent_dt')[0]:g} s, {c.num_envs} swarms "
         f"= {vn.num_envs} agent rows; PPO learns in whole rollouts of {rollout:,} agent-steps, so "
         f"{c.timesteps:,} requested -> {end_steps:,} ({-(-remaining // rollout)} rollouts"
-        f"{f' after {start_steps:,}' if start_steps else ''}); {c.reward_note()}run folder {c.out_dir}")
+        f"{f' after {start_steps:,}' if start_steps else ''}), {minibatch_note(rollout, c.batch_size)}; "
+        f"{c.reward_note()}run folder {c.out_dir}")
     trainer = _Trainer(c, vn, timer, start_steps, best_key, evaluations, progress)
     callback = _callback_class()(trainer)
     env_time0, env_cpu0 = timer.env_time, timer.env_cpu

@@ -341,3 +341,23 @@ def test_common_metric_dt():
     assert common_metric_dt(specs) == 0.2
     with pytest.raises(ValueError, match="no common grid"):
         common_metric_dt([PolicySpec("hover", action_mode="wrench", agent_dt=0.03)])
+
+
+def test_the_recipe_starts_without_sb3s_minibatch_warning_and_names_its_minibatches():
+    import warnings
+
+    from quadformation_env.harness.training import _make_env, make_model, minibatch_note
+
+    config = TrainConfig()  # the recipe: 300 steps x 32 swarms x 3 agents = 28 800 samples, minibatch 2048
+    venv, _ = _make_env(config, 0)
+    try:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            make_model(config, venv)
+        assert not [w for w in caught if "mini-batch" in str(w.message)]
+    finally:
+        venv.close()
+    assert minibatch_note(28_800, 2048) == ("14 minibatches of 2,048 and a last one of 128 per epoch "
+                                            "(--batch-size 1920 would divide the rollout)")
+    assert minibatch_note(1536, 512) == "3 minibatches of 512 per epoch"
+    assert TrainConfig().verbose == 0  # SB3's table only with --verbose 1
