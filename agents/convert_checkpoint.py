@@ -8,7 +8,7 @@ longer loads them (:class:`quadformation_env.harness.runs.LegacyModelError`). Th
 unpickles them once, for folders you made or trust (``--trust-pickle`` says so), and writes
 ``policy.pt`` (torch tensors), ``normalizer.npz`` (arrays), ``config.json`` and
 ``manifest.json`` (every file's size and SHA-256) in their place
-(:func:`quadformation_env.harness.runs.convert_legacy_folder`). The policy's actions do not change.
+(:func:`quadformation_env.harness.models.convert_legacy_folder`). The policy's actions do not change.
 
 Each path may be a model folder or a run folder: every folder under it (two levels down)
 that holds a ``model.zip`` is converted. ``--keep-pickle`` leaves the old files beside the
@@ -21,7 +21,8 @@ import os
 from dataclasses import dataclass
 
 from quadformation_env.harness.cli import parse_dataclass_args
-from quadformation_env.harness.runs import LEGACY_FILES, convert_legacy_folder
+from quadformation_env.harness.models import convert_legacy_folder
+from quadformation_env.harness.runs import LEGACY_FILES
 
 
 @dataclass(frozen=True)

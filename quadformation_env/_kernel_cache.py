@@ -25,8 +25,9 @@ import time
 from collections.abc import Callable, Iterable
 
 _STAMP = "kernel_sources.sha1"
-ABOVE_KERNELS = ("harness", "wrappers")
-"""Top-level modules and folders of the package that no kernel depends on (not hashed)."""
+ABOVE_KERNELS = ("harness", "wrappers", "__main__.py")
+"""Top-level modules and folders of the package that no kernel depends on (not hashed): the
+harness, the learners' adapters and the command line (``python -m quadformation_env``)."""
 
 
 def refresh(package_dir: str) -> bool:
@@ -64,7 +65,7 @@ def refresh(package_dir: str) -> bool:
     return bool(caches)
 
 
-COMPILE_NOTICE = ("quadformation_env: compiling the numba kernels once (about 2 min on 2 idle cores, longer on a "
+COMPILE_NOTICE = ("quadformation_env: compiling the numba kernels once (about 45 s on 2 idle cores, longer on a "
                   "busy machine; cached afterwards) ...")
 _noticed = False
 

@@ -174,9 +174,10 @@ def test_ray_evaluate_and_scenario_table_equal_local(local_ray):
 
 def test_rllib_resume_continues_the_iteration_count_and_exports_the_sb3_form(local_ray, tmp_path):
     pytest.importorskip("stable_baselines3")
+    from quadformation_env.harness.models import load_model
     from quadformation_env.harness.policies import sb3_spec
     from quadformation_env.harness.rllib_training import build_ppo_config, current_policy, train_rllib
-    from quadformation_env.harness.runs import ObsNormalizer, load_model
+    from quadformation_env.harness.runs import ObsNormalizer
     from quadformation_env.harness.training import TrainConfig
 
     out = str(tmp_path / "run")

@@ -47,10 +47,17 @@ from ..control.gains import ExpertGains
 from ..control.policy import ExpertPolicy
 from ..dynamics.vehicle import GRAVITY, wrench_to_action
 from ..envs.modes import MODES
-from .runs import ObsNormalizer, legacy_model, load_model, read_run_config, verify_model_folder
+from .config import TrainConfig
+from .models import load_model
+from .runs import ObsNormalizer, legacy_model, read_run_config, verify_model_folder
 
 __all__ = [
+    "EVALUATE_POLICIES",
+    "MARL_POLICIES",
+    "POLICY_ALIASES",
+    "POLICY_HELP",
     "POLICY_KINDS",
+    "SHIPPED_CHECKPOINTS",
     "PolicySpec",
     "build_actor",
     "expert_spec",
@@ -58,8 +65,37 @@ __all__ = [
     "hover_spec",
     "random_spec",
     "sb3_spec",
+    "trained_spec",
     "velocity_law_spec",
 ]
+
+EVALUATE_POLICIES = ("expert", "expert_retuned", "residual", "ppo", "hover", "random", "gradient", "velocity_law")
+"""The policy names of ``agents/evaluate.py --policies`` besides :data:`MARL_POLICIES`."""
+MARL_POLICIES = ("ippo", "mappo", "ppo_lagrangian")
+"""The from-scratch learners of ``agents/train_marl.py`` (``--policies``; their folders ``--<algo>-model``)."""
+POLICY_ALIASES = {"residual_ppo": "residual"}
+"""Other names ``--policies`` accepts, and the policy each one names."""
+POLICY_HELP = {
+    "expert": "the paper's expert, wrench mode, 2 ms",
+    "expert_retuned": "the expert with k_T chosen by a grid search on the selection seeds",
+    "residual": "residual PPO on the hosted expert: every --model folder (default: the shipped checkpoint)",
+    "ppo": "pure PPO: every --ppo-model folder (skipped without one)",
+    "hover": "each vehicle's nominal hover wrench",
+    "random": "uniform actions in the action box",
+    "gradient": "the classical gradient formation baseline",
+    "velocity_law": "a memoryless proportional law in the learners' velocity mode",
+    "ippo": "IPPO run folders of agents/train_marl.py (--ippo-model; default: the shipped checkpoint)",
+    "mappo": "MAPPO run folders (--mappo-model; default: the shipped checkpoint)",
+    "ppo_lagrangian": "PPO-Lagrangian run folders (--ppo-lagrangian-model; default: the shipped checkpoint)",
+}
+"""One line per name of :data:`EVALUATE_POLICIES` and :data:`MARL_POLICIES`."""
+SHIPPED_CHECKPOINTS = {
+    "residual": "residual_velocity_randomized_mismatch",
+    "ippo": "ippo_paper",
+    "mappo": "mappo_paper",
+    "ppo_lagrangian": "ppo_lagrangian_paper",
+}
+"""Policy -> its default model folder under ``agents/checkpoints/`` of a source checkout."""
 
 @dataclass(frozen=True, eq=False)
 class PolicySpec:
@@ -338,6 +374,15 @@ def sb3_spec(model_dir: str | os.PathLike, label: str | None = None, **kw) -> Po
         agent_dt=cfg.get("agent_dt"), residual_scale=cfg.get("residual_scale") if scaled else None,
         observe_time=bool(cfg.get("observe_time", True)), model_dir=model_dir, **kw,
     )
+
+
+def trained_spec(config: TrainConfig, model=None, model_dir: str | None = None, label: str = "policy") -> PolicySpec:
+    """The evaluation spec of a model trained with ``config`` (an in-memory ``(model, normalizer)``
+    pair, or a model folder): the interface it was trained on (action mode, agent step, residual
+    scale, whether it sees the clock)."""
+    return PolicySpec("sb3", label=label, action_mode=config.action_mode, agent_dt=config.agent_dt,
+                      residual_scale=config.residual_scale if MODES[config.action_mode].scale is not None else None,
+                      observe_time=config.observe_time, model=model, model_dir=model_dir)
 
 
 def seeded_generators(seeds) -> list[np.random.Generator]:

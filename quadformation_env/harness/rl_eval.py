@@ -79,6 +79,7 @@ import numpy as np
 
 from ..envs.modes import RESIDUAL_MODES
 from ..scenarios import CONSTRAINT_NAMES, make_scenario
+from .config import SELECTION_SEEDS
 from .metrics import EPS_T, per_episode, settle_time, t_interval, wilson_interval
 from .policies import PolicySpec, expert_spec
 from .rollout import METRIC_DT, record
@@ -107,14 +108,6 @@ __all__ = [
 
 STEADY_WINDOW = 10.0
 """Length (s) of the final window of the steady-state metrics."""
-SELECTION_SEEDS: tuple[int, ...] = tuple(range(1000, 1008))
-"""Seeds on which checkpoints are selected and gains re-tuned (never reported on)."""
-HELD_OUT_BASE = 100_000
-"""First held-out seed: :func:`held_out_seeds` draws ``HELD_OUT_BASE, HELD_OUT_BASE + 1, ...``."""
-RETUNE_GRID: tuple[float, ...] = (0.5, 0.6, 0.75, 1.0, 1.5, 2.0)
-"""``k_T`` values (1/s) searched by :func:`retune_interception_gain` (the default is 0.5). The
-steps below 1 are there because the constraint usually binds early: in ``combined_mismatch``
-``k_T = 0.75`` already leaves the funnel on 3 of the 8 selection seeds and ``k_T = 1`` on all 8."""
 
 FLOAT_METRICS = (
     "formation_mean_m", "formation_ss_m", "formation_rms_m", "interception_mean_m", "interception_ss_m",
@@ -129,6 +122,14 @@ TASK_FORMATION_M = 0.15
 """``flies_task``: the largest last-10-s formation error, m (the expert's is about 0.003 m on ``paper``)."""
 TASK_INTERCEPTION_M = 1.0
 """``flies_task``: the largest last-10-s interception error, m (the expert's is about 0.08 m on ``paper``)."""
+
+
+HELD_OUT_BASE = 100_000
+"""First held-out seed: :func:`held_out_seeds` draws ``HELD_OUT_BASE, HELD_OUT_BASE + 1, ...``."""
+RETUNE_GRID: tuple[float, ...] = (0.5, 0.6, 0.75, 1.0, 1.5, 2.0)
+"""``k_T`` values (1/s) searched by :func:`retune_interception_gain` (the default is 0.5). The
+steps below 1 are there because the constraint usually binds early: in ``combined_mismatch``
+``k_T = 0.75`` already leaves the funnel on 3 of the 8 selection seeds and ``k_T = 1`` on all 8."""
 
 
 def held_out_seeds(n: int, base: int = HELD_OUT_BASE) -> tuple[int, ...]:

@@ -68,6 +68,7 @@ from typing import Any
 import numpy as np
 
 from ..scenarios import make_scenario
+from .policies import trained_spec
 from .rl_eval import common_metric_dt, run_policy, selection_key, stored_selection_key
 from .runs import (
     CONFIG_FILE,
@@ -434,7 +435,7 @@ def _train_rllib(c: TrainConfig, num_env_runners: int, resume: bool, log, t_star
         nonlocal best_key, eval_time
         t = time.perf_counter()
         actor, norm = current_policy(algo)
-        spec = c.policy_spec(model=(actor, norm), label="selection")
+        spec = trained_spec(c, model=(actor, norm), label="selection")
         pe = run_policy(spec, c.scenario, c.eval_seeds, duration, metric_dt=common_metric_dt([spec]))
         key = selection_key(pe)
         row = {"timesteps": steps, "iteration": iteration, "selection_key": list(key), **selection_row(pe)}

@@ -38,7 +38,6 @@ stable-baselines3 and torch (the ``rl`` extra) are imported inside the functions
 
 from __future__ import annotations
 
-import dataclasses
 import hashlib
 import json
 import math
@@ -48,7 +47,6 @@ import socket
 import sys
 import tempfile
 import time
-import warnings
 import zipfile
 from dataclasses import dataclass
 from typing import Any
@@ -69,11 +67,8 @@ __all__ = [
     "RunInUseError",
     "RunLock",
     "atomic_write",
-    "convert_legacy_folder",
     "latest_checkpoint",
     "legacy_model",
-    "load_checkpoint",
-    "load_model",
     "read_run_config",
     "read_run_json",
     "remove_temporaries",
@@ -440,18 +435,6 @@ def verify_model_folder(path: str | os.PathLike) -> dict[str, Any]:
     return manifest
 
 
-def _load_config(path: str):
-    """The ``TrainConfig`` of a verified model folder."""
-    from .training import TrainConfig
-
-    cpath = os.path.join(path, CONFIG_FILE)
-    d = read_run_json(cpath, dict)
-    try:
-        return TrainConfig.from_dict(d)
-    except (TypeError, ValueError, KeyError, AttributeError) as exc:
-        raise CheckpointError(f"{cpath!r} is corrupt ({exc}); refusing to load the model") from None
-
-
 def _load_normalizer(path: str, name: str = NORMALIZER_FILE) -> dict[str, np.ndarray]:
     npath = os.path.join(path, name)
     try:
@@ -516,81 +499,6 @@ def _apply_model_state(model, weights: dict[str, Any], manifest: dict[str, Any],
     model.num_timesteps = int(manifest["num_timesteps"])
 
 
-def _spaces_env(config):
-    """A one-swarm SB3 adapter of ``config``'s training env: the spaces a model is rebuilt on."""
-    from ..wrappers.sb3 import SB3VecEnv
-
-    return SB3VecEnv(1, config.scenario, observe_time=config.observe_time, global_state=config.algo == "mappo",
-                     **config.env_kwargs())
-
-
-def _warn_pickle(path: str) -> None:
-    warnings.warn(f"loading {path!r} from the earlier pickle format with trust_pickle=True: unpickling runs any "
-                  "code the files hold; do this only for folders you made or trust", UserWarning, stacklevel=3)
-
-
-def _load_legacy(model_dir: str, device: str):
-    """``(model, ObsNormalizer | None, config dict)`` of an earlier-format folder (unpickles it)."""
-    import pickle
-
-    from .marl import algo_class
-
-    _warn_pickle(model_dir)
-    config = read_run_config(model_dir)
-    model = algo_class(config.get("algo")).load(os.path.join(model_dir, LEGACY_FILES[0]), device=device)
-    vpath = os.path.join(model_dir, LEGACY_FILES[1])
-    normalizer = None
-    if os.path.isfile(vpath):
-        with open(vpath, "rb") as fh:
-            normalizer = ObsNormalizer.from_vecnormalize(pickle.load(fh))  # noqa: S301 - trust_pickle=True
-    return model, normalizer, config
-
-
-def load_model(model_dir: str | os.PathLike, device: str = "cpu", trust_pickle: bool = False):
-    """``(model, ObsNormalizer | None, config dict)`` of a model folder (for evaluation).
-
-    The folder is verified (:func:`verify_model_folder`), the model rebuilt from its
-    ``config.json`` (:func:`~quadformation_env.harness.training.make_model` on a one-swarm env of
-    that configuration) and its weights loaded into it; nothing is unpickled.
-
-    Args:
-        trust_pickle: Also load a folder of the earlier pickle format (``model.zip``,
-            ``vecnormalize.pkl``). Unsafe: unpickling runs whatever code the files hold.
-
-    Raises:
-        LegacyModelError: An earlier-format folder without ``trust_pickle``.
-        CheckpointError: A missing, garbled, truncated, altered or mismatched file.
-    """
-    require_sb3()
-    model_dir = os.fspath(model_dir)
-    if trust_pickle and legacy_model(model_dir):
-        return _load_legacy(model_dir, device)
-    manifest = verify_model_folder(model_dir)
-    config = _load_config(model_dir)
-    arrays = _load_normalizer(model_dir)
-    weights = _load_weights(model_dir, device)
-    from .training import make_model
-
-    try:
-        venv = _spaces_env(config)
-    except (KeyError, TypeError, ValueError) as exc:
-        raise CheckpointError(f"{os.path.join(model_dir, CONFIG_FILE)!r} describes no env this package builds "
-                              f"({exc}); refusing to load the model") from None
-    try:
-        with warnings.catch_warnings():  # one swarm's rollout buffer need not be a multiple of the minibatch
-            warnings.filterwarnings("ignore", message="You have specified a mini-batch size", category=UserWarning)
-            model = make_model(dataclasses.replace(config, device=device), venv)
-    finally:
-        venv.close()
-    _apply_model_state(model, weights, manifest, model_dir, with_optim=False)
-    normalizer = ObsNormalizer.from_arrays(arrays)
-    if normalizer is not None and normalizer.mean.shape != model.observation_space.shape:
-        raise CheckpointError(f"{os.path.join(model_dir, NORMALIZER_FILE)!r} holds statistics of "
-                              f"{normalizer.mean.shape[0]} observation columns, the model reads "
-                              f"{model.observation_space.shape[0]}; refusing to load it")
-    return model, normalizer, config.to_dict()
-
-
 def verify_checkpoint(path: str) -> dict[str, Any]:
     """A checkpoint's ``state.json`` (with ``num_timesteps``) after :func:`verify_model_folder`.
 
@@ -606,67 +514,6 @@ def verify_checkpoint(path: str) -> dict[str, Any]:
         raise CheckpointError(f"checkpoint {path!r}: {STATE_FILE} says {state.get('num_timesteps')!r} timesteps, "
                               f"{MANIFEST_FILE} {manifest['num_timesteps']}; refusing to load it")
     return {**state, "files": manifest["files"]}
-
-
-def load_checkpoint(path: str, venv, config, device: str = "cpu"):
-    """``(model, vecnormalize, state)`` of a verified checkpoint, ``venv`` wrapped by its statistics.
-
-    The model is rebuilt from ``config`` (the run's, :func:`~quadformation_env.harness.training.make_model`)
-    and given the checkpoint's weights, optimiser state and step count; nothing is unpickled.
-    """
-    from .training import make_model
-
-    state = verify_checkpoint(path)
-    manifest = verify_model_folder(path)
-    vn = make_vecnormalize(venv, _load_normalizer(path))
-    weights = _load_weights(path, device)
-    model = make_model(config, vn)
-    _apply_model_state(model, weights, manifest, path, with_optim=True)
-    return model, vn, state
-
-
-def convert_legacy_folder(path: str | os.PathLike, keep_pickle: bool = False) -> dict[str, Any]:
-    """Rewrite an earlier-format model folder (``model.zip``, ``vecnormalize.pkl``) in the current
-    format, in place; return the new manifest. This unpickles the old files: call it only on a
-    folder you trust. The policy's actions are unchanged (the same weights and statistics).
-
-    A ``selection.json``, ``state.json`` or ``timing.json`` beside the model is kept (its old
-    ``files`` records dropped) and hashed in the manifest; ``config.json`` is the folder's or the
-    nearest one up (a checkpoint: its ``state.json``'s ``config``).
-    """
-    import pickle
-
-    from .marl import algo_class
-    from .training import TrainConfig
-
-    require_sb3()
-    path = os.fspath(path)
-    if not _legacy_files(path) or LEGACY_FILES[0] not in _legacy_files(path):
-        raise CheckpointError(f"{path!r} holds no {LEGACY_FILES[0]} to convert")
-    state_path = os.path.join(path, STATE_FILE)
-    state = read_run_json(state_path, dict) if os.path.isfile(state_path) else None
-    cfg = state["config"] if state is not None and isinstance(state.get("config"), dict) else read_run_config(path)
-    config = TrainConfig.from_dict(cfg)
-    _warn_pickle(path)
-    model = algo_class(config.algo).load(os.path.join(path, LEGACY_FILES[0]), device="cpu")
-    vpath = os.path.join(path, LEGACY_FILES[1])
-    with open(vpath, "rb") as fh:
-        vn = pickle.load(fh)  # noqa: S301 - the caller trusts this folder
-    extra = {}
-    for name in ("selection.json", STATE_FILE, "timing.json"):
-        p = os.path.join(path, name)
-        if os.path.isfile(p):
-            doc = read_run_json(p, dict)
-            doc.pop("files", None)
-            extra[name] = doc
-    if state is not None:
-        extra[STATE_FILE]["num_timesteps"] = int(model.num_timesteps)
-    manifest = save_model_folder(model, vn, config.to_dict(), path, extra=extra)
-    if not keep_pickle:
-        for name in LEGACY_FILES:
-            if os.path.isfile(os.path.join(path, name)):
-                os.remove(os.path.join(path, name))
-    return manifest
 
 
 def tree_records(folder: str) -> dict[str, dict[str, Any]]:

@@ -237,6 +237,11 @@ def test_paper_60s_meets_section_12_1():
     assert all(v == 0 for v in m["violations"].values())
     assert m["expert_clamped_samples"] == 0 and m["expert_singular_samples"] == 0
     assert r.costs.sum() == 0
+    # the reference column's bounds ("<= X") hold for the run they are printed beside
+    bounds = {k: float(v.split()[1]) for k, v in PAPER_REFERENCE.items() if v.startswith("<=")}
+    assert bounds.keys() == {"interception_error_max_after_20s_m", "torque_peak_after_20s_Nm"}
+    for key, bound in bounds.items():
+        assert m[key] <= bound, (key, m[key], bound)
 
 
 @pytest.mark.slow

@@ -21,8 +21,9 @@ import torch  # noqa: E402
 from quadformation_env import obs_layout as ol
 from quadformation_env.harness import rl_eval  # noqa: E402
 from quadformation_env.harness.marl import ALGOS, PPOLagrangian, dual_update  # noqa: E402
+from quadformation_env.harness.models import load_model  # noqa: E402
 from quadformation_env.harness.policies import sb3_spec  # noqa: E402
-from quadformation_env.harness.runs import latest_checkpoint, load_model, verify_checkpoint  # noqa: E402
+from quadformation_env.harness.runs import latest_checkpoint, verify_checkpoint  # noqa: E402
 from quadformation_env.harness.training import TrainConfig, make_model, saved_config, train  # noqa: E402
 from quadformation_env.wrappers.central_state import agent_relative_state, central_state_dim  # noqa: E402
 from quadformation_env.wrappers.sb3 import SB3VecEnv  # noqa: E402

@@ -19,6 +19,7 @@ import pytest
 
 pytest.importorskip("stable_baselines3")
 
+from quadformation_env.harness.models import load_model  # noqa: E402
 from quadformation_env.harness.runs import (  # noqa: E402
     LEGACY_FILES,
     MANIFEST_FILE,
@@ -27,7 +28,6 @@ from quadformation_env.harness.runs import (  # noqa: E402
     RunInUseError,
     RunLock,
     latest_checkpoint,
-    load_model,
     sha256,
     tree_records,
     verify_model_folder,
@@ -168,7 +168,8 @@ def test_trust_pickle_converts_an_old_folder_to_the_same_policy(run, tmp_path):
     """An earlier-format folder (SB3's own save) flies the same actions before and after conversion."""
     from stable_baselines3 import PPO
 
-    from quadformation_env.harness.runs import convert_legacy_folder, make_vecnormalize
+    from quadformation_env.harness.models import convert_legacy_folder
+    from quadformation_env.harness.runs import make_vecnormalize
     from quadformation_env.wrappers.sb3 import SB3VecEnv
 
     model, norm, cfg = load_model(run)

@@ -115,6 +115,7 @@ def test_zero_residual_model_evaluates_as_the_expert(mode):
     pytest.importorskip("stable_baselines3")
     from stable_baselines3.common.vec_env import VecNormalize
 
+    from quadformation_env.harness.policies import trained_spec
     from quadformation_env.harness.training import TrainConfig, make_model
     from quadformation_env.wrappers.sb3 import SB3VecEnv
 
@@ -128,7 +129,7 @@ def test_zero_residual_model_evaluates_as_the_expert(mode):
     w = model.policy.action_net
     assert not w.weight.detach().numpy().any() and not w.bias.detach().numpy().any()
     res = rl_eval.evaluate({"expert": expert_spec(),
-                            "zero": cfg.policy_spec(model=(model, ObsNormalizer.from_vecnormalize(vn)))},
+                            "zero": trained_spec(cfg, model=(model, ObsNormalizer.from_vecnormalize(vn)))},
                            "paper", SEEDS, DURATION)
     for m in PHYSICAL:
         np.testing.assert_array_equal(res["zero"].metrics[m], res["expert"].metrics[m], err_msg=m)

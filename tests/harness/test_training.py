@@ -21,7 +21,8 @@ from _scripts import load_script  # noqa: E402
 from quadformation_env.envs import ACTION_MODES  # noqa: E402
 from quadformation_env.harness import rl_eval  # noqa: E402
 from quadformation_env.harness.cli import parse_dataclass_args  # noqa: E402
-from quadformation_env.harness.runs import CheckpointError, latest_checkpoint, load_model, verify_checkpoint  # noqa: E402
+from quadformation_env.harness.models import load_model  # noqa: E402
+from quadformation_env.harness.runs import CheckpointError, latest_checkpoint, verify_checkpoint  # noqa: E402
 from quadformation_env.harness.training import (  # noqa: E402
     RESUMABLE_FIELDS,
     TrainConfig,
@@ -318,6 +319,7 @@ def test_reward_target_changes_only_the_training_reward():
     import quadformation_env as qf
     from quadformation_env.envs import FormationSim
     from quadformation_env.envs.signals import W_TARGET
+    from quadformation_env.harness.policies import trained_spec
 
     base = TrainConfig(scenario="combined_mismatch", action_mode="residual_velocity", out_dir="unused")
     cfg = dataclasses.replace(base, reward_target=1.0)
@@ -325,7 +327,7 @@ def test_reward_target_changes_only_the_training_reward():
     w = cfg.env_kwargs()["reward"]
     sc = qf.make_scenario("combined_mismatch")
     assert w == dataclasses.replace(sc.reward, target=1.0) and w.formation == sc.reward.formation
-    assert cfg.policy_spec(model_dir="run").core_kwargs() == base.policy_spec(model_dir="run").core_kwargs()
+    assert trained_spec(cfg, model_dir="run").core_kwargs() == trained_spec(base, model_dir="run").core_kwargs()
     kw = {k: v for k, v in cfg.env_kwargs().items() if k != "action_mode"}
     core = FormationSim(qf.make_scenario("combined_mismatch", **{k: v for k, v in kw.items() if k == "reward"}), 1,
                         action_mode="residual_velocity")
