@@ -20,7 +20,7 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass
 
-from quadformation_env.harness.cli import parse_dataclass_args
+from quadformation_env.harness.cli import parse_dataclass_args, run_main
 from quadformation_env.harness.models import convert_legacy_folder
 from quadformation_env.harness.runs import LEGACY_FILES
 
@@ -71,4 +71,4 @@ def main(args: Args) -> list[str]:
 
 
 if __name__ == "__main__":
-    main(parse_dataclass_args(Args))
+    run_main(lambda: main(parse_dataclass_args(Args)))

@@ -52,8 +52,17 @@ from quadformation_env.control.hosted import scenario_gains
 from quadformation_env.control.safety import SafetyLayer
 from quadformation_env.envs.modes import RESIDUAL_MODES
 from quadformation_env.harness import rl_eval
-from quadformation_env.harness.cli import parse_dataclass_args
+from quadformation_env.harness.cli import (
+    UsageError,
+    check_output_dir,
+    check_output_file,
+    parse_dataclass_args,
+    run_main,
+)
 from quadformation_env.harness.policies import (
+    EVALUATE_POLICIES,
+    MARL_POLICIES,
+    SHIPPED_CHECKPOINTS,
     expert_spec,
     gradient_spec,
     hover_spec,
@@ -62,15 +71,13 @@ from quadformation_env.harness.policies import (
     velocity_law_spec,
 )
 from quadformation_env.harness.progress import SimTimeBar, status
-from quadformation_env.harness.runs import read_run_config, write_json
+from quadformation_env.harness.runs import legacy_model, read_run_config, verify_model_folder, write_json
 from quadformation_env.scenarios import make_scenario
 
-ALL_POLICIES = ("expert", "expert_retuned", "residual", "ppo", "hover", "random", "gradient", "velocity_law")
-MARL_POLICIES = ("ippo", "mappo", "ppo_lagrangian")
-"""The from-scratch learners of ``agents/train_marl.py`` (``--policies``; their folders ``--<algo>-model``)."""
+ALL_POLICIES = EVALUATE_POLICIES
 MIN_REPORT_EPISODES = 32
-SHIPPED_RESIDUAL = os.path.join(os.path.dirname(os.path.abspath(__file__)), "checkpoints",
-                                "residual_velocity_randomized_mismatch")
+CHECKPOINTS = os.path.join(os.path.dirname(os.path.abspath(__file__)), "checkpoints")
+SHIPPED_RESIDUAL = os.path.join(CHECKPOINTS, SHIPPED_CHECKPOINTS["residual"])
 """The shipped residual checkpoint: the ``residual`` policy's model when no ``--model`` is given."""
 
 
@@ -113,7 +120,7 @@ class Args:
     figures: bool = True
     """write the figures (needs matplotlib)"""
     torch_threads: int | None = 1
-    """torch.set_num_threads for the learned policies' inference (None: torch's default)"""
+    """torch.set_num_threads for the learned policies' inference, or None for torch's default"""
     video: str | None = None
     """write an MP4 (real time, 25 fps) of the first held-out seed of --video-policy to this path"""
     replay: str | None = None
@@ -124,6 +131,9 @@ class Args:
     """split each policy's seeds over Ray tasks: local (start Ray here), auto (the running cluster), host:port"""
     chunks: int | None = None
     """Ray tasks per policy (default: the cluster's CPUs)"""
+    trust_pickle: bool = False
+    """also fly model folders of the earlier pickle format (model.zip, vecnormalize.pkl); UNSAFE: unpickling runs
+    any code they hold, so only for folders you made or trust (agents/convert_checkpoint.py converts one once)"""
 
 
 def _run_label(path: str) -> str:
@@ -152,7 +162,9 @@ def model_labels(kind: str, paths: tuple[str, ...]) -> list[str]:
     return labels
 
 
-def _check_mode(path: str, residual: bool, scenario=None) -> None:
+def _check_mode(path: str, residual: bool, scenario=None, trust_pickle: bool = False) -> None:
+    if not (trust_pickle and legacy_model(path)):
+        verify_model_folder(path)  # every file against its manifest, before anything is read from the folder
     if scenario is not None and (why := misfit(path, scenario)):
         raise SystemExit(f"{path} cannot fly {scenario.name!r}: {why}")
     mode = read_run_config(path).get("action_mode", "")
@@ -259,26 +271,26 @@ def build_specs(args: Args, notes: list[str]) -> dict:
             models = args.model or shipped_models("residual", "--model", SHIPPED_RESIDUAL, sc, notes)
             for variant in ((False, True) if args.safety_off else (False,)):
                 for path, label in zip(models, model_labels(name, models), strict=True):
-                    _check_mode(path, residual=True, scenario=sc)
+                    _check_mode(path, residual=True, scenario=sc, trust_pickle=args.trust_pickle)
                     kw = {}
                     if variant:
                         label += "[safety off]"
                         kw["env_kwargs"] = {"safety": SafetyLayer(enabled=False)}
-                    specs[label] = sb3_spec(path, label=label, **kw)
+                    specs[label] = sb3_spec(path, label=label, trust_pickle=args.trust_pickle, **kw)
                     residual_labels.append(label)
         elif name == "ppo":
             if not args.ppo_model:
                 notes.append("ppo: skipped (no --ppo-model folder given)")
             for path, label in zip(args.ppo_model, model_labels("ppo", args.ppo_model), strict=True):
-                _check_mode(path, residual=False, scenario=sc)
-                specs[label] = sb3_spec(path, label=label)
+                _check_mode(path, residual=False, scenario=sc, trust_pickle=args.trust_pickle)
+                specs[label] = sb3_spec(path, label=label, trust_pickle=args.trust_pickle)
         elif name in MARL_POLICIES:
+            flag = f"--{name.replace('_', '-')}-model"
             models = getattr(args, f"{name}_model") or shipped_models(
-                name, f"--{name.replace('_', '-')}-model", os.path.join(os.path.dirname(SHIPPED_RESIDUAL),
-                                                                        f"{name}_paper"), sc, notes)
+                name, flag, os.path.join(CHECKPOINTS, SHIPPED_CHECKPOINTS[name]), sc, notes)
             for path, label in zip(models, model_labels(name, models), strict=True):
-                _check_mode(path, residual=False, scenario=sc)
-                specs[label] = sb3_spec(path, label=label)
+                _check_mode(path, residual=False, scenario=sc, trust_pickle=args.trust_pickle)
+                specs[label] = sb3_spec(path, label=label, trust_pickle=args.trust_pickle)
         elif name == "hover":
             specs["hover"] = hover_spec()
         elif name == "random":
@@ -305,7 +317,25 @@ def curve_group(config: dict) -> str:
     return f"{config.get('algo', 'ippo')} ({', '.join([mode, *extra])})"
 
 
+def check_args(args: Args) -> None:
+    """Refuse, before any work, what the command line gets wrong: an unknown policy, no episodes,
+    an output path that cannot be written (:class:`~quadformation_env.harness.cli.UsageError`)."""
+    known = (*ALL_POLICIES, "residual_ppo", *MARL_POLICIES)
+    for name in args.policies:
+        if name not in known:
+            raise UsageError(f"--policies {name}: unknown policy {name!r}; choose from {', '.join(known)}")
+    if args.episodes < 1:
+        raise UsageError(f"--episodes must be at least 1, got {args.episodes}")
+    if args.chunks is not None and args.chunks < 1:
+        raise UsageError(f"--chunks must be at least 1, got {args.chunks}")
+    check_output_dir(args.out, "--out")
+    for flag, path in (("--video", args.video), ("--replay", args.replay)):
+        if path:
+            check_output_file(path, flag)
+
+
 def main(args: Args) -> rl_eval.EvalResult:
+    check_args(args)
     os.makedirs(args.out, exist_ok=True)
     seeds = rl_eval.held_out_seeds(args.episodes, args.seed_base)
     overlap = set(seeds) & set(rl_eval.SELECTION_SEEDS)
@@ -317,6 +347,9 @@ def main(args: Args) -> rl_eval.EvalResult:
     status(f"evaluate: {' '.join(args.policies)} on {len(seeds)} held-out seeds of '{args.scenario}'; "
            f"outputs to {args.out}")
     specs = build_specs(args, notes)
+    if not specs:  # every policy was skipped: say why
+        why = [n for n in notes if "skipped" in n] or notes
+        raise UsageError("no policies to evaluate" + (": " + "; ".join(why) if why else ""))
     shown = args.video_policy or next(iter(specs), None)
     if (args.video or args.replay) and shown not in specs:
         raise SystemExit(f"--video-policy {shown!r} is not among the evaluated policies {list(specs)}")
@@ -369,4 +402,4 @@ def main(args: Args) -> rl_eval.EvalResult:
 
 
 if __name__ == "__main__":
-    main(parse_dataclass_args(Args))
+    run_main(lambda: main(parse_dataclass_args(Args)))

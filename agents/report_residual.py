@@ -19,7 +19,7 @@ import sys
 from dataclasses import dataclass
 
 from quadformation_env.harness import rl_eval
-from quadformation_env.harness.cli import parse_dataclass_args
+from quadformation_env.harness.cli import parse_dataclass_args, run_main
 from quadformation_env.harness.residual_study import run_study
 
 
@@ -67,4 +67,4 @@ def main(args: Args):
 
 
 if __name__ == "__main__":
-    main(parse_dataclass_args(Args))
+    run_main(lambda: main(parse_dataclass_args(Args)))

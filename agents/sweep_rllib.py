@@ -19,7 +19,7 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass
 
-from quadformation_env.harness.cli import parse_dataclass_args
+from quadformation_env.harness.cli import parse_dataclass_args, run_main
 from quadformation_env.harness.training import TrainConfig
 
 D = TrainConfig
@@ -59,9 +59,11 @@ class Args:
 def main(args: Args):
     from ray import tune
 
+    from quadformation_env.harness.distributed import check_ray_address
     from quadformation_env.harness.rllib_training import build_ppo_config, init_ray
     from quadformation_env.harness.runs import write_json
 
+    check_ray_address(args.address)  # an unreachable --address fails within about 30 s
     init_ray(args.address, args.num_cpus)
     c = TrainConfig(scenario=args.scenario, num_envs=args.num_envs, n_steps=args.n_steps, batch_size=args.batch_size,
                     duration=args.duration)
@@ -88,4 +90,4 @@ def main(args: Args):
 
 
 if __name__ == "__main__":
-    main(parse_dataclass_args(Args))
+    run_main(lambda: main(parse_dataclass_args(Args)))

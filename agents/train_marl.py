@@ -23,7 +23,7 @@ the hosted expert's thrust, attitude and tilt-barrier loops) at a 100 ms agent s
 
 from __future__ import annotations
 
-from quadformation_env.harness.cli import config_args, parse_dataclass_args
+from quadformation_env.harness.cli import config_args, parse_dataclass_args, run_main
 from quadformation_env.harness.training import TrainConfig, TrainResult, train_from_args
 
 Args = config_args(
@@ -57,7 +57,9 @@ Args = config_args(
         "action_mode": "the core's action mode (velocity, ctbr, wrench or rotor; not a residual mode: that is "
                        "train_residual_ppo.py)",
         "residual_scale": "gain of the velocity mode's command, m/s per unit action (None: the core's 3 m/s)",
-        "agent_dt": "agent step in s (None: the mode's default)",
+        "agent_dt": "agent step in s, or None for the mode's default",
+        "torch_threads": "torch.set_num_threads, or None for torch's default (on 2 cores two torch threads beside "
+                         "the env collapse throughput)",
         "out": "run folder (model, normaliser statistics, config, logs, best/, checkpoints/)",
     },
     extra={"resume": (bool, False, "continue the run in --out from its newest checkpoint")},
@@ -71,4 +73,4 @@ def main(args) -> TrainResult:
 
 
 if __name__ == "__main__":
-    main(parse_dataclass_args(Args))
+    run_main(lambda: main(parse_dataclass_args(Args)), resume_flag="--resume")

@@ -21,7 +21,7 @@ half ``f_max`` (the paper vehicle's hover thrust) and zero torque.
 
 from __future__ import annotations
 
-from quadformation_env.harness.cli import config_args, parse_dataclass_args
+from quadformation_env.harness.cli import config_args, parse_dataclass_args, run_main
 from quadformation_env.harness.training import TrainConfig, TrainResult, train_from_args
 
 Args = config_args(
@@ -51,6 +51,8 @@ Args = config_args(
         "out": 'run folder (model, normaliser statistics, config, logs, best/, checkpoints/)',
         "gamma": 'discount per agent step',
         "log_std_init": 'initial log std of the Gaussian policy, action units',
+        "torch_threads": "torch.set_num_threads, or None for torch's default (on 2 cores two torch threads beside "
+                         "the env collapse throughput)",
     },
     extra={"resume": (bool, False, 'continue the run in --out from its newest checkpoint')},
 )
@@ -63,4 +65,4 @@ def main(args) -> TrainResult:
 
 
 if __name__ == "__main__":
-    main(parse_dataclass_args(Args))
+    run_main(lambda: main(parse_dataclass_args(Args)), resume_flag="--resume")

@@ -20,7 +20,7 @@ line then.
 
 from __future__ import annotations
 
-from quadformation_env.harness.cli import config_args, parse_dataclass_args
+from quadformation_env.harness.cli import config_args, parse_dataclass_args, run_main
 from quadformation_env.harness.training import TrainConfig, TrainResult, train_from_args
 
 Args = config_args(
@@ -39,9 +39,11 @@ Args = config_args(
         "residual_mode": "the core's residual action mode: residual_velocity (velocity-profile residual) or "
                          "residual (wrench residual)",
         "residual_scale": 'residual bound (None: 1.0 m/s in residual_velocity, 0.05 action units in residual)',
-        "agent_dt": 'agent step in s (None: 20 ms)',
-        "reward": "changes of the training reward, field=value of RewardWeights (default: the formation "
-                  "scale at 2 mm; --reward formation_scale=0.01 trains on the scenario's own reward)",
+        "agent_dt": 'agent step in s, or None for 20 ms',
+        "reward": "changes of the training reward, field=value of RewardWeights (the default sets the formation "
+                  "scale to 2 mm; --reward formation_scale=0.01 trains on the scenario's own reward)",
+        "torch_threads": "torch.set_num_threads, or None for torch's default (on 2 cores two torch threads beside "
+                         "the env collapse throughput)",
         "out": 'run folder (model, normaliser statistics, config, logs, best/, checkpoints/)',
     },
     extra={"resume": (bool, False, 'continue the run in --out from its newest checkpoint')},
@@ -55,4 +57,4 @@ def main(args) -> TrainResult:
 
 
 if __name__ == "__main__":
-    main(parse_dataclass_args(Args))
+    run_main(lambda: main(parse_dataclass_args(Args)), resume_flag="--resume")

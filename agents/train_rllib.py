@@ -22,7 +22,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from quadformation_env.harness.cli import parse_dataclass_args
+from quadformation_env.harness.cli import parse_dataclass_args, run_main
+from quadformation_env.harness.progress import status
 from quadformation_env.harness.training import TrainConfig, resume_config
 
 D = TrainConfig
@@ -112,9 +113,13 @@ def config_from_args(args: Args) -> TrainConfig:
 
 
 def main(args: Args):
+    from quadformation_env.harness.distributed import check_ray_address
     from quadformation_env.harness.rllib_training import train_rllib
 
     config = config_from_args(args)
+    if args.address not in (None, "local"):
+        status(f"train_rllib: joining the Ray cluster at {args.address} ...")
+        check_ray_address(args.address)  # an unreachable --address fails within about 30 s
     res = train_rllib(config, args.num_env_runners, resume=args.resume, address=args.address,
                       num_cpus=args.num_cpus, log=lambda s: print(s, flush=True))
     t = res.timing
@@ -125,4 +130,4 @@ def main(args: Args):
 
 
 if __name__ == "__main__":
-    main(parse_dataclass_args(Args))
+    run_main(lambda: main(parse_dataclass_args(Args)), resume_flag="--resume")

@@ -18,16 +18,15 @@ steps (2 ms each at 500 Hz) with an edge outside the funnel.
 
 from __future__ import annotations
 
-import argparse
 import math
 import os
-import sys
 
 import numpy as np
 from gymnasium.utils import seeding
 
 from quadformation_env.control import ExpertGains
 from quadformation_env.envs.core import FormationSim
+from quadformation_env.harness.cli import argument_parser, check_output_dir, nonnegative_int, run_main
 from quadformation_env.harness.evaluation import settle_time
 from quadformation_env.harness.progress import status
 from quadformation_env.harness.runs import write_json
@@ -120,10 +119,11 @@ def markdown(rows: list[dict], first: str) -> str:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--seed", type=int, default=0, help="reset seed")
+    p = argument_parser(description=__doc__.splitlines()[0])
+    p.add_argument("--seed", type=nonnegative_int, default=0, help="reset seed")
     p.add_argument("--out", default=os.path.join("outputs", "expert_variants"), help="output folder")
     args = p.parse_args(argv)
+    check_output_dir(args.out, "--out")
     variants, rates = [], []
     for label, gains, fields in GAIN_VARIANTS:
         status(f"expert_variants: {label}")
@@ -144,4 +144,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    run_main(main)

@@ -21,34 +21,43 @@ from __future__ import annotations
 import argparse
 import math
 import os
-import sys
 
+from quadformation_env.harness.cli import (
+    add_scenario_argument,
+    argument_parser,
+    check_output_dir,
+    nonnegative_float,
+    nonnegative_int,
+    positive_float,
+    positive_int,
+    run_main,
+)
 from quadformation_env.harness.evaluation import format_table, monte_carlo
 from quadformation_env.harness.progress import SimTimeBar, status
 from quadformation_env.harness.runs import write_json
-from quadformation_env.scenarios import all_scenario_names
 
 
 def parse_args(argv=None) -> argparse.Namespace:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--runs", type=int, default=200, help="number of swarms (one batch)")
-    p.add_argument("--scenario", default="paper", choices=all_scenario_names())
-    p.add_argument("--duration", type=float, default=60.0, help="episode length in s")
-    p.add_argument("--seed", type=int, default=0, help="swarm b is seeded with seed + b")
-    p.add_argument("--jitter", type=float, default=2.0, help="uniform position jitter per component, m")
-    p.add_argument("--max-tilt", type=float, default=60.0, help="bound of the random initial tilt, degrees")
-    p.add_argument("--phase-range", type=float, default=math.pi, help="disturbance phase range, s")
+    p = argument_parser(description=__doc__.splitlines()[0])
+    p.add_argument("--runs", type=positive_int, default=200, help="number of swarms (one batch)")
+    add_scenario_argument(p)
+    p.add_argument("--duration", type=positive_float, default=60.0, help="episode length in s")
+    p.add_argument("--seed", type=nonnegative_int, default=0, help="swarm b is seeded with seed + b")
+    p.add_argument("--jitter", type=nonnegative_float, default=2.0, help="uniform position jitter per component, m")
+    p.add_argument("--max-tilt", type=nonnegative_float, default=60.0, help="bound of the random initial tilt, degrees")
+    p.add_argument("--phase-range", type=nonnegative_float, default=math.pi, help="disturbance phase range, s")
     p.add_argument("--out", default=os.path.join("outputs", "monte_carlo"), help="output folder")
     p.add_argument("--no-plots", action="store_true", help="skip the histogram figure")
     p.add_argument("--ray-address", default=None,
                    help="split the swarms over Ray tasks: local (start Ray here), auto (the running cluster), "
-                   "host:port")
-    p.add_argument("--chunks", type=int, default=None, help="Ray tasks (default: the cluster's CPUs)")
+                   "host:port (gives up after about 30 s if nothing answers there)")
+    p.add_argument("--chunks", type=positive_int, default=None, help="Ray tasks (default: the cluster's CPUs)")
     return p.parse_args(argv)
 
 
 def main(argv=None) -> int:
     args = parse_args(argv)
+    check_output_dir(args.out, "--out")
     status(f"monte_carlo: {args.runs} swarms of '{args.scenario}' in one batch, {args.duration:g} s each; "
            f"outputs to {args.out}")
     kw = dict(duration=args.duration, seed=args.seed, position_jitter=args.jitter, max_tilt_deg=args.max_tilt,
@@ -76,4 +85,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    run_main(main)

@@ -16,23 +16,33 @@ from __future__ import annotations
 
 import argparse
 import os
-import sys
 
+from quadformation_env.harness.cli import (
+    add_scenario_argument,
+    argument_parser,
+    check_output_dir,
+    check_output_file,
+    nonnegative_int,
+    positive_float,
+    positive_int,
+    run_main,
+)
 from quadformation_env.harness.evaluation import PAPER_REFERENCE, format_table, run_expert
 from quadformation_env.harness.progress import SimTimeBar, bar, status
 from quadformation_env.harness.runs import write_json
-from quadformation_env.scenarios import all_scenario_names, make_scenario
+from quadformation_env.scenarios import make_scenario
 
 
 def parse_args(argv=None) -> argparse.Namespace:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--scenario", default="paper", choices=all_scenario_names(), help="registered scenario")
-    p.add_argument("--duration", type=float, default=None, help="episode length in s (default: the scenario's)")
-    p.add_argument("--seed", type=int, default=0, help="reset seed (noise, disturbance phase)")
-    p.add_argument("--log-every", type=int, default=1, help="keep every k-th 2 ms sample (metrics coarsen)")
+    p = argument_parser(description=__doc__.splitlines()[0])
+    add_scenario_argument(p)
+    p.add_argument("--duration", type=positive_float, default=None,
+                   help="episode length in s (default: the scenario's)")
+    p.add_argument("--seed", type=nonnegative_int, default=0, help="reset seed (noise, disturbance phase)")
+    p.add_argument("--log-every", type=positive_int, default=1, help="keep every k-th 2 ms sample (metrics coarsen)")
     p.add_argument("--out", default=None, help="output folder (default: outputs/<scenario>)")
     p.add_argument("--no-plots", action="store_true", help="skip the figures (no matplotlib needed)")
-    p.add_argument("--dpi", type=int, default=120)
+    p.add_argument("--dpi", type=positive_int, default=120, help="resolution of the figures")
     p.add_argument("--video", default=None, metavar="PATH.mp4", help="also write an MP4 of the run (real time, 25 fps)")
     p.add_argument("--replay", default=None, metavar="PATH.html",
                    help="also write an interactive 3D replay (self-contained HTML, opens offline in a browser)")
@@ -41,7 +51,10 @@ def parse_args(argv=None) -> argparse.Namespace:
 
 def main(argv=None) -> int:
     args = parse_args(argv)
-    out = args.out or os.path.join("outputs", args.scenario)
+    out = check_output_dir(args.out or os.path.join("outputs", args.scenario), "--out")
+    for flag, path in (("--video", args.video), ("--replay", args.replay)):
+        if path:
+            check_output_file(path, flag)
     status(f"run_expert: the expert on '{args.scenario}', seed {args.seed}; outputs to {out}")
     with SimTimeBar(args.scenario) as on_step:
         run = run_expert(args.scenario, duration=args.duration, seed=args.seed, log_every=args.log_every,
@@ -81,4 +94,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    run_main(main)

@@ -18,9 +18,17 @@ from __future__ import annotations
 
 import argparse
 import os
-import sys
 import time
 
+from quadformation_env.harness.cli import (
+    add_scenario_argument,
+    argument_parser,
+    check_output_dir,
+    nonnegative_int,
+    positive_float,
+    positive_int,
+    run_main,
+)
 from quadformation_env.harness.progress import bar, status
 from quadformation_env.harness.runs import write_json
 from quadformation_env.harness.scenario_report import STRESS_VARIANTS, format_markdown, scenario_table
@@ -28,22 +36,26 @@ from quadformation_env.scenarios import SCENARIOS
 
 
 def parse_args(argv=None) -> argparse.Namespace:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--scenarios", nargs="+", default=None, choices=[*SCENARIOS, *STRESS_VARIANTS],
-                   help="scenarios to run (default: all registered, then the stress rows)")
+    p = argument_parser(description=__doc__.splitlines()[0])
+    add_scenario_argument(p, "--scenarios", nargs="+", default=None, names=[*SCENARIOS, *STRESS_VARIANTS],
+                          help="scenarios to run (default: all registered, then the stress rows)")
     p.add_argument("--no-stress", action="store_true", help="skip the stress rows beyond the registry")
-    p.add_argument("--runs", type=int, default=4, help="swarms per scenario (batched)")
-    p.add_argument("--seed", type=int, default=0, help="base seed")
-    p.add_argument("--duration", type=float, default=None, help="one episode length for all, s")
+    p.add_argument("--runs", type=positive_int, default=4, help="swarms per scenario (batched)")
+    p.add_argument("--seed", type=nonnegative_int, default=0, help="base seed")
+    p.add_argument("--duration", type=positive_float, default=None,
+                   help="one episode length for all, s (default: each scenario's)")
     p.add_argument("--out", default=os.path.join("outputs", "scenario_table"), help="output folder")
     p.add_argument("--ray-address", default=None, help="split every scenario's runs over Ray tasks: local (start "
-                   "Ray here), auto (the running cluster), host:port (quadformation_env.harness.distributed)")
-    p.add_argument("--chunks", type=int, default=None, help="Ray tasks per scenario (default: CPUs / scenarios)")
+                   "Ray here), auto (the running cluster), host:port (quadformation_env.harness.distributed; gives "
+                   "up after about 30 s if nothing answers there)")
+    p.add_argument("--chunks", type=positive_int, default=None,
+                   help="Ray tasks per scenario (default: CPUs / scenarios)")
     return p.parse_args(argv)
 
 
 def main(argv=None) -> int:
     args = parse_args(argv)
+    check_output_dir(args.out, "--out")
     names = args.scenarios or [*SCENARIOS, *([] if args.no_stress else STRESS_VARIANTS)]
     durations = None if args.duration is None else {n: args.duration for n in names}
     t0 = time.perf_counter()
@@ -89,4 +101,4 @@ def report(args: argparse.Namespace, results, total: float) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    run_main(main)

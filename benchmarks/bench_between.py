@@ -21,12 +21,12 @@ Only the env's step is timed: microseconds per agent step (one row of one step),
 
 from __future__ import annotations
 
-import argparse
 import os
 import time
 
 import numpy as np
 
+from quadformation_env.harness.cli import argument_parser, run_main
 from quadformation_env.harness.runs import write_json
 from quadformation_env.wrappers.sb3 import SB3VecEnv
 
@@ -91,7 +91,7 @@ def measure(swarms: int, threads: int, kind: str, steps: int, repeat: int) -> fl
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap = argument_parser(description=__doc__.split("\n")[0])
     ap.add_argument("--swarms", type=int, default=32)
     ap.add_argument("--threads", type=int, nargs="+", default=[1, 2], help="FormationSim.threads")
     ap.add_argument("--kinds", nargs="+", default=list(KINDS), choices=KINDS, help="work between the steps")
@@ -113,4 +113,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run_main(main)

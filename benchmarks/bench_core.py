@@ -18,7 +18,6 @@ Everything runs on one thread (``FormationSim(threads=1)``, the default: the ser
 
 from __future__ import annotations
 
-import argparse
 import os
 import platform
 import time
@@ -29,6 +28,7 @@ import quadformation_env as qf
 from quadformation_env.control.hosted import BatchedExpert
 from quadformation_env.dynamics import integrate
 from quadformation_env.envs import FormationSim
+from quadformation_env.harness.cli import argument_parser, run_main
 from quadformation_env.harness.runs import atomic_write, write_json
 
 
@@ -116,7 +116,7 @@ def paper_run_walls(mode: str = "wrench", repeats: int = 5) -> tuple[list[float]
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap = argument_parser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true", help="shorter timings (smoke test)")
     ap.add_argument("--out", default="benchmarks/results")
     args = ap.parse_args()
@@ -155,4 +155,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run_main(main)

@@ -26,7 +26,6 @@ Three measurements, each on a local Ray instance of ``--cpus`` CPUs (default: al
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import platform
@@ -34,6 +33,7 @@ import time
 
 import numpy as np
 
+from quadformation_env.harness.cli import argument_parser, run_main
 from quadformation_env.harness.evaluation import monte_carlo
 from quadformation_env.harness.runs import atomic_write, to_jsonable, write_json
 
@@ -86,7 +86,7 @@ def bench_runners(runners: int, iterations: int) -> dict:
 
 
 def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = argument_parser(description=__doc__.splitlines()[0])
     p.add_argument("--cpus", type=int, default=None, help="CPUs of the local Ray instance (default: all)")
     p.add_argument("--runners", type=int, nargs="+", default=[1, 2], help="env-runner counts to measure")
     p.add_argument("--iterations", type=int, default=3, help="measured PPO iterations per runner count")
@@ -164,4 +164,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run_main(main)

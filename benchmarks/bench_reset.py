@@ -15,12 +15,12 @@ Prints a markdown table and writes ``reset.json``.
 
 from __future__ import annotations
 
-import argparse
 import os
 
 import numpy as np
 from bench_core import rate  # the same timing as the other benchmarks
 
+from quadformation_env.harness.cli import argument_parser, run_main
 from quadformation_env.harness.runs import write_json
 from quadformation_env.wrappers.sb3 import build_core
 
@@ -33,7 +33,7 @@ def per_call_us(fn, min_time: float, repeats: int) -> float:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap = argument_parser(description=__doc__.split("\n")[0])
     ap.add_argument("--swarms", type=int, default=8)
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--min-time", type=float, default=0.2, help="seconds per timing window")
@@ -58,4 +58,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run_main(main)

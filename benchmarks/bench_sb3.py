@@ -19,7 +19,6 @@ Single thread (numba kernels are serial).
 
 from __future__ import annotations
 
-import argparse
 import cProfile
 import os
 import platform
@@ -28,6 +27,7 @@ import time
 
 import numpy as np
 
+from quadformation_env.harness.cli import argument_parser, run_main
 from quadformation_env.harness.runs import atomic_write, write_json
 from quadformation_env.wrappers.sb3 import SB3VecEnv
 
@@ -101,7 +101,7 @@ def profile(b: int, mode: str, steps: int, top: int = 25) -> str:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap = argument_parser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true", help="short timings (smoke test)")
     ap.add_argument("--min-time", type=float, default=None, help="seconds per measurement (default 3, quick 0.3)")
     ap.add_argument("--swarms", type=int, nargs="+", default=[8, 32, 128])
@@ -150,4 +150,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run_main(main)

@@ -28,16 +28,16 @@ single rollout and update.
 
 from __future__ import annotations
 
-import argparse
 import os
 import tempfile
 
+from quadformation_env.harness.cli import argument_parser, run_main
 from quadformation_env.harness.runs import write_json
 from quadformation_env.harness.training import TrainConfig, train
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap = argument_parser(description=__doc__.split("\n")[0])
     ap.add_argument("--timesteps", type=float, default=2e5)
     ap.add_argument("--swarms", type=int, nargs="+", default=[8, 32, 128])
     ap.add_argument("--threads", type=int, nargs="+", default=[1, 2], help="torch threads")
@@ -75,4 +75,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run_main(main)

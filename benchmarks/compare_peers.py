@@ -415,7 +415,11 @@ def _fmt(x: float | None) -> str:
 
 
 def main(argv=None) -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    try:  # each default once in --help; a peer's interpreter (--worker) may not have this package
+        from quadformation_env.harness.cli import HelpFormatter as formatter
+    except ImportError:
+        formatter = argparse.HelpFormatter
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0], formatter_class=formatter)
     ap.add_argument("--quick", action="store_true", help="0.5 s per workload instead of 3 s (smoke test)")
     ap.add_argument("--peer-python", action="append", default=[], metavar="NAME=PY",
                     help=f"interpreter for a peer ({', '.join(PEERS)}); repeatable")
@@ -424,6 +428,8 @@ def main(argv=None) -> None:
     ap.add_argument("--cpu", type=int, default=None, help="CPU to pin to (default: the highest one allowed)")
     ap.add_argument("--no-pin", action="store_true", help="do not pin to one CPU")
     ap.add_argument("--worker", choices=sorted(WORKERS), help=argparse.SUPPRESS)
+    ap.add_argument("--debug", action="store_true",
+                    help="show the full traceback of an error instead of one line (also: QUADFORMATION_DEBUG=1)")
     args = ap.parse_args(argv)
     seconds = args.seconds if args.seconds is not None else (0.5 if args.quick else 3.0)
 
@@ -549,4 +555,9 @@ def main(argv=None) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    if "--worker" in sys.argv:  # a peer's interpreter, which may not have this package
+        main()
+    else:
+        from quadformation_env.harness.cli import run_main
+
+        run_main(main)

@@ -8,15 +8,15 @@ that the step time does not drift; prints a table and writes ``soak.json``.
 
 from __future__ import annotations
 
-import argparse
 import os
 
+from quadformation_env.harness.cli import argument_parser, run_main
 from quadformation_env.harness.reliability import soak
 from quadformation_env.harness.runs import write_json
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap = argument_parser(description=__doc__.split("\n")[0])
     ap.add_argument("--steps", type=float, default=1e6, help="env steps per view")
     ap.add_argument("--num-envs", type=int, default=16, help="swarms in the vector env")
     ap.add_argument("--out", default="benchmarks/results")
@@ -31,4 +31,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run_main(main)

@@ -19,6 +19,14 @@ retried by Ray (``max_retries``) and gives the same result.
 existing connection (``ray.init`` already called) is used as it is. ``chunks`` defaults to the
 cluster's CPUs (at most one chunk per seed).
 
+A cluster that does not answer is refused within a bounded time: before joining one,
+:func:`check_ray_address` waits at most :data:`RAY_CONNECT_TIMEOUT_S` (30 s; the environment
+variable ``QUADFORMATION_RAY_TIMEOUT_S`` changes it) for the address's port to accept a TCP
+connection and then raises a ``ConnectionError`` naming the address. (``ray.init`` itself retries
+an unreachable address for more than ten minutes: 20 attempts of about 41 s each in Ray 2.60,
+which ``RAY_gcs_rpc_server_connect_timeout_s`` and ``RAY_gcs_server_request_timeout_seconds`` do
+not shorten; ``RAY_gcs_server_port_wait_time_s=1`` cuts it to one attempt.)
+
 Ray is imported inside the functions (the ``ray`` extra); importing this module needs nothing
 beyond the core.
 """
@@ -26,15 +34,98 @@ beyond the core.
 from __future__ import annotations
 
 import os
+import socket
 import time
 from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
 
-__all__ = ["chunk_bounds", "evaluate", "map_chunks", "monte_carlo", "scenario_table"]
+__all__ = ["RAY_CONNECT_TIMEOUT_S", "check_ray_address", "chunk_bounds", "connect_ray", "evaluate", "map_chunks",
+           "monte_carlo", "ray_connect_timeout", "scenario_table"]
 
 DEFAULT_MAX_RETRIES = 3
+RAY_CONNECT_TIMEOUT_S = 30.0
+"""How long :func:`check_ray_address` waits for a cluster's address to accept a connection, s
+(the environment variable ``QUADFORMATION_RAY_TIMEOUT_S`` overrides it)."""
+RAY_TIMEOUT_ENV = "QUADFORMATION_RAY_TIMEOUT_S"
+RAY_EXTRA_HINT = 'distributed runs need Ray, the "ray" extra: pip install "quadformation_env[ray]"'
+
+
+def ray_connect_timeout() -> float:
+    """:data:`RAY_CONNECT_TIMEOUT_S`, or the positive number of seconds in ``QUADFORMATION_RAY_TIMEOUT_S``."""
+    text = os.environ.get(RAY_TIMEOUT_ENV, "").strip()
+    if not text:
+        return RAY_CONNECT_TIMEOUT_S
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if not (value > 0 and np.isfinite(value)):
+        raise ValueError(f"{RAY_TIMEOUT_ENV} must be a positive number of seconds, got {text!r}")
+    return value
+
+
+def _bootstrap_host_port(address: str) -> tuple[str, int] | None:
+    """The ``(host, port)`` that joining ``address`` connects to (``None``: nothing to check, e.g.
+    ``auto`` without a recorded cluster, which Ray refuses at once)."""
+    if address.startswith("ray://"):  # Ray Client: its server's port, 10001 by default
+        rest = address[len("ray://"):].split("/", 1)[0]
+        host, sep, port = rest.rpartition(":")
+        return (host, int(port)) if sep and port.isdigit() else (rest, 10001)
+    try:  # what ray.init resolves: auto -> the recorded cluster, RAY_ADDRESS, localhost -> the node's IP
+        from ray._private.services import canonicalize_bootstrap_address
+
+        resolved = canonicalize_bootstrap_address(address)
+    except Exception:  # a private helper of Ray: fall back to the address as given
+        resolved = None if address == "auto" else address
+    if not resolved:
+        return None
+    host, sep, port = str(resolved).rpartition(":")
+    if not sep or not port.isdigit():
+        return None
+    return host.strip("[]"), int(port)
+
+
+def check_ray_address(address: str | None, timeout: float | None = None) -> None:
+    """Refuse, within ``timeout`` seconds (default :func:`ray_connect_timeout`, 30 s), a Ray cluster
+    address that accepts no connection: retry a TCP connection to its port (GCS, or the Ray Client
+    server of ``ray://``) until the deadline, then raise ``ConnectionError`` naming the address.
+
+    ``None`` / ``"local"`` (a Ray started here) and an existing connection need no check.
+    Connecting with ``ray.init(address=...)`` should call this first (as this module's functions
+    do): Ray's own retries of an unreachable address last more than ten minutes.
+    """
+    if address in (None, "local"):
+        return
+    try:
+        import ray
+
+        if ray.is_initialized():
+            return
+    except ImportError:
+        return  # init_ray names the extra
+    target = _bootstrap_host_port(str(address))
+    if target is None:
+        return
+    wait = ray_connect_timeout() if timeout is None else float(timeout)
+    host, port = target
+    deadline = time.monotonic() + wait
+    last: OSError | None = None
+    while True:
+        left = deadline - time.monotonic()
+        if left <= 0:
+            break
+        try:
+            with socket.create_connection((host, port), timeout=min(5.0, max(left, 0.1))):
+                return
+        except OSError as exc:
+            last = exc
+        time.sleep(min(1.0, max(0.0, deadline - time.monotonic())))
+    shown = str(address) if f"{host}:{port}" in str(address) else f"{address} ({host}:{port})"
+    why = (last.strerror or str(last)) if last is not None else "no answer"
+    raise ConnectionError(f"no Ray cluster answers at {shown}: {why}; gave up after {wait:g} s "
+                          f"({RAY_TIMEOUT_ENV} changes the wait); start one with 'ray start --head' or use local")
 
 
 def chunk_bounds(n: int, chunks: int) -> list[tuple[int, int]]:
@@ -46,11 +137,27 @@ def chunk_bounds(n: int, chunks: int) -> list[tuple[int, int]]:
     return [(int(a), int(b)) for a, b in zip(edges[:-1], edges[1:], strict=True) if b > a]
 
 
-def _connect(address: str | None, num_cpus: int | None) -> int:
-    """Connect (see the module docstring); returns the cluster's CPU count."""
-    from .rllib_training import init_ray
+def connect_ray(address: str | None = None, num_cpus: int | None = None, **kwargs) -> None:
+    """Connect to Ray: ``None`` or ``"local"`` starts a local instance (``num_cpus`` CPUs, default
+    all); ``"auto"``, ``"host:port"`` or ``"ray://..."`` joins an existing cluster after
+    :func:`check_ray_address` (an unreachable one fails within about 30 s). A running connection
+    is kept; ``kwargs`` go to ``ray.init``."""
+    try:
+        import ray
+    except ImportError as exc:
+        raise ImportError(RAY_EXTRA_HINT) from exc
+    if ray.is_initialized():
+        return
+    if address in (None, "local"):
+        ray.init(num_cpus=num_cpus, include_dashboard=False, **kwargs)
+    else:
+        check_ray_address(address)
+        ray.init(address=address, **kwargs)
 
-    init_ray(address, num_cpus)
+
+def _connect(address: str | None, num_cpus: int | None) -> int:
+    """Connect (:func:`connect_ray`); returns the cluster's CPU count."""
+    connect_ray(address, num_cpus)
     import ray
 
     return max(1, int(ray.cluster_resources().get("CPU", 1)))

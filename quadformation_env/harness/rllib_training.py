@@ -94,19 +94,13 @@ RAY_EXTRA_HINT = 'RLlib training needs Ray RLlib and torch, the "ray" extra: pip
 
 
 def init_ray(address: str | None = None, num_cpus: int | None = None, **kwargs) -> None:
-    """Connect to Ray: ``None`` or ``"local"`` starts a local instance (``num_cpus`` CPUs, default
-    all); ``"auto"`` or ``"host:port"`` / ``"ray://..."`` joins an existing cluster. A running
-    connection is kept."""
-    try:
-        import ray
-    except ImportError as exc:
-        raise ImportError(RAY_EXTRA_HINT) from exc
-    if ray.is_initialized():
-        return
-    if address in (None, "local"):
-        ray.init(num_cpus=num_cpus, include_dashboard=False, **kwargs)
-    else:
-        ray.init(address=address, **kwargs)
+    """Connect to Ray (:func:`quadformation_env.harness.distributed.connect_ray`): ``None`` or
+    ``"local"`` starts a local instance (``num_cpus`` CPUs, default all); ``"auto"`` or
+    ``"host:port"`` / ``"ray://..."`` joins an existing cluster, and an address that accepts no
+    connection is refused within about 30 s. A running connection is kept."""
+    from .distributed import connect_ray
+
+    connect_ray(address, num_cpus, **kwargs)
 
 
 def _swarms_per_runner(config: TrainConfig, num_env_runners: int) -> int:

@@ -185,6 +185,12 @@ def test_trust_pickle_converts_an_old_folder_to_the_same_policy(run, tmp_path):
     with pytest.warns(UserWarning, match="pickle"):
         old, old_norm, _ = load_model(folder, trust_pickle=True)
     want = old.predict(old_norm(obs), deterministic=True)[0]
+    refused = _script("evaluate.py", "--policies", "residual", "--model", folder, "--episodes", "1", "--duration", "1",
+                      "--no-figures", "--out", str(tmp_path / "ev0"), check=False)
+    assert refused.returncode == 2 and "pickle format" in refused.stderr, refused.stderr[-2000:]
+    flown = _script("evaluate.py", "--policies", "residual", "--model", folder, "--episodes", "1", "--duration", "1",
+                    "--no-figures", "--trust-pickle", "--out", str(tmp_path / "ev1"))
+    assert "trust_pickle" in flown.stderr  # the warning says what it does
     with pytest.warns(UserWarning, match="pickle"):
         convert_legacy_folder(folder)
     assert not any(os.path.exists(os.path.join(folder, n)) for n in LEGACY_FILES)
