@@ -290,6 +290,7 @@ def merge_policy_evals(parts: Sequence):
         termination=sum((list(p.termination) for p in parts), []),
         extra={k: np.concatenate([p.extra[k] for p in parts]) for k in first.extra if all(k in p.extra for p in parts)},
         series=series, example=first.example, wall_time=float(sum(p.wall_time for p in parts)),
+        duration=first.duration,
     )
 
 

@@ -67,9 +67,18 @@ def _colors(n):
     return [base[i % len(base)] for i in range(n)]
 
 
+_LINESTYLES = ("-", "--", "-.", ":", (0, (5, 1, 1, 1)), (0, (3, 1)))
+
+
+def _linestyles(n):
+    """A line style per vehicle, so that vehicles drawn in one panel stay apart where they coincide."""
+    return [_LINESTYLES[i % len(_LINESTYLES)] for i in range(n)]
+
+
 def _zoom_start(t: np.ndarray) -> float:
     t_end = float(t[-1]) if len(t) else 0.0
-    return ZOOM_T if t_end >= 2 * ZOOM_T else 0.5 * t_end
+    step = float(t[1] - t[0]) if len(t) > 1 else 0.0  # a run of 20 s logs its last sample at 20 s - dt
+    return ZOOM_T if t_end + step >= 2 * ZOOM_T - 1e-9 else 0.5 * t_end
 
 
 def _vehicle_label(run, i: int) -> str:
@@ -97,12 +106,12 @@ def _window_stats(t: np.ndarray, y: np.ndarray, window: float = SMOOTH_S):
             np.minimum.reduceat(y, starts), np.maximum.reduceat(y, starts))
 
 
-def _band(ax, t, y, colour, mask=None, window: float = SMOOTH_S, alpha: float = 0.25):
+def _band(ax, t, y, colour, mask=None, window: float = SMOOTH_S, alpha: float = 0.25, ls="-"):
     """Mean line and min-max band of ``y[mask]`` over windows of ``window`` seconds."""
     m = slice(None) if mask is None else mask
     c, mean, lo, hi = _window_stats(t[m], y[m], window)
     ax.fill_between(c, lo, hi, color=colour, alpha=alpha, lw=0)
-    ax.plot(c, mean, color=colour, lw=1.2)
+    ax.plot(c, mean, color=colour, lw=1.3, ls=ls)
 
 
 def _band_handles(windows: str = f"{SMOOTH_S:g} s", colour="0.35"):
@@ -128,58 +137,85 @@ def _save(fig, path, dpi):
 # ---------------------------------------------------------------------------------------------
 # Figures 5-10
 # ---------------------------------------------------------------------------------------------
-def fig5_trajectories(run):
-    """3D trajectories (equal scale on the three axes) and their top view: vehicles, target path,
-    start and end markers, the final formation; every line and marker in the legend."""
-    from matplotlib.lines import Line2D
+FINAL_S = 5.0
+"""Length (s) of the path drawn in Fig. 5's zoom on the final formation."""
 
-    fig = _figure((13.0, 6.4))
-    gs = fig.add_gridspec(1, 2, width_ratios=[1.35, 1.0])
+
+def fig5_trajectories(run):
+    """3D trajectories (equal scale on the three axes, at most 5 ticks per axis), their top view,
+    and a zoom on the final formation (top view of the last :data:`FINAL_S` s, where the end
+    markers of the whole-run views would overlap): vehicles, target path, start and end markers,
+    the final formation; every line and marker in one legend under the panels."""
+    from matplotlib.lines import Line2D
+    from matplotlib.ticker import MaxNLocator
+
+    fig = _figure((16.5, 6.8))
+    # an empty column after the 3D axes: its z label lies outside the axes' box, where the layout does not see it
+    gs = fig.add_gridspec(1, 4, width_ratios=[1.3, 0.1, 1.0, 0.85])
     ax = fig.add_subplot(gs[0], projection="3d", computed_zorder=False)
-    top = fig.add_subplot(gs[1])
+    top = fig.add_subplot(gs[2])
+    zoom = fig.add_subplot(gs[3])
     cols = _colors(run.n)
     tp = run.target_pos
+    t_end = float(run.t[-1])
     pts = np.concatenate([run.pos.reshape(-1, 3), tp])
-    lo, hi = pts.min(0), pts.max(0)
+    lo, hi = np.nanmin(pts, 0), np.nanmax(pts, 0)
     pad = 0.04 * float((hi - lo).max()) + 0.1
     lo, hi = lo - pad, hi + pad
-    for axis, view in ((ax, slice(0, 3)), (top, slice(0, 2))):
+    last = run.t >= t_end - FINAL_S - 1e-9
+    for axis, view, rows, ms in ((ax, slice(0, 3), slice(None), 6), (top, slice(0, 2), slice(None), 6),
+                                 (zoom, slice(0, 2), last, 8)):
         for i in range(run.n):
-            p = run.pos[:, i, view].T
+            p = run.pos[rows, i, view].T
             axis.plot(*p, color=cols[i], lw=1.4, zorder=2)
-            axis.plot(*p[:, :1], ls="none", marker="o", ms=7, color=cols[i], mec="k", mew=0.6, zorder=4)
-            axis.plot(*p[:, -1:], ls="none", marker="s", ms=7, color=cols[i], mec="k", mew=0.6, zorder=4)
-        axis.plot(*tp[:, view].T, color="k", ls="--", lw=1.2, zorder=3)
-        axis.plot(*tp[:1, view].T, ls="none", marker="o", ms=6, color="k", zorder=5)
+            if axis is not zoom:
+                axis.plot(*p[:, :1], ls="none", marker="o", ms=ms, color=cols[i], mec="k", mew=0.6, zorder=4)
+            axis.plot(*p[:, -1:], ls="none", marker="s", ms=ms, color=cols[i], mec="k", mew=0.6, zorder=4)
+        axis.plot(*tp[rows, view].T, color="k", ls="--", lw=1.2, zorder=3)
+        if axis is not zoom:
+            axis.plot(*tp[:1, view].T, ls="none", marker="o", ms=6, color="k", zorder=5)
         for i, j in run.edges:
             axis.plot(*run.pos[-1, [i, j]][:, view].T, color="0.35", lw=1.0, zorder=5)
         # the target's end marker is hollow and drawn last, so the leader's end marker shows through it
-        axis.plot(*tp[-1:, view].T, ls="none", marker="*", ms=17, mfc="none", mec="k", mew=1.3, zorder=6)
+        axis.plot(*tp[-1:, view].T, ls="none", marker="*", ms=2.2 * ms, mfc="none", mec="k", mew=1.3, zorder=6)
     for setter, a, b in zip((ax.set_xlim, ax.set_ylim, ax.set_zlim), lo, hi, strict=True):
         setter(a, b)
     ax.set_box_aspect(hi - lo)  # equal scale: 1 m is as long on every axis
     ax.set_proj_type("ortho")  # and no perspective foreshortening
-    ax.set_xlabel("x (east) [m]")
-    ax.set_ylabel("y (north) [m]")
-    ax.set_zlabel("z (up) [m]")
-    ax.set_title(f"Fig. 5 - trajectories ({run.scenario}, {run.t[-1]:.0f} s), equal scale")
+    for a in (ax.xaxis, ax.yaxis, ax.zaxis):
+        a.set_major_locator(MaxNLocator(nbins=4, steps=[1, 2, 2.5, 5, 10]))  # tick labels that do not touch
+    ax.tick_params(labelsize=8, pad=1)
+    ax.set_xlabel("x (east) [m]", labelpad=4)
+    ax.set_ylabel("y (north) [m]", labelpad=4)
+    ax.set_zlabel("z (up) [m]", labelpad=2)
+    ax.set_title(f"Fig. 5 - trajectories ({run.scenario}, {t_end:.0f} s), equal scale")
     top.set_aspect("equal", adjustable="datalim")
     top.set_xlabel("x (east) [m]")
     top.set_ylabel("y (north) [m]")
     top.set_title("top view (x-y)")
     top.grid(alpha=0.3)
+    fin = np.concatenate([run.pos[-1, :, :2], tp[-1:, :2]])
+    centre = 0.5 * (fin.min(0) + fin.max(0))
+    half = 0.5 * float((fin.max(0) - fin.min(0)).max()) + 0.35 * float(max(run.edge_d, default=1.0))
+    zoom.set_xlim(centre[0] - half, centre[0] + half)
+    zoom.set_ylim(centre[1] - half, centre[1] + half)
+    zoom.set_aspect("equal", adjustable="box")
+    zoom.set_xlabel("x (east) [m]")
+    zoom.set_ylabel("y (north) [m]")
+    zoom.set_title(f"zoom: the formation at t = {t_end:.0f} s\n(top view, paths of the last {FINAL_S:g} s)")
+    zoom.grid(alpha=0.3)
     handles = [Line2D([], [], color=cols[i], lw=1.4, label=_vehicle_label(run, i)) for i in range(run.n)]
     handles += [
         Line2D([], [], color="k", ls="--", lw=1.2, label="target path"),
         Line2D([], [], ls="none", marker="o", ms=7, color="0.7", mec="k", mew=0.6, label="vehicle at t = 0"),
         Line2D([], [], ls="none", marker="s", ms=7, color="0.7", mec="k", mew=0.6,
-               label=f"vehicle at t = {run.t[-1]:.0f} s"),
+               label=f"vehicle at t = {t_end:.0f} s"),
         Line2D([], [], ls="none", marker="o", ms=6, color="k", label="target at t = 0"),
         Line2D([], [], ls="none", marker="*", ms=14, mfc="none", mec="k", mew=1.3,
-               label=f"target at t = {run.t[-1]:.0f} s"),
-        Line2D([], [], color="0.35", lw=1.0, label=f"formation edges at t = {run.t[-1]:.0f} s"),
+               label=f"target at t = {t_end:.0f} s"),
+        Line2D([], [], color="0.35", lw=1.0, label=f"formation edges at t = {t_end:.0f} s"),
     ]
-    top.legend(handles=handles, fontsize=8, loc="best", framealpha=0.9)
+    fig.legend(handles=handles, fontsize=9, loc="outside lower center", ncols=min(len(handles), 5))
     return fig
 
 
@@ -232,48 +268,70 @@ def fig6_distance_errors(run):
     return fig
 
 
+def _peak(t, ys, mask):
+    """``(value, vehicle, time)`` of the largest ``|y|`` of any vehicle over ``mask``."""
+    best = (0.0, 0, float(t[0]) if len(t) else 0.0)
+    for i, y in enumerate(ys):
+        v = np.where(mask & np.isfinite(y), np.abs(y), -np.inf)
+        k = int(np.argmax(v))
+        if np.isfinite(v[k]) and v[k] > abs(best[0]):
+            best = (float(y[k]), i, float(t[k]))
+    return best
+
+
 def _per_axis_figure(run, data, title, quantity, unit, scale=1.0):
-    """3 rows (components) x (2 + N) columns: the initial transient (t <= 1 s, every sample) and
-    the acquisition (1 s to 10 s, mean and min-max band over 0.05 s windows) with every vehicle,
-    then the steady state t >= 10 s, one column per vehicle (mean and min-max band over 0.5 s
-    windows; shared y axis in each row)."""
+    """3 rows (components) x 3 columns, every vehicle a line of its own colour and style in every
+    panel: the initial transient (t <= 1 s, every sample; its peak marked and printed in the
+    title), the acquisition (1 s to 10 s, mean and min-max band over 0.05 s windows) and the
+    steady state (t >= 10 s, mean and min-max band over 0.5 s windows). The columns share their
+    time axis; one legend under the panels."""
     from matplotlib.lines import Line2D
 
     n = run.n
-    fig = _figure((2.7 * (2 + n) + 0.6, 8.4))
-    gs = fig.add_gridspec(3, 2 + n)
+    fig = _figure((13.0, 10.5))
+    gs = fig.add_gridspec(3, 3)
     t = run.t
     t1, tz = _windows(t)
-    cols = _colors(n)
-    first, acq = t <= t1 + 1e-9, (t >= t1 - 1e-9) & (t <= tz + 1e-9)
+    cols, styles = _colors(n), _linestyles(n)
+    first, acq, steady = t <= t1 + 1e-9, (t >= t1 - 1e-9) & (t <= tz + 1e-9), t >= tz - 1e-9
+    column_axes: list = [None, None, None]
     for c in range(3):
         ys = [data[:, i, c] * scale for i in range(n)]
         label = f"{quantity[c]} [{unit}]"
-        ax_a, ax_b = fig.add_subplot(gs[c, 0]), fig.add_subplot(gs[c, 1])
+        axes = []
+        for k in range(3):
+            ax = fig.add_subplot(gs[c, k], sharex=column_axes[k])
+            column_axes[k] = column_axes[k] or ax
+            axes.append(ax)
+        ax_a, ax_b, ax_c = axes
         for i in range(n):
-            ax_a.plot(t[first], ys[i][first], color=cols[i], lw=1.1)
-            _band(ax_b, t, ys[i], cols[i], acq, window=ACQ_WINDOW_S, alpha=0.15)
-        ax_a.set_title(f"{quantity[c]}: initial transient, t \u2264 {t1:g} s", fontsize=8.5)
-        ax_b.set_title(f"{quantity[c]}: {t1:g} s \u2264 t \u2264 {tz:g} s", fontsize=8.5)
-        ax_a.set_xlim(0.0, t1)
+            ax_a.plot(t[first], ys[i][first], color=cols[i], ls=styles[i], lw=1.3)
+            _band(ax_b, t, ys[i], cols[i], acq, window=ACQ_WINDOW_S, alpha=0.15, ls=styles[i])
+            _band(ax_c, t, ys[i], cols[i], steady, alpha=0.15, ls=styles[i])
+        peak, who, when = _peak(t, ys, first)
+        ax_a.plot([when], [peak], ls="none", marker="o", ms=9, mfc="none", mec="k", mew=1.2, zorder=5)
+        ax_a.set_title(f"{quantity[c]}, t \u2264 {t1:g} s: peak {peak:.3g} {unit}\n"
+                       f"({_vehicle_label(run, who)}, t = {when:.3g} s)", fontsize=10)
+        ax_b.set_title(f"{quantity[c]}, {t1:g} s \u2264 t \u2264 {tz:g} s", fontsize=10)
+        ax_c.set_title(f"{quantity[c]}, t \u2265 {tz:g} s (steady state)", fontsize=10)
+        # a margin before t = 0: the first samples (the peak, for the torques) stand clear of the axis line
+        ax_a.set_xlim(-0.04 * t1, t1)
         ax_b.set_xlim(t1, tz)
-        share = None
-        for i in range(n):
-            ax = fig.add_subplot(gs[c, 2 + i], sharey=share)
-            share = share or ax
-            _band(ax, t, ys[i], cols[i], t >= tz)
-            ax.set_xlim(tz, t[-1])
-            ax.set_title(f"{quantity[c]}: {_vehicle_label(run, i)}, t \u2265 {tz:g} s", fontsize=8.5)
-        for ax in (ax_a, ax_b, *fig.axes[-n:]):
-            ax.axhline(0.0, color="0.6", lw=0.6)
+        ax_c.set_xlim(tz, t[-1])
+        for ax in axes:
+            ax.margins(y=0.08)
+            ax.axhline(0.0, color="0.6", lw=0.6, zorder=0)
             ax.grid(alpha=0.3)
-            ax.set_xlabel("t [s]", fontsize=8.5)
-            ax.set_ylabel(label, fontsize=8.5)
-            ax.tick_params(labelsize=7.5)
-    handles = [Line2D([], [], color=cols[i], lw=1.3, label=_vehicle_label(run, i)) for i in range(n)]
+            ax.set_xlabel("t [s]", fontsize=10)
+            ax.set_ylabel(label, fontsize=10)
+            ax.tick_params(labelsize=9)
+    handles = [Line2D([], [], color=cols[i], ls=styles[i], lw=1.5, label=_vehicle_label(run, i)) for i in range(n)]
+    handles.append(Line2D([], [], ls="none", marker="o", ms=9, mfc="none", mec="k", mew=1.2,
+                          label="peak of the initial transient"))
     windows = f"{ACQ_WINDOW_S:g} s up to {tz:g} s, {SMOOTH_S:g} s after"
-    fig.legend(handles=handles + _band_handles(windows), loc="outside lower center", ncol=n + 2, fontsize=8.5)
-    fig.suptitle(title)
+    fig.legend(handles=handles + _band_handles(windows), loc="outside lower center", ncols=min(n + 3, 4),
+               fontsize=10)
+    fig.suptitle(title, fontsize=13)
     return fig
 
 
@@ -293,44 +351,58 @@ def fig8_rate_errors(run):
 
 def fig9_thrust(run, f_max: float | None = None):
     """Commanded collective thrust: every vehicle over the acquisition (t <= 10 s, mean and min-max
-    band over 0.05 s windows) with f_max and hover, then the steady state one panel per vehicle
-    (mean and min-max band over 0.5 s windows)."""
+    band over 0.05 s windows) with f_max, hover and the lowest commanded thrust marked, then the
+    steady state one panel per vehicle (mean and min-max band over 0.5 s windows); one legend
+    under the panels, so that it covers no curve."""
+    from matplotlib.lines import Line2D
+
     n = run.n
-    fig = _figure((max(9.0, 3.0 * n + 0.6), 7.2))
+    fig = _figure((max(10.0, 3.2 * n + 0.6), 8.2))
     gs = fig.add_gridspec(2, n)
     ax_top = fig.add_subplot(gs[0, :])
     t = run.t
     tz = _zoom_start(t)
-    cols = _colors(n)
+    cols, styles = _colors(n), _linestyles(n)
     f_lines = sorted(set(np.atleast_1d(run.extra.get("f_max", [] if f_max is None else [f_max])).tolist()))
     hover_lines = sorted(set(np.atleast_1d(run.extra.get("hover_thrust", [])).tolist()))
     early = t <= tz + 1e-9
+    handles = []
     for i in range(n):
-        _band(ax_top, t, run.thrust[:, i], cols[i], early, window=ACQ_WINDOW_S, alpha=0.15)
-        ax_top.lines[-1].set_label(_vehicle_label(run, i))
-    for k, fm in enumerate(f_lines):
-        ax_top.axhline(fm, color="k", ls="--", lw=1.0, label="f_max" if k == 0 else None)
+        _band(ax_top, t, run.thrust[:, i], cols[i], early, window=ACQ_WINDOW_S, alpha=0.15, ls=styles[i])
+        handles.append(Line2D([], [], color=cols[i], ls=styles[i], lw=1.3, label=_vehicle_label(run, i)))
+    for fm in f_lines:
+        ax_top.axhline(fm, color="k", ls="--", lw=1.0)
+    if f_lines:
+        handles.append(Line2D([], [], color="k", ls="--", lw=1.0, label="f_max"))
+    if early.any():
+        k, i = np.unravel_index(int(np.nanargmin(np.where(early[:, None], run.thrust, np.inf))), run.thrust.shape)
+        f_min = float(run.thrust[k, i])
+        ax_top.plot([t[k]], [f_min], ls="none", marker="v", ms=9, color=cols[i], mec="k", mew=0.8, zorder=5)
+        handles.append(Line2D([], [], ls="none", marker="v", ms=9, color="0.7", mec="k", mew=0.8,
+                              label=f"lowest thrust, t \u2264 {tz:g} s: {f_min:.3g} N "
+                                    f"({_vehicle_label(run, i)}, t = {t[k]:.3g} s)"))
     share = None
     steady = []
     for i in range(n):
         ax = fig.add_subplot(gs[1, i], sharey=share)
         share = share or ax
-        _band(ax, t, run.thrust[:, i], cols[i], t >= tz)
+        _band(ax, t, run.thrust[:, i], cols[i], t >= tz, ls=styles[i])
         ax.set_xlim(tz, t[-1])
-        ax.set_title(f"{_vehicle_label(run, i)}, t \u2265 {tz:g} s", fontsize=9)
+        ax.set_title(f"{_vehicle_label(run, i)}, t \u2265 {tz:g} s", fontsize=10)
         steady.append(ax)
     for ax in (ax_top, *steady):
-        for k, hv in enumerate(hover_lines):
-            ax.axhline(hv, color="0.4", ls=":", lw=1.0, label="hover thrust m g" if (ax is ax_top and k == 0) else None)
+        for hv in hover_lines:
+            ax.axhline(hv, color="0.4", ls=":", lw=1.0)
         ax.set_xlabel("t [s]")
         ax.set_ylabel("thrust f [N]")
         ax.grid(alpha=0.3)
+    if hover_lines:
+        handles.append(Line2D([], [], color="0.4", ls=":", lw=1.0, label="hover thrust m g"))
     ax_top.set_xlim(0.0, tz)
     ax_top.set_title(f"Fig. 9 - collective thrust, acquisition t \u2264 {tz:g} s")
     windows = f"{ACQ_WINDOW_S:g} s up to {tz:g} s, {SMOOTH_S:g} s after"
-    ax_top.set_ylim(bottom=0.0)  # thrust is non-negative; the room below hover holds the legend
-    ax_top.legend(handles=ax_top.get_legend_handles_labels()[0] + _band_handles(windows), fontsize=8, ncol=2,
-                  loc="lower right")
+    ax_top.set_ylim(bottom=0.0)  # thrust is non-negative
+    fig.legend(handles=handles + _band_handles(windows), fontsize=9, ncols=2, loc="outside lower center")
     return fig
 
 

@@ -4,8 +4,10 @@ It shows every vehicle's trajectory, the formation's edges coloured by their fun
 (:func:`quadformation_env.envs.render.funnel_margin`, the distance of the edge's length to the
 nearer funnel wall: red on a wall, green from the funnel's final half-width on),
 the vehicles and the target at the replayed instant, the target's path, and a time slider
-with play and pause buttons (frames at :data:`REPLAY_RATE` Hz; the scene keeps equal scale on
-its three axes; drag to rotate, scroll to zoom).
+with play and pause buttons (frames at :data:`REPLAY_RATE` Hz, and a last one at the log's last
+sample, so the slider reaches the end of the run; the scene keeps equal scale on its three
+axes, and the camera starts far enough out that the axes and their titles fit; drag to
+rotate, scroll to zoom).
 
 Why plotly: it writes one self-contained HTML file (plotly.js is embedded with
 ``include_plotlyjs=True``, about 5 MB), so the replay needs no server, no network and no
@@ -34,6 +36,8 @@ __all__ = ["REPLAY_RATE", "write_replay"]
 
 REPLAY_RATE = 10.0
 """Frames per simulated second of a replay (600 frames for a 60 s episode)."""
+REPLAY_EYE = dict(x=1.55, y=1.55, z=1.0)
+"""The replay camera's start position (plotly scene units): the whole box and its axis titles in view."""
 PATH_RATE = 25.0
 """Samples per simulated second of the drawn trajectories."""
 _COLOURS = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#bcbd22", "#17becf",
@@ -47,6 +51,17 @@ def _plotly():
     except ImportError as exc:  # pragma: no cover - depends on the install
         raise DependencyNotInstalled('the replay needs plotly: pip install "quadformation_env[viz]"') from exc
     return go
+
+
+def _finite_end(t: np.ndarray, pos: np.ndarray, what: str) -> int:
+    """One past the last sample whose positions are all finite; a ValueError where there is none."""
+    if pos.ndim != 3 or pos.shape[-1] != 3 or t.shape != pos.shape[:1]:
+        raise ValueError(f"the {what} needs t (T,) and positions (T, N, 3), got {t.shape} and {pos.shape}")
+    finite = np.flatnonzero(np.all(np.isfinite(pos), axis=(1, 2)) & np.isfinite(t))
+    if finite.size == 0:
+        raise ValueError(f"no finite sample to draw in the {what}: all {len(t)} samples of the rollout have "
+                         "a NaN or infinite position (the episode diverged at its start, or nothing was logged)")
+    return int(finite[-1]) + 1
 
 
 def _vehicle_name(sc: Scenario, i: int) -> str:
@@ -64,15 +79,18 @@ def write_replay(path: str | os.PathLike, scenario: Scenario, t: np.ndarray, pos
             last finite one, from an episode that ended early, are left out).
         target: Target positions ``(T, 3)``, m (default: the scenario's target at ``t``).
         rate: Frames per simulated second. title: Figure title (default: the scenario's name).
+
+    Raises:
+        ValueError: No sample has every position finite (nothing to draw). The file's folder is
+            created where it does not exist.
     """
-    go = _plotly()
     sc = scenario
     t, pos = np.asarray(t, dtype=np.float64), np.asarray(pos, dtype=np.float64)
-    finite = np.flatnonzero(np.all(np.isfinite(pos), axis=(1, 2)))
-    end = finite[-1] + 1 if finite.size else 0
+    end = _finite_end(t, pos, "replay")
+    go = _plotly()
     t, pos = t[:end], pos[:end]
     tgt = sc.target.position(t) if target is None else np.asarray(target, dtype=np.float64)[:end]
-    frames_at = frame_indices(t, rate)
+    frames_at = frame_indices(t, rate, include_last=True)  # the slider ends at the last sample
     path_at = frame_indices(t, PATH_RATE)
     edges = np.asarray(sc.graph.edges, dtype=np.int64).reshape(-1, 2)
     full = final_half_width(sc)  # the colour scale: 0 m (on a wall) to the final half-width (green)
@@ -133,7 +151,8 @@ def write_replay(path: str | os.PathLike, scenario: Scenario, t: np.ndarray, pos
     fig.update_layout(
         title=dict(text=title or f"{sc.name}: {sc.n} vehicles, {t[-1] if len(t) else 0.0:.0f} s", x=0.02),
         scene=dict(aspectmode="data", xaxis_title="x (east) [m]", yaxis_title="y (north) [m]",
-                   zaxis_title="z (up) [m]", domain=dict(x=[0.0, 0.9], y=[0.12, 1.0])),
+                   zaxis_title="z (up) [m]", domain=dict(x=[0.0, 0.9], y=[0.12, 1.0]),
+                   camera=dict(eye=REPLAY_EYE)),  # plotly's default (1.25, 1.25, 1.25) cuts the axis titles
         legend=dict(x=0.0, y=1.0, bgcolor="rgba(255,255,255,0.8)"),
         margin=dict(l=0, r=0, t=40, b=0),
         updatemenus=[dict(type="buttons", direction="left", x=0.02, y=0.02, xanchor="left", yanchor="bottom",

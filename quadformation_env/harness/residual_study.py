@@ -18,20 +18,27 @@ out:
 * on the nominal ``"paper"``: the last-10-s errors at most 1.10 x the expert's (do no harm).
 
 The residual's figures are the means over all its episodes (every training seed's policy on
-every held-out seed), with the 95 % t-interval over the training seeds' means beside them.
+every held-out seed), with a 95 % hierarchical percentile-bootstrap interval beside them
+(:func:`~quadformation_env.harness.metrics.bootstrap_interval`: 10 000 resamples, seeded, of the
+training seeds and then of the episodes within each drawn seed); the expert's with a
+percentile-bootstrap interval over its episodes. Both are clipped to the quantity's range
+(errors ``>= 0``, the settle time within the episode). The last-10-s columns are named by the
+window they average (:func:`~quadformation_env.harness.rl_eval.steady_window_label`: the whole
+episode when it is no longer than 10 s).
 """
 
 from __future__ import annotations
 
 import math
 import os
+import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from . import rl_eval
-from .metrics import t_interval
+from .metrics import bootstrap_interval
 from .policies import expert_spec, sb3_spec
 from .runs import atomic_write, to_jsonable, write_json
 
@@ -54,10 +61,20 @@ class Study:
     results: dict[tuple[str, float], rl_eval.EvalResult]
     rows: list[dict] = field(default_factory=list)
 
+    def window_label(self) -> str:
+        """The steady-state window of the table's columns (:func:`rl_eval.steady_window_label`): one
+        label when every horizon has the same window, else ``"last 10 s or the whole episode"``."""
+        labels = {rl_eval.steady_window_label(r.steady_window, r.duration) for r in self.results.values()}
+        if len(labels) == 1:
+            return labels.pop()
+        windows = sorted({r.steady_window for r in self.results.values()})
+        return f"last {'/'.join(f'{w:g}' for w in windows)} s or the whole episode"
+
     def markdown(self) -> str:
         """The summary table: expert, re-tuned expert and residual per scenario and horizon, and the bar."""
-        head = ("| scenario | T (s) | policy | interception, whole episode (m) | interception, last 10 s (m) | "
-                "formation, whole episode (m) | formation, last 10 s (m) | settle time (s) | violations | "
+        w = self.window_label()
+        head = (f"| scenario | T (s) | policy | interception, whole episode (m) | interception, {w} (m) | "
+                f"formation, whole episode (m) | formation, {w} (m) | settle time (s) | violations | "
                 "collision / overturn |")
         lines = [head, "|" + "---|" * 10]
         for r in self.rows:
@@ -67,8 +84,8 @@ class Study:
                                               "formation_ss_m", "settle_time_s")]
                 lines.append(f"| `{r['scenario']}` | {r['duration']:g} | {label} | " + " | ".join(cells)
                              + f" | {p['violations']}/{p['episodes']} | {p['collision']} / {p['overturn']} |")
-        lines += ["", "| scenario | T (s) | whole-episode interception vs expert | last-10-s interception vs expert | "
-                  "last-10-s formation vs expert | no collision/overturn, violations <= expert | bar |",
+        lines += ["", f"| scenario | T (s) | whole-episode interception vs expert | {w} interception vs expert | "
+                  f"{w} formation vs expert | no collision/overturn, violations <= expert | bar |",
                   "|" + "---|" * 7]
         for r in self.rows:
             b = r["bar"]
@@ -78,9 +95,12 @@ class Study:
             lines.append(f"| `{r['scenario']}` | {r['duration']:g} | {whole} | {b['interception_ss_ratio']:.3f} "
                          f"(<= {b['steady_limit']:g}) | {b['formation_ss_ratio']:.3f} (<= {b['steady_limit']:g}) | "
                          f"{safe} | {'met' if b['met'] else 'missed'} |")
-        lines += ["", "Residual: mean over every training seed's policy on every held-out seed, [95 % t-interval over "
-                  "the training seeds' means]; expert rows: mean [95 % t-interval over the episodes]. Ratios: "
-                  "residual mean / expert mean. Per-seed figures are in summary.json."]
+        lines += ["", "Residual: mean over every training seed's policy on every held-out seed, [95 % hierarchical "
+                  "percentile-bootstrap interval: 10 000 resamples of the training seeds and then of the episodes "
+                  "within each drawn seed]; expert rows: mean [95 % percentile-bootstrap interval over the "
+                  "episodes]. Intervals clipped to the quantity's range (errors >= 0, settle time within [0, T]). "
+                  f"Steady-state columns: the {w} of each episode. Ratios: residual mean / expert mean. Per-seed "
+                  "figures are in summary.json."]
         return "\n".join(lines)
 
     def to_dict(self) -> dict:
@@ -110,25 +130,29 @@ def _fmt(v: dict) -> str:
     return f"{v['mean']:.3g} [{lo:.3g}, {hi:.3g}]" if math.isfinite(lo) else f"{v['mean']:.3g}"
 
 
-def _stats(x) -> dict:
+def _stats(x, groups=None, bounds=(-math.inf, math.inf)) -> dict:
+    """Mean, 95 % percentile-bootstrap interval (hierarchical over ``groups`` when given) and count
+    of the finite values of ``x``."""
     x = np.asarray(x, dtype=np.float64)
-    x = x[np.isfinite(x)]
-    if not len(x):
+    fin = x[np.isfinite(x)]
+    if not len(fin):
         return {"n": 0}
-    lo, hi = t_interval(x)
-    return {"mean": float(x.mean()), "ci95": [lo, hi], "n": int(len(x))}
+    lo, hi = bootstrap_interval(x, groups, bounds=bounds)
+    return {"mean": float(fin.mean()), "ci95": [lo, hi], "n": int(len(fin))}
 
 
 def _policy_row(pes: Sequence[rl_eval.PolicyEval]) -> dict:
     """Means over the episodes of ``pes`` pooled; with several policies (training seeds) the
-    interval is over their means, with one it is over its episodes."""
+    interval is a hierarchical bootstrap over them and their episodes, with one over its episodes."""
     row: dict = {}
+    runs = np.concatenate([np.full(p.episodes, i) for i, p in enumerate(pes)])
     for k in REPORTED:
         pooled = np.concatenate([p.metrics[k] for p in pes])
-        s = _stats(pooled)
+        s = _stats(pooled, runs if len(pes) > 1 else None, rl_eval.metric_range(k, pes[0].duration))
         if len(pes) > 1 and s.get("n"):
-            s["ci95"] = list(t_interval([np.nanmean(p.metrics[k]) for p in pes]))
-            s["per_seed"] = [float(np.nanmean(p.metrics[k])) for p in pes]
+            with np.errstate(invalid="ignore"), warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)  # a seed with no finite value
+                s["per_seed"] = [float(np.nanmean(p.metrics[k])) for p in pes]
         row[k] = s
     m = {k: np.concatenate([p.metrics[k] for p in pes]) for k in ("violated_any", "violated_collision",
                                                                  "violated_overturn", "survived")}
@@ -193,7 +217,8 @@ def run_study(runs: Sequence[str], scenarios: Sequence[str] = ("combined_mismatc
             study.rows.append(row)
             b = row["bar"]
             say(f"{sc}, {dur:g} s: interception whole episode {rs['interception_mean_m']['mean']:.3g} m vs expert "
-                f"{ex['interception_mean_m']['mean']:.3g} m (x{b['whole_interception_ratio']:.2f}); last 10 s "
+                f"{ex['interception_mean_m']['mean']:.3g} m (x{b['whole_interception_ratio']:.2f}); "
+                f"{rl_eval.steady_window_label(res.steady_window, res.duration)} "
                 f"x{b['interception_ss_ratio']:.2f} interception, x{b['formation_ss_ratio']:.2f} formation; "
                 f"{rs['violations']}/{rs['episodes']} with a violation; bar {'met' if b['met'] else 'missed'}")
             if out_dir is not None:

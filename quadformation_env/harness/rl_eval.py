@@ -30,11 +30,13 @@ flies the expert's trajectory bitwise, and so the metrics are bitwise the expert
 ``e_ij = |p_i - p_j| - d_ij`` over the formation edges, from the true state.
 
 * ``formation_mean_m`` / ``formation_ss_m``: the per-sample edge RMS of ``e_ij`` averaged over
-  the whole episode / the last ``steady_window`` (10 s).
+  the whole episode / the last ``steady_window`` (10 s; the samples with
+  ``t >= T - steady_window``, so in an episode of ``T <= 10 s`` the whole episode, and the
+  tables and figures then name the window by what it is, :func:`steady_window_label`).
 * ``formation_rms_m``: RMS of ``e_ij`` over the edges and the grid samples of the episode
   (dominated by the initial transient).
-* ``interception_ss_m`` / ``interception_mean_m``: ``|p_leader - p_T|`` averaged over the last
-  10 s / the whole episode.
+* ``interception_ss_m`` / ``interception_mean_m``: ``|p_leader - p_T|`` averaged over the same
+  final window / the whole episode.
 * ``settle_time_s``: :func:`quadformation_env.harness.evaluation.settle_time` of ``max |e_ij|`` on the grid.
 * ``control_effort``: mean over control samples and agents of ``|a|^2``, ``a`` the *applied*
   action in action units (after the residual is added and clipped; the thrust channel is 0 at
@@ -58,8 +60,13 @@ flies the expert's trajectory bitwise, and so the metrics are bitwise the expert
   ``<key>_mean``.
 
 Steady-state and settle values are defined only for episodes that reach the time limit (NaN
-otherwise; the summaries give ``n``). Summaries: mean, std, 95 % t-interval of the mean,
-median, min, max of each metric; for the booleans the rate with its 95 % Wilson interval.
+otherwise; the summaries give ``n``). Summaries: mean, std, median, min, max of each metric and
+a 95 % percentile-bootstrap interval of its mean
+(:func:`~quadformation_env.harness.metrics.bootstrap_interval`, 10 000 resamples, seeded, so
+deterministic): over the episodes, or for a pooled policy (:meth:`EvalResult.pooled`, one
+training run per part) hierarchical, resampling the training runs and then the episodes within
+each drawn run; clipped to the metric's range (:func:`metric_range`: errors and distances
+``>= 0``, times within ``[0, T]``). For the booleans the rate with its 95 % Wilson interval.
 """
 
 from __future__ import annotations
@@ -71,6 +78,7 @@ import json
 import math
 import os
 import textwrap
+import warnings
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -80,7 +88,7 @@ import numpy as np
 from ..envs.modes import RESIDUAL_MODES
 from ..scenarios import CONSTRAINT_NAMES, make_scenario
 from .config import SELECTION_SEEDS
-from .metrics import EPS_T, per_episode, settle_time, t_interval, wilson_interval
+from .metrics import EPS_T, bootstrap_interval, per_episode, settle_time, wilson_interval
 from .policies import PolicySpec, expert_spec
 from .rollout import METRIC_DT, record
 from .runs import atomic_write, to_jsonable, training_record, write_json
@@ -96,18 +104,49 @@ __all__ = [
     "bars_figure",
     "evaluate",
     "held_out_seeds",
+    "learning_curves_figure",
+    "metric_range",
     "metric_title",
     "plot_bars",
     "plot_learning_curves",
     "plot_trajectories",
     "retune_interception_gain",
     "selection_key",
+    "steady_window_label",
     "stored_selection_key",
+    "training_reward",
     "trajectories_figure",
 ]
 
 STEADY_WINDOW = 10.0
-"""Length (s) of the final window of the steady-state metrics."""
+"""Length (s) of the final window of the steady-state metrics (the whole episode when that is
+no longer; :func:`steady_window_label`)."""
+
+
+def steady_window_label(steady_window: float = STEADY_WINDOW, duration: float | None = None) -> str:
+    """The steady-state window by what it is: ``"last 10 s"``, or for an episode of ``T`` s no
+    longer than the window (the metrics then average every sample) ``"last 8 s = whole episode"``."""
+    w = float(steady_window)
+    if duration is not None and math.isfinite(duration) and duration <= w + EPS_T:
+        return f"last {float(duration):g} s = whole episode"
+    return f"last {w:g} s"
+
+
+def metric_range(name: str, duration: float | None = None) -> tuple[float, float]:
+    """The range a metric's values (and so its interval) lie in: times within ``[0, duration]``,
+    errors, distances, torques, effort ``>= 0``, rates within ``[0, 1]``, ``min_b3z`` within
+    ``[-1, 1]``, returns unbounded."""
+    inf = math.inf
+    if name in ("settle_time_s", "end_time_s"):
+        return 0.0, (inf if duration is None else float(duration))
+    if name == "min_b3z":
+        return -1.0, 1.0
+    if name.endswith("_rate"):
+        return 0.0, 1.0
+    if name.endswith(("_m", "_Nm")) or name == "control_effort":
+        return 0.0, inf
+    return -inf, inf
+
 
 FLOAT_METRICS = (
     "formation_mean_m", "formation_ss_m", "formation_rms_m", "interception_mean_m", "interception_ss_m",
@@ -161,14 +200,17 @@ class PolicyEval:
     example: dict[str, np.ndarray] | None = None
     wall_time: float = 0.0
     runs: np.ndarray | None = None  # (S,) int: the training run of each episode (pooled policies)
+    duration: float | None = None  # s, the episodes' time limit (the range of the times' intervals)
 
     @property
     def episodes(self) -> int:
         return len(self.seeds)
 
     def summary(self) -> dict[str, Any]:
-        """Aggregates: ``{metric: {mean, std, ci95, median, min, max, n}}`` (``ci95`` over the episodes, or
-        over the training runs' means of a pooled policy), rates with Wilson intervals over the episodes."""
+        """Aggregates: ``{metric: {mean, std, ci95, median, min, max, n}}``; ``ci95`` the 95 %
+        percentile-bootstrap interval of the mean (over the episodes; for a pooled policy
+        hierarchical, over its training runs and their episodes), clipped to :func:`metric_range`;
+        rates with Wilson intervals over the episodes."""
         out: dict[str, Any] = {"episodes": self.episodes}
         for name in FLOAT_METRICS + tuple(sorted(self.extra)):
             x = np.asarray(self.metrics.get(name, self.extra.get(name)), dtype=np.float64)
@@ -176,11 +218,7 @@ class PolicyEval:
             if len(fin) == 0:
                 out[name] = {"n": 0}
                 continue
-            if self.runs is None:
-                lo, hi = t_interval(fin)
-            else:  # over the training runs: the t-interval of their means
-                ok = np.isfinite(x)
-                lo, hi = t_interval([x[ok & (self.runs == r)].mean() for r in np.unique(self.runs[ok])])
+            lo, hi = bootstrap_interval(x, self.runs, bounds=metric_range(name, self.duration))
             out[name] = {"mean": float(fin.mean()), "std": float(fin.std(ddof=1)) if len(fin) > 1 else 0.0,
                          "ci95": [lo, hi], "median": float(np.median(fin)), "min": float(fin.min()),
                          "max": float(fin.max()), "n": len(fin)}
@@ -258,7 +296,7 @@ def run_policy(spec: PolicySpec, scenario="paper", seeds: Sequence[int] = SELECT
         label=label or spec.label, spec=spec.describe(), seeds=seeds, metrics=metrics,
         termination=[str(r) for r in reason], extra=extra,
         series={"t": t_grid, "formation_rms": f_rms, "interception": icpt}, example=r.example,
-        wall_time=r.wall_time,
+        wall_time=r.wall_time, duration=float(t_end),
     )
 
 
@@ -285,7 +323,8 @@ class EvalResult:
 
     def pooled(self, names: Sequence[str], label: str) -> PolicyEval:
         """The episodes of several policies (e.g. one per training seed) as one policy, whose
-        intervals of means are over the policies' means (the spread between training runs)."""
+        intervals of means are hierarchical bootstraps over the policies (training runs) and their
+        episodes (:meth:`PolicyEval.summary`)."""
         parts = [self.policies[n] for n in names]
         cat = {k: np.concatenate([p.metrics[k] for p in parts]) for k in parts[0].metrics}
         extra = {k: np.concatenate([p.extra[k] for p in parts]) for k in parts[0].extra
@@ -293,13 +332,14 @@ class EvalResult:
         runs = np.concatenate([np.full(p.episodes, i) for i, p in enumerate(parts)])
         return PolicyEval(label=label, spec={"pooled": list(names)}, seeds=sum((p.seeds for p in parts), ()),
                           metrics=cat, termination=sum((p.termination for p in parts), []), extra=extra,
-                          wall_time=sum(p.wall_time for p in parts), runs=runs)
+                          wall_time=sum(p.wall_time for p in parts), runs=runs, duration=parts[0].duration)
 
     def to_dict(self, timing: bool = True, episodes: bool = True) -> dict:
         """Settings, per-policy spec and summary (and per-episode rows); JSON-friendly."""
         out = {
             "scenario": self.scenario, "seeds": list(self.seeds), "duration_s": self.duration,
-            "metric_dt_s": self.metric_dt, "steady_window_s": self.steady_window, "settings": self.settings,
+            "metric_dt_s": self.metric_dt, "steady_window_s": self.steady_window,
+            "steady_window_used_s": min(self.steady_window, self.duration), "settings": self.settings,
             "policies": {name: {"spec": pe.spec, "summary": pe.summary(),
                                 **({"episodes": pe.per_episode()} if episodes else {})}
                          for name, pe in self.policies.items()},
@@ -309,8 +349,8 @@ class EvalResult:
         return to_jsonable(out)
 
     def markdown(self) -> str:
-        """A markdown table: means with 95 % intervals, rates with Wilson intervals."""
-        text = markdown_table(self.summary(), self.steady_window)
+        """A markdown table: means with 95 % bootstrap intervals, rates with Wilson intervals."""
+        text = markdown_table(self.summary(), self.steady_window, self.duration)
         trained = {name: training_record(pe.spec["model_dir"]) for name, pe in self.policies.items()
                    if pe.spec.get("model_dir")}
         if trained:
@@ -561,16 +601,22 @@ def _table(summary: Mapping[str, dict], cols, with_terminations: bool = False) -
     return lines
 
 
-def markdown_table(summary: Mapping[str, dict], steady_window: float = STEADY_WINDOW) -> str:
+def markdown_table(summary: Mapping[str, dict], steady_window: float = STEADY_WINDOW,
+                   duration: float | None = None) -> str:
     """The main table of :meth:`EvalResult.markdown` (:data:`MAIN_COLUMNS`) and a smaller one of
-    violations by kind and terminations, from a ``summary()`` dict."""
-    cols = [(k, t.replace("10 s", f"{steady_window:g} s")) for k, t in MAIN_COLUMNS]
+    violations by kind and terminations, from a ``summary()`` dict. The steady-state columns are
+    named by their window (:func:`steady_window_label` of ``steady_window`` and the episode
+    length ``duration``)."""
+    window = steady_window_label(steady_window, duration)
+    cols = [(k, t.replace("last 10 s", window)) for k, t in MAIN_COLUMNS]
     lines = _table(summary, cols)
     lines += ["", "Episodes with a violation, by kind:", ""]
     lines += _table(summary, VIOLATION_COLUMNS, with_terminations=True)
     lines.append("")
-    lines.append(f"Means with 95 % t-intervals [lo, hi] over the episodes (a pooled row: over its training runs' "
-                 f"means); the last-{steady_window:g}-s values and the "
+    lines.append("Means with 95 % percentile-bootstrap intervals [lo, hi] of the mean (10 000 resamples, seeded): "
+                 "over the episodes; a pooled row hierarchical, resampling its training runs and then the episodes "
+                 "within each drawn run; clipped to the quantity's range (errors >= 0, times within the episode). "
+                 f"The {window} values and the "
                  "settle time over the episodes that reached the time limit. Counts: episodes / total [95 % Wilson "
                  "interval]. Errors: interception |p_leader - p_T|, formation the RMS over the edges of "
                  "||p_i - p_j| - d_ij|. Return: the episode's reward under the scenario's RewardWeights (per "
@@ -612,8 +658,8 @@ BAR_METRICS = ("interception_ss_m", "formation_ss_m", "formation_rms_m", "violat
 
 METRIC_TITLES: dict[str, tuple[str, str]] = {
     "formation_rms_m": ("formation error, RMS over the episode", "RMS of e_ij [m]"),
-    "formation_ss_m": ("formation error, RMS over the last {w:g} s", "RMS of e_ij [m]"),
-    "interception_ss_m": ("leader interception error, mean over the last {w:g} s", "|p_leader - p_T| [m]"),
+    "formation_ss_m": ("formation error, RMS over the {w}", "RMS of e_ij [m]"),
+    "interception_ss_m": ("leader interception error, mean over the {w}", "|p_leader - p_T| [m]"),
     "interception_mean_m": ("leader interception error, episode mean", "|p_leader - p_T| [m]"),
     "settle_time_s": ("settle time (all |e_ij| < 0.05 m for good)", "settle time [s]"),
     "control_effort": ("control effort", "mean |a|\u00b2 [action units\u00b2]"),
@@ -634,13 +680,15 @@ METRIC_TITLES: dict[str, tuple[str, str]] = {
 _UNIT_SUFFIXES = (("_Nm", "N m"), ("_mps", "m/s"), ("_m", "m"), ("_s", "s"))
 
 
-def metric_title(key: str, steady_window: float = STEADY_WINDOW) -> tuple[str, str]:
-    """``(title, y label)`` of a metric key for figures: :data:`METRIC_TITLES`, or for another key
-    its words (underscores to spaces) with the unit its suffix names (``_m``, ``_s``, ``_Nm``,
-    ``_mps``); ``violated_*`` keys are fractions of episodes, ``*_rate`` keys fractions."""
+def metric_title(key: str, steady_window: float = STEADY_WINDOW, duration: float | None = None) -> tuple[str, str]:
+    """``(title, y label)`` of a metric key for figures: :data:`METRIC_TITLES` (the steady-state
+    window named by :func:`steady_window_label` of ``steady_window`` and the episode length
+    ``duration``), or for another key its words (underscores to spaces) with the unit its suffix
+    names (``_m``, ``_s``, ``_Nm``, ``_mps``); ``violated_*`` keys are fractions of episodes,
+    ``*_rate`` keys fractions."""
     if key in METRIC_TITLES:
         title, ylabel = METRIC_TITLES[key]
-        return title.format(w=steady_window), ylabel
+        return title.format(w=steady_window_label(steady_window, duration)), ylabel
     for suffix, unit in _UNIT_SUFFIXES:
         if key.endswith(suffix) and len(key) > len(suffix):
             words = key[: -len(suffix)].replace("_", " ")
@@ -656,43 +704,76 @@ def plot_bars(result: EvalResult, path: str, metrics: Sequence[str] = BAR_METRIC
     return _save(bars_figure(result, metrics), path, dpi)
 
 
+def _log_panel(key: str, vals: Sequence[float]) -> bool:
+    """An error or a distance (a metric ``>= 0`` in metres, not a rate) whose means are all positive:
+    drawn on a log axis, so that a policy's 3 mm shows beside another's 3 m."""
+    fin = [v for v in vals if math.isfinite(v)]
+    return key.endswith("_m") and metric_range(key)[0] == 0.0 and bool(fin) and min(fin) > 0.0
+
+
 def bars_figure(result: EvalResult, metrics: Sequence[str] = BAR_METRICS):
     """One panel per metric (titles and units from :func:`metric_title`), one bar per policy with
-    its 95 % interval (t for means, Wilson for rates)."""
+    its 95 % interval (percentile bootstrap for means, Wilson for rates). Errors and distances
+    (``*_m``) on a log axis (each panel its own scale: the bars start a decade below the smallest
+    value or interval end of the panel), rates on a linear axis from 0 to 1; the legend sits
+    under the panels, outside every axes."""
     from matplotlib.lines import Line2D
     from matplotlib.patches import Patch
 
     summ = result.summary()
     names = list(summ)
-    fig = _figure((3.4 * len(metrics), 3.9))
+    fig = _figure((3.4 * len(metrics), 4.3))
     for j, key in enumerate(metrics):
         ax = fig.add_subplot(1, len(metrics), j + 1)
-        vals, lo, hi = [], [], []
+        vals, lo, hi, rate = [], [], [], False
         for nme in names:
             v = summ[nme].get(key, {})
+            rate = rate or "rate" in v
             m = v.get("rate", v.get("mean", math.nan))
             ci = v.get("ci95", [math.nan, math.nan])
             vals.append(m)
-            lo.append(max(0.0, m - ci[0]) if math.isfinite(m) and math.isfinite(ci[0]) else 0.0)
-            hi.append(max(0.0, ci[1] - m) if math.isfinite(m) and math.isfinite(ci[1]) else 0.0)
+            lo.append(ci[0] if math.isfinite(m) and math.isfinite(ci[0]) else m)
+            hi.append(ci[1] if math.isfinite(m) and math.isfinite(ci[1]) else m)
         x = np.arange(len(names))
-        ax.bar(x, np.nan_to_num(vals), yerr=[lo, hi], capsize=3, color=[f"C{k % 10}" for k in range(len(names))])
+        colours = [f"C{k % 10}" for k in range(len(names))]
+        log = not rate and _log_panel(key, vals)
+        if log:
+            low = min(v for v in [*vals, *lo] if math.isfinite(v) and v > 0.0)
+            bottom = 10.0 ** (math.floor(math.log10(low) - 1e-9) - 1)  # a decade below the smallest
+            top = max(v for v in [*vals, *hi] if math.isfinite(v))
+            ax.set_yscale("log")
+            ax.set_ylim(bottom, 10.0 ** (math.log10(top) + max(0.15, 0.06 * math.log10(top / bottom))))
+        else:
+            bottom = 0.0
+        heights = [v - bottom if math.isfinite(v) else 0.0 for v in vals]
+        ax.bar(x, heights, bottom=bottom, color=colours, width=0.7, zorder=2)
+        ok = [k for k, v in enumerate(vals) if math.isfinite(v)]
+        if ok:
+            err_lo = [max(0.0, vals[k] - max(lo[k], bottom)) for k in ok]
+            err_hi = [max(0.0, hi[k] - vals[k]) for k in ok]
+            ax.errorbar(x[ok], [vals[k] for k in ok], yerr=[err_lo, err_hi], fmt="none", ecolor="k", elinewidth=1.0,
+                        capsize=3, zorder=3)
         for k, v in enumerate(vals):
             if not math.isfinite(v):
-                ax.text(x[k], 0.0, " n/a", rotation=90, ha="center", va="bottom", fontsize=8, color="0.4")
+                ax.text(x[k], bottom if log else 0.0, " n/a", rotation=90, ha="center", va="bottom", fontsize=8,
+                        color="0.4")
         ax.set_xticks(x, names, rotation=45, ha="right", fontsize=8)
-        title, ylabel = metric_title(key, result.steady_window)
-        ax.set_title(title, fontsize=9, wrap=True)
+        title, ylabel = metric_title(key, result.steady_window, result.duration)
+        ax.set_title(textwrap.fill(title + (" (log scale)" if log else ""), 34), fontsize=9)
         ax.set_xlabel("policy", fontsize=8)
         ax.set_ylabel(ylabel, fontsize=8)
-        ax.set_ylim(bottom=0.0)
-        ax.grid(axis="y", alpha=0.3)
-    fig.axes[0].legend(handles=[Patch(color="0.6", label="mean, or rate of episodes"),
-                                Line2D([], [], color="k", marker="_", ms=9, ls="-", label="95 % interval")],
-                       fontsize=7, loc="upper right")
+        if not log:  # from 0 (rates: 0 to 1), and below 0 where a value or interval is negative
+            top = max([1.0 if rate else 0.0, *[v for v in hi if math.isfinite(v)]])
+            low = min([0.0, *[v for v in lo if math.isfinite(v)]])
+            pad = 0.05 * ((top - low) or 1.0)
+            ax.set_ylim(low - pad if low < 0 else 0.0, top + pad)
+        ax.grid(axis="y", alpha=0.3, which="both" if log else "major", zorder=0)
+    fig.legend(handles=[Patch(color="0.6", label="mean, or rate of episodes"),
+                        Line2D([], [], color="k", marker="_", ms=9, ls="-",
+                               label="95 % interval (percentile bootstrap of the mean; Wilson for rates)")],
+               fontsize=8, loc="outside lower center", ncols=2)
     fig.suptitle(f"{result.scenario}: {len(result.seeds)} held-out seeds per policy; bars: mean or rate, "
-                 "whiskers: 95 % interval (t for means, Wilson for rates); n/a: no episode reached the end",
-                 fontsize=10)
+                 "whiskers: 95 % interval; errors on log axes; n/a: no episode reached the end", fontsize=10)
     return fig
 
 
@@ -785,51 +866,168 @@ def _learning_title(key: str) -> tuple[str, str]:
     return metric_title(key.replace("/", "_"))
 
 
+RETURN_KEYS = ("rollout/ep_rew_mean",)
+"""Learning-curve keys that are training returns: each run's under its own training reward, so
+:func:`learning_curves_figure` draws one panel per training reward."""
+_STYLES = (("-", "o"), ("--", "s"), ("-.", "^"), (":", "D"), ((0, (5, 1, 1, 1)), "v"), ((0, (3, 1)), "P"),
+           ((0, (1, 1)), "X"))
+
+
+def _read_config(run_dir: str) -> dict | None:
+    path = os.path.join(run_dir, "config.json")
+    try:
+        with open(path) as fh:
+            cfg = json.load(fh)
+    except (OSError, ValueError):
+        return None
+    return cfg if isinstance(cfg, dict) else None
+
+
+def training_reward(config: Mapping | None) -> str:
+    """The reward a run was trained on, from its ``config.json`` (``scenario``, ``reward``,
+    ``reward_target``): ``"paper RewardWeights"`` or ``"paper RewardWeights, target=1.2
+    target_share=0"``; ``"reward unknown (no config.json)"`` without one."""
+    if config is None:
+        return "reward unknown (no config.json)"
+    changes = [str(c) for c in config.get("reward") or ()]
+    if config.get("reward_target") is not None:
+        changes.append(f"target={float(config['reward_target']):g}")
+    return f"{config.get('scenario', '?')} RewardWeights" + (f", {' '.join(changes)}" if changes else "")
+
+
+def _episodes_per_evaluation(evals: dict | None, config: Mapping | None) -> float | None:
+    """Episodes of a run's selection evaluations: ``evaluations.json``'s ``episodes``, or its config's seeds."""
+    if evals is not None and "eval/episodes" in evals and np.isfinite(evals["eval/episodes"]).any():
+        return float(np.nanmax(evals["eval/episodes"]))
+    if config is not None and config.get("eval_seeds"):
+        return float(len(config["eval_seeds"]))
+    return None
+
+
+def _band_kind(key: str) -> str:
+    if key.endswith("_m"):
+        return "log"  # errors: positive, spanning metres to millimetres
+    if key.endswith("_episodes"):
+        return "count"  # a count of episodes of each evaluation: within [0, episodes]
+    return "linear"
+
+
+_BAND_TEXT = {"log": "line: geometric mean, band: \u00d7/\u00f7 geometric std over the runs",
+              "count": "line: mean, band: mean \u00b1 std over the runs, clipped to [0, episodes]",
+              "linear": "line: mean, band: mean \u00b1 std over the runs"}
+
+
+def _curve_band(kind: str, ys: np.ndarray, episodes: float | None):
+    """Line and band ``(m, lo, hi)`` over the runs (rows of ``ys``) for a panel of ``kind``."""
+    if kind == "log":
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ly = np.where(ys > 0.0, np.log(np.where(ys > 0.0, ys, 1.0)), np.nan)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # a grid point where no run is positive
+            mu, sd = np.nanmean(ly, axis=0), np.nanstd(ly, axis=0)
+        return np.exp(mu), np.exp(mu - sd), np.exp(mu + sd)
+    m, sd = ys.mean(0), ys.std(0)
+    if kind == "count":
+        top = math.inf if episodes is None else episodes
+        return np.clip(m, 0.0, top), np.clip(m - sd, 0.0, top), np.clip(m + sd, 0.0, top)
+    return m, m - sd, m + sd
+
+
 def plot_learning_curves(run_dirs: Mapping[str, Sequence[str]] | Sequence[str], path: str,
                          keys: Sequence[str] = LEARNING_KEYS, dpi: int = 120, points: int = 100) -> str:
-    """Learning curves of several training runs: mean +- std over the runs of each group
-    (``{label: [run_dir, ...]}``; a list is one group), on a common ``time/total_timesteps`` grid
-    (linear interpolation, within the range all runs cover). Keys from ``progress.csv``; the
-    ``eval/`` keys from ``evaluations.json`` when the runs have one (exact evaluation steps);
-    errors (keys in metres) on a log axis."""
+    """Write :func:`learning_curves_figure` as a PNG; returns the path."""
+    return _save(learning_curves_figure(run_dirs, keys, points), path, dpi)
+
+
+def learning_curves_figure(run_dirs: Mapping[str, Sequence[str]] | Sequence[str],
+                           keys: Sequence[str] = LEARNING_KEYS, points: int = 100):
+    """Learning curves of several training runs, each group (``{label: [run_dir, ...]}``; a list
+    is one group) on a common ``time/total_timesteps`` grid (linear interpolation, within the
+    range all its runs cover). Keys from ``progress.csv``; the ``eval/`` keys from
+    ``evaluations.json`` when the runs have one (exact evaluation steps).
+
+    * Errors (keys in metres) on a log axis: the geometric mean over the runs and a band
+      ``x/÷`` their geometric std (always positive).
+    * Counts of episodes (``*_episodes``): mean and mean +- std over the runs, clipped to
+      ``[0, episodes]`` (the evaluation's episodes, from ``evaluations.json`` or ``config.json``).
+    * Training returns (:data:`RETURN_KEYS`): one panel per training reward (the runs'
+      ``config.json``, :func:`training_reward`), named in its title, so that returns under
+      different rewards never share an axis.
+    * Every group has its own colour, line style and markers (staggered between the groups),
+      drawn over semi-transparent bands, so that coinciding curves stay visible; one legend
+      under the panels, outside the axes.
+    """
+    from matplotlib.lines import Line2D
+
     if isinstance(run_dirs, Mapping):
         groups = {k: list(v) for k, v in run_dirs.items()}
     else:
         groups = {"runs": list(run_dirs)}
-    fig = _figure((4.2 * len(keys), 3.4))
-    axes = [fig.add_subplot(1, len(keys), j + 1) for j in range(len(keys))]
+    runs = {d: {"progress": _read_progress(d), "evals": _read_evaluations(d), "config": _read_config(d)}
+            for dirs in groups.values() for d in dirs}
+    rewards: list[str] = []
+    for d in runs:
+        r = training_reward(runs[d]["config"])
+        if r not in rewards:
+            rewards.append(r)
+    panels: list[tuple[str, str | None]] = []  # (key, training reward of a return panel)
+    for key in keys:
+        panels += [(key, r) for r in rewards] if key in RETURN_KEYS else [(key, None)]
+    fig = _figure((4.3 * len(panels), 4.1))
+    axes = [fig.add_subplot(1, len(panels), j + 1) for j in range(len(panels))]
+    step = max(1, points // 8)
+    handles = []
+    panel_episodes: dict[int, float] = {}  # panel -> episodes per evaluation (count panels)
     for g, (label, dirs) in enumerate(groups.items()):
-        data = [_read_progress(d) for d in dirs]
-        evals = [_read_evaluations(d) for d in dirs]
-        for ax, key in zip(axes, keys, strict=True):
-            curves = []
-            # eval/ keys from evaluations.json: the exact step of each evaluation (progress.csv logs it
-            # with the next rollout's row), including the final one.
-            for d in ([e for e in evals if e is not None] if key.startswith("eval/") and any(evals) else data):
-                if key not in d or "time/total_timesteps" not in d:
+        col = f"C{g % 10}"
+        ls, marker = _STYLES[g % len(_STYLES)]
+        style = dict(color=col, ls=ls, marker=marker, ms=5, mec="k", mew=0.4, lw=1.6, alpha=0.95)
+        handles.append(Line2D([], [], **style, label=f"{label} ({len(dirs)} runs)"))
+        for p, (ax, (key, reward)) in enumerate(zip(axes, panels, strict=True)):
+            curves, episodes = [], []
+            for d in dirs:
+                if reward is not None and training_reward(runs[d]["config"]) != reward:
                     continue
-                x, y = d["time/total_timesteps"], d[key]
+                ev = runs[d]["evals"]
+                # eval/ keys from evaluations.json: the exact step of each evaluation (progress.csv logs it
+                # with the next rollout's row), including the final one.
+                src = ev if key.startswith("eval/") and ev is not None else runs[d]["progress"]
+                if key not in src or "time/total_timesteps" not in src:
+                    continue
+                x, y = src["time/total_timesteps"], src[key]
                 ok = np.isfinite(x) & np.isfinite(y)
                 if ok.sum() >= 1:
                     curves.append((x[ok], y[ok]))
+                    episodes.append(_episodes_per_evaluation(ev, runs[d]["config"]))
             if not curves:
                 continue
             lo = max(c[0][0] for c in curves)
             hi = min(c[0][-1] for c in curves)
             grid = np.linspace(lo, hi, points) if hi > lo else np.array([lo])
             ys = np.stack([np.interp(grid, cx, cy) for cx, cy in curves])
-            m, s = ys.mean(0), ys.std(0)
-            col = f"C{g % 10}"
-            ax.plot(grid, m, color=col, label=f"{label}: mean ± std over {len(curves)} runs")
-            ax.fill_between(grid, m - s, m + s, color=col, alpha=0.25)
-    for ax, key in zip(axes, keys, strict=True):
+            kind = _band_kind(key)
+            known = [e for e in episodes if e is not None]
+            m, b_lo, b_hi = _curve_band(kind, ys, max(known) if known else None)
+            ax.fill_between(grid, b_lo, b_hi, color=col, alpha=0.15, lw=0, zorder=1 + 0.01 * g)
+            offset = (g * step) // max(1, len(groups))  # markers staggered: two equal curves show both
+            ax.plot(grid, m, **style, markevery=(offset % len(grid), step) if len(grid) > 1 else None,
+                    zorder=3 + 0.01 * g, label=f"{label} ({len(curves)} runs)")
+            if kind == "count" and known:
+                panel_episodes[p] = max(*known, panel_episodes.get(p, 0.0))
+                ax.set_ylim(-0.03 * panel_episodes[p], 1.03 * panel_episodes[p])
+    for p, (ax, (key, reward)) in enumerate(zip(axes, panels, strict=True)):
         title, ylabel = _learning_title(key)
+        kind = _band_kind(key)
+        if reward is not None:
+            title = f"{title}, trained on {reward}"
+        if p in panel_episodes:
+            title += f" (of {panel_episodes[p]:g})"
         ax.set(xlabel="timesteps (agent steps)", ylabel=ylabel)
-        ax.set_title(textwrap.fill(title, 40), fontsize=10)
+        ax.set_title(textwrap.fill(title, 42) + "\n" + textwrap.fill(_BAND_TEXT[kind], 50), fontsize=9)
         ax.ticklabel_format(axis="x", style="sci", scilimits=(0, 0))
-        if key.endswith("_m") and ax.lines:
+        ax.grid(alpha=0.3, which="both" if kind == "log" else "major")
+        if kind == "log" and ax.lines:
             ax.set_yscale("log")  # errors span metres to centimetres along a run
-    handles, labels = axes[0].get_legend_handles_labels() if axes else ([], [])
-    if handles:  # the same runs in every panel: one legend under them
-        fig.legend(handles, labels, loc="outside lower center", ncols=min(len(handles), 2), fontsize=8)
-    return _save(fig, path, dpi)
+    if handles:  # the same groups in every panel: one legend under them
+        fig.legend(handles=handles, loc="outside lower center", ncols=min(len(handles), 3), fontsize=8)
+    return fig

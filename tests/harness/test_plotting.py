@@ -60,10 +60,10 @@ def test_fig6_zoom_shows_both_walls_and_the_band(run):
 
 def test_transient_panels_and_per_vehicle_columns(run):
     fig = plotting.fig8_rate_errors(run)
-    assert len(fig.axes) == 3 * (2 + run.n)  # first second, acquisition, one steady-state panel per vehicle
+    assert len(fig.axes) == 9  # a row per component: first second, acquisition, steady state
     assert fig.axes[0].get_xlim()[1] <= plotting.FIRST_S
-    titles = [ax.get_title() for ax in fig.axes]
-    assert all(any(f"vehicle {i + 1}" in t for t in titles) for i in range(run.n))
+    labels = [t.get_text() for leg in fig.legends for t in leg.get_texts()]
+    assert all(any(f"vehicle {i + 1}" in t for t in labels) for i in range(run.n))  # every vehicle a line
 
 
 def test_fig5_has_equal_scale(run):

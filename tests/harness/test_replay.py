@@ -89,7 +89,7 @@ def test_replay_is_one_self_contained_file(run, tmp_path):
     html = open(write_replay(run, tmp_path / "replay.html")).read()
     assert not re.search(r"<script[^>]+src=", html)  # plotly.js inline: opens offline
     figure = html[html.index("Plotly.newPlot"):]
-    assert figure.count('"traces":') == len(frame_indices(run.t, 10))  # one animation frame per 0.1 s
+    assert figure.count('"traces":') == len(frame_indices(run.t, 10, include_last=True))  # 0.1 s apart, and the end
     assert os.path.getsize(tmp_path / "replay.html") < 8e6
 
 
@@ -112,7 +112,7 @@ def test_replay_renders_and_animates_in_headless_chromium(tmp_path):
     run = run_expert("paper", duration=5.0)
     page = write_replay(run, tmp_path / "replay.html")
     html = open(page).read()
-    last = f"{run.t[frame_indices(run.t, 10)[-1]]:.1f}"  # the name of the last frame
+    last = f"{run.t[frame_indices(run.t, 10, include_last=True)[-1]]:.1f}"  # the name of the last frame
     animated = tmp_path / "animated.html"  # the same page moved to its last frame once loaded
     animated.write_text(html.replace("</body>", """<script>window.addEventListener("load", function () {
       var div = document.getElementsByClassName("plotly-graph-div")[0];

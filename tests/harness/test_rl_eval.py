@@ -14,7 +14,7 @@ import pytest
 from quadformation_env.control.gains import ExpertGains
 from quadformation_env.envs import ACTION_MODES
 from quadformation_env.harness import rl_eval
-from quadformation_env.harness.metrics import student_t975, t_interval, wilson_interval
+from quadformation_env.harness.metrics import bootstrap_interval, student_t975, t_interval, wilson_interval
 from quadformation_env.harness.policies import (
     PolicySpec,
     expert_spec,
@@ -232,14 +232,18 @@ def test_learning_curves_from_progress_csv(tmp_path):
     assert os.path.getsize(path) > 0
 
 
-def test_a_pooled_policys_intervals_are_over_its_runs_means(basic):
-    """Pooling runs (e.g. training seeds): the mean is over every episode, the interval of the mean
-    over the runs' means, the rates' Wilson intervals over the episodes."""
+def test_a_pooled_policys_intervals_are_over_its_runs_and_their_episodes(basic):
+    """Pooling runs (e.g. training seeds): the mean is over every episode, the interval of the mean a
+    hierarchical bootstrap (the runs, then the episodes within them) clipped to the metric's range,
+    the rates' Wilson intervals over the episodes."""
     pooled = basic.pooled(["expert", "random"], "pooled").summary()
     for key in ("min_distance_m", "control_effort", "episode_return"):
-        means = [basic[name].summary()[key]["mean"] for name in ("expert", "random")]
-        assert pooled[key]["ci95"] == pytest.approx(list(t_interval(means)), rel=1e-12)
         allv = np.concatenate([basic[name].metrics[key] for name in ("expert", "random")])
+        runs = np.repeat([0, 1], [basic[name].episodes for name in ("expert", "random")])
+        want = bootstrap_interval(allv, runs, bounds=rl_eval.metric_range(key, basic["expert"].duration))
+        assert pooled[key]["ci95"] == pytest.approx(list(want), rel=1e-12)
+        if key != "episode_return":
+            assert pooled[key]["ci95"][0] >= 0.0
         assert pooled[key]["mean"] == pytest.approx(float(np.mean(allv)), rel=1e-12)
     k = int(sum(basic[name].metrics["failed"].sum() for name in ("expert", "random")))
     assert pooled["failed"]["ci95"] == pytest.approx(list(wilson_interval(k, 2 * len(SEEDS))))
