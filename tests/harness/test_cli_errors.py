@@ -245,6 +245,14 @@ def test_unreachable_ray_address_fails_fast_with_the_address(tmp_path):
     assert time.perf_counter() - t0 < 60
 
 
+@pytest.mark.skipif(not HAS_RAY, reason="ray is not installed")
+@pytest.mark.parametrize("bad", [["--address", "127.0.0.1:9"], ["--num-env-runners", "2", "--num-envs", "3"]])
+def test_an_rllib_start_refused_for_a_bad_setting_leaves_no_run_folder(tmp_path, bad):
+    proc = run("agents/train_rllib.py", *bad, "--out", "run", cwd=tmp_path, env={"QUADFORMATION_RAY_TIMEOUT_S": "2"})
+    error_line(proc, "agents/train_rllib.py")
+    assert not (tmp_path / "run").exists()
+
+
 @pytest.mark.slow
 @pytest.mark.skipif(not HAS_RAY, reason="ray is not installed")
 def test_unreachable_ray_address_gives_up_within_a_minute_by_default(tmp_path):
