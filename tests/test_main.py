@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import ast
 import os
 import shutil
 import subprocess
@@ -71,12 +70,12 @@ def test_policies_lists_the_evaluation_names_and_the_shipped_checkpoints():
 
 
 def test_evaluate_script_accepts_the_same_policy_names():
-    """agents/evaluate.py imports its lists from the package or, until it does, holds the same ones."""
-    tree = ast.parse((ROOT / "agents" / "evaluate.py").read_text(encoding="utf-8"))
-    literal = {t.id: ast.literal_eval(node.value) for node in tree.body if isinstance(node, ast.Assign)
-               for t in node.targets if isinstance(t, ast.Name) and t.id in ("ALL_POLICIES", "MARL_POLICIES")}
-    assert literal.get("ALL_POLICIES", pol.EVALUATE_POLICIES) == pol.EVALUATE_POLICIES
-    assert literal.get("MARL_POLICIES", pol.MARL_POLICIES) == pol.MARL_POLICIES
+    """agents/evaluate.py takes its policy lists and shipped checkpoints from the package."""
+    from _scripts import load_script
+
+    ev = load_script("agents/evaluate.py", "evaluate_script_for_names")
+    assert ev.ALL_POLICIES == pol.EVALUATE_POLICIES and ev.MARL_POLICIES == pol.MARL_POLICIES
+    assert os.path.basename(ev.SHIPPED_RESIDUAL) == pol.SHIPPED_CHECKPOINTS["residual"]
 
 
 def test_info_names_the_version_the_cache_and_the_extras():
