@@ -38,7 +38,6 @@ with an empty numba cache (``NUMBA_CACHE_DIR``), then a second one that loads th
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import platform
@@ -54,6 +53,7 @@ from bench_core import bench_physics, paper_run_walls, rate  # the same timing a
 
 import quadformation_env as qf
 from quadformation_env.envs import FormationSim
+from quadformation_env.harness.cli import argument_parser, run_main
 from quadformation_env.harness.runs import atomic_write, write_json
 from quadformation_env.scenarios import rigid_swarm_scenario
 
@@ -185,7 +185,7 @@ def _figure(scaling: dict, path: str) -> None:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap = argument_parser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true", help="short timings and fewer sizes (smoke test)")
     ap.add_argument("--no-compile", action="store_true", help="skip the fresh-interpreter compile probes")
     ap.add_argument("--out", default="benchmarks/results")
@@ -271,4 +271,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run_main(main)
