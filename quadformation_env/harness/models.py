@@ -17,7 +17,7 @@ from typing import Any
 
 from .. import obs_layout as ol
 from .config import TrainConfig
-from .marl import CentralCriticPolicy, RoleFeatures, algo_class
+from .marl import algo_class
 from .runs import (
     CONFIG_FILE,
     LEGACY_FILES,
@@ -62,11 +62,15 @@ def make_model(config: TrainConfig, venv):
     extra: dict[str, Any] = {}
     leader_column = ol.LEADER - (0 if config.observe_time else 1)  # (the clock column precedes it)
     if config.algo == "mappo":
+        from .marl import CentralCriticPolicy  # needs torch: imported when a model is built
+
         policy = CentralCriticPolicy
         policy_kwargs["actor_obs_dim"] = int(venv.get_attr("own_obs_dim")[0])
         if config.role_features:
             policy_kwargs["leader_column"] = leader_column
     elif config.role_features:
+        from .marl import RoleFeatures
+
         policy_kwargs["features_extractor_class"] = RoleFeatures
         policy_kwargs["features_extractor_kwargs"] = {"leader_column": leader_column}
     if config.algo == "ppo_lagrangian":

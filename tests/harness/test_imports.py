@@ -65,3 +65,24 @@ def test_each_module_imports_with_only_what_it_declares():
         if proc.returncode:
             failed[m] = proc.stderr.strip().splitlines()[-1]
     assert not failed, failed
+
+
+def test_the_harness_imports_without_the_rl_extra():
+    """The main job (``baselines/run_expert.py``, installed with the ``viz`` extra only) and the
+    evaluation of analytic policies need neither torch nor stable-baselines3: every harness module
+    imports with both blocked, and the main job's script starts."""
+    blocked = ("import sys\n"
+               "class Blocked:\n"
+               "    def find_spec(self, name, path=None, target=None):\n"
+               "        if name.split('.')[0] in ('torch', 'stable_baselines3', 'ray'):\n"
+               "            raise ImportError(f'{name} is blocked')\n"
+               "sys.meta_path.insert(0, Blocked())\n")
+    code = blocked + "".join(f"import quadformation_env.harness.{m}\n" for m in MODULES
+                             if m not in ("rllib_training", "distributed"))
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    script = os.path.join(os.path.dirname(os.path.dirname(HARNESS)), "baselines", "run_expert.py")
+    proc = subprocess.run([sys.executable, "-c", blocked + f"sys.argv = [{script!r}, '--help']\n"
+                           f"exec(compile(open({script!r}).read(), {script!r}, 'exec'))"],
+                          capture_output=True, text=True)
+    assert proc.returncode == 0 and "--scenario" in proc.stdout, proc.stderr[-2000:]
