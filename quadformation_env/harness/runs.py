@@ -394,7 +394,8 @@ def verify_model_folder(path: str | os.PathLike) -> dict[str, Any]:
             raise LegacyModelError(
                 f"{path!r} holds a model in the earlier pickle format ({', '.join(legacy)}), which can run code "
                 "when it is loaded; refusing to load it. If you trust where it came from, convert it once with "
-                f"'python agents/convert_checkpoint.py --trust-pickle {path}' (or evaluate it with --trust-pickle)")
+                f"'python agents/convert_checkpoint.py --trust-pickle --paths {path}' (or evaluate it with "
+                "--trust-pickle)")
         raise CheckpointError(f"{path!r} is not a model folder (no {MANIFEST_FILE}); a run's models are its top "
                               "level once it has finished, best/ and checkpoints/step_<n>/")
     try:

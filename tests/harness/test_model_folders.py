@@ -147,7 +147,7 @@ def _legacy_folder(run, tmp_path, marker):
 def test_a_folder_of_the_pickle_format_is_refused_and_never_unpickled(run, tmp_path):
     marker = str(tmp_path / "ran.txt")
     folder = _legacy_folder(run, tmp_path, marker)
-    with pytest.raises(LegacyModelError, match="pickle format.*convert_checkpoint.py --trust-pickle"):
+    with pytest.raises(LegacyModelError, match="pickle format.*convert_checkpoint.py --trust-pickle --paths"):
         load_model(folder)
     for args in (["evaluate.py", "--policies", "residual", "--model", folder],
                  ["convert_checkpoint.py", "--paths", folder]):
