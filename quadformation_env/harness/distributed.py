@@ -41,6 +41,8 @@ from typing import Any
 
 import numpy as np
 
+from .progress import status
+
 __all__ = ["RAY_CONNECT_TIMEOUT_S", "check_ray_address", "chunk_bounds", "connect_ray", "evaluate", "map_chunks",
            "monte_carlo", "ray_connect_timeout", "scenario_table"]
 
@@ -120,6 +122,8 @@ def check_ray_address(address: str | None, timeout: float | None = None) -> None
             with socket.create_connection((host, port), timeout=min(5.0, max(left, 0.1))):
                 return
         except OSError as exc:
+            if last is None:  # said once, when the first attempt fails (Ctrl-C stops the wait)
+                status(f"waiting up to {wait:g} s for a Ray cluster at {host}:{port} ({exc.strerror or exc}) ...")
             last = exc
         time.sleep(min(1.0, max(0.0, deadline - time.monotonic())))
     shown = str(address) if f"{host}:{port}" in str(address) else f"{address} ({host}:{port})"

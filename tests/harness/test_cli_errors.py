@@ -149,12 +149,12 @@ def _interrupt_when(script: str, args: list[str], marker: str, cwd: Path):
 def test_ctrl_c_prints_one_line_and_a_training_script_the_resume_command(tmp_path):
     """Interrupted while waiting for a Ray cluster (a wait in Python, not in a compiled kernel)."""
     args = ["--address", "127.0.0.1:9", "--out", "run"]
-    rc, err = _interrupt_when("agents/train_rllib.py", args, "joining the Ray cluster", tmp_path)
+    rc, err = _interrupt_when("agents/train_rllib.py", args, "waiting up to", tmp_path)
     assert rc == 130, err
     assert err.strip().splitlines()[-1] == (f"interrupted; continue this run with: python "
                                             f"{ROOT / 'agents/train_rllib.py'} {' '.join(args)} --resume")
     rc, err = _interrupt_when("baselines/monte_carlo.py", ["--ray-address", "127.0.0.1:9", "--out", "mc"],
-                              "monte_carlo:", tmp_path)
+                              "waiting up to", tmp_path)
     assert rc == 130 and err.strip().splitlines()[-1] == "interrupted", err
 
 
