@@ -313,6 +313,17 @@ def video_limits(scenario: Scenario, t: np.ndarray, pos: np.ndarray, at: np.ndar
     return follow_limits(t, pos, at, margin=0.5 * float(max(scenario.graph.distances, default=1.0)) + 0.5)
 
 
+def finite_end(t: np.ndarray, pos: np.ndarray, what: str) -> int:
+    """One past the last sample whose positions are all finite; a ValueError where there is none."""
+    if pos.ndim != 3 or pos.shape[-1] != 3 or t.shape != pos.shape[:1]:
+        raise ValueError(f"the {what} needs t (T,) and positions (T, N, 3), got {t.shape} and {pos.shape}")
+    finite = np.flatnonzero(np.all(np.isfinite(pos), axis=(1, 2)) & np.isfinite(t))
+    if finite.size == 0:
+        raise ValueError(f"no finite sample to draw in the {what}: all {len(t)} samples of the rollout have "
+                         "a NaN or infinite position (the episode diverged at its start, or nothing was logged)")
+    return int(finite[-1]) + 1
+
+
 def write_video(path: str, scenario: Scenario, t: np.ndarray, pos: np.ndarray, rot: np.ndarray | None = None,
                 target: np.ndarray | None = None, *, fps: int = VIDEO_FPS,
                 progress: Callable[[float, float], None] | None = None) -> tuple[str, int]:
@@ -331,17 +342,11 @@ def write_video(path: str, scenario: Scenario, t: np.ndarray, pos: np.ndarray, r
         ValueError: No sample has every position finite (nothing to draw).
     """
     t, pos = np.asarray(t, dtype=np.float64), np.asarray(pos, dtype=np.float64)
-    if pos.ndim != 3 or pos.shape[-1] != 3 or t.shape != pos.shape[:1]:
-        raise ValueError(f"the video needs t (T,) and positions (T, N, 3), got {t.shape} and {pos.shape}")
-    finite = np.flatnonzero(np.all(np.isfinite(pos), axis=(1, 2)) & np.isfinite(t))
-    if finite.size == 0:
-        raise ValueError(f"no finite sample to draw in the video: all {len(t)} samples of the rollout have a NaN "
-                         "or infinite position (the episode diverged at its start, or nothing was logged)")
+    end = finite_end(t, pos, "video")
     try:
         import imageio.v2 as imageio
     except ImportError as exc:  # pragma: no cover - depends on the install
         raise DependencyNotInstalled('videos need imageio: pip install "quadformation_env[viz]"') from exc
-    end = int(finite[-1]) + 1
     idx = frame_indices(t[:end], fps)
     target = scenario.target.position(t) if target is None else np.asarray(target, dtype=np.float64)
     limits = video_limits(scenario, t[:end], pos[:end], idx)

@@ -29,7 +29,7 @@ import os
 import numpy as np
 from gymnasium.error import DependencyNotInstalled
 
-from ..envs.render import final_half_width, frame_indices, funnel_margin
+from ..envs.render import final_half_width, finite_end, frame_indices, funnel_margin
 from ..scenarios import Scenario
 
 __all__ = ["REPLAY_RATE", "write_replay"]
@@ -51,17 +51,6 @@ def _plotly():
     except ImportError as exc:  # pragma: no cover - depends on the install
         raise DependencyNotInstalled('the replay needs plotly: pip install "quadformation_env[viz]"') from exc
     return go
-
-
-def _finite_end(t: np.ndarray, pos: np.ndarray, what: str) -> int:
-    """One past the last sample whose positions are all finite; a ValueError where there is none."""
-    if pos.ndim != 3 or pos.shape[-1] != 3 or t.shape != pos.shape[:1]:
-        raise ValueError(f"the {what} needs t (T,) and positions (T, N, 3), got {t.shape} and {pos.shape}")
-    finite = np.flatnonzero(np.all(np.isfinite(pos), axis=(1, 2)) & np.isfinite(t))
-    if finite.size == 0:
-        raise ValueError(f"no finite sample to draw in the {what}: all {len(t)} samples of the rollout have "
-                         "a NaN or infinite position (the episode diverged at its start, or nothing was logged)")
-    return int(finite[-1]) + 1
 
 
 def _vehicle_name(sc: Scenario, i: int) -> str:
@@ -86,7 +75,7 @@ def write_replay(path: str | os.PathLike, scenario: Scenario, t: np.ndarray, pos
     """
     sc = scenario
     t, pos = np.asarray(t, dtype=np.float64), np.asarray(pos, dtype=np.float64)
-    end = _finite_end(t, pos, "replay")
+    end = finite_end(t, pos, "replay")
     go = _plotly()
     t, pos = t[:end], pos[:end]
     tgt = sc.target.position(t) if target is None else np.asarray(target, dtype=np.float64)[:end]
